@@ -1,0 +1,168 @@
+"""The `aod` command: scenes, and (as the project grows) expert data, datasets, training and evaluation."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+
+def _resolution(text: str) -> tuple[int, int]:
+    try:
+        w, h = text.lower().split("x")
+        return int(w), int(h)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"resolution must look like 320x180, got {text!r}") from exc
+
+
+def _print_table(rows: list[dict], cols: list[str]) -> None:
+    widths = [max(len(c), *(len(str(r[c])) for r in rows)) for c in cols]
+    print("  ".join(c.ljust(w) for c, w in zip(cols, widths, strict=False)))
+    for r in rows:
+        print("  ".join(str(r[c]).ljust(w) for c, w in zip(cols, widths, strict=False)))
+
+
+def _cmd_scenes_make(args: argparse.Namespace) -> int:
+    from aod_lerobot.avdb.scene import find_scans, load_scene
+    from aod_lerobot.avdb.synth import SynthConfig, make_homes, make_split
+
+    t0 = time.perf_counter()
+    if args.split:
+        overrides = {"resolution": args.resolution, "rotations": args.rotations, "seed": args.seed}
+        parts = make_split(args.split, args.out, workers=args.workers, overwrite=args.overwrite, **overrides)
+        paths = [p for ps in parts.values() for p in ps]
+        for part, ps in parts.items():
+            print(f"{part}: {', '.join(p.name for p in ps)}")
+    else:
+        cfg = SynthConfig()
+        if args.resolution:
+            cfg.resolution = args.resolution
+        if args.rotations:
+            cfg.rotations = args.rotations
+        paths = make_homes(args.out, args.homes, args.scans, seed=args.seed or 0, cfg=cfg, workers=args.workers, overwrite=args.overwrite)
+    dt = time.perf_counter() - t0
+    n = sum(len(load_scene(p)) for p in find_scans(paths))
+    print(f"wrote {len(paths)} scans, {n} images in {dt:.1f} s ({n / dt:.0f} images/s) under {args.out}")
+    return 0
+
+
+def _cmd_scenes_info(args: argparse.Namespace) -> int:
+    from aod_lerobot.avdb.scene import find_scans, load_scene
+
+    rows = []
+    for scan in find_scans(args.dirs):
+        scene = load_scene(scan, strict=not args.lenient)
+        rows.append(scene.summary())
+        for err in scene.skipped:
+            print(f"skipped: {err}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    _print_table(
+        rows,
+        [
+            "scan",
+            "images",
+            "positions",
+            "rotations",
+            "translation_step_m",
+            "instances",
+            "boxes",
+            "stn_edges",
+            "empty_pointers",
+            "image_size",
+            "skipped_records",
+        ],
+    )
+    return 0
+
+
+def _cmd_scenes_show(args: argparse.Namespace) -> int:
+    from aod_lerobot.avdb.scene import load_scene
+    from aod_lerobot.avdb.viz import draw_map, draw_view
+
+    scene = load_scene(args.scan)
+    out = draw_view(scene, args.image, args.out) if args.image else draw_map(scene, args.out)
+    print(f"wrote {out}")
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    """The main job on the embedded default: make the synthetic split, summarise it, draw it."""
+    from aod_lerobot.avdb.scene import load_scene
+    from aod_lerobot.avdb.synth import make_split
+    from aod_lerobot.avdb.viz import draw_map, draw_view
+
+    out = Path(args.out)
+    scenes_dir = out / "scenes"
+    t0 = time.perf_counter()
+    parts = make_split(args.split, scenes_dir, workers=args.workers)
+    print(f"split {args.split} ready under {scenes_dir} in {time.perf_counter() - t0:.1f} s")
+    pictures = out / "pictures"
+    rows = []
+    for part, paths in parts.items():
+        for path in paths:
+            scene = load_scene(path)
+            rows.append({"part": part, **scene.summary()})
+            draw_map(scene, pictures / f"{scene.name}_map.png")
+            # The view with the most boxes shows the renderer and the annotations at once.
+            best = max(range(len(scene)), key=lambda i: (len(scene.boxes[i]), sum(b.width * b.height for b in scene.boxes[i])))
+            draw_view(scene, scene.image_names[best], pictures / f"{scene.name}_view.png")
+    (out / "scenes_summary.json").write_text(json.dumps(rows, indent=2))
+    _print_table(rows, ["part", "scan", "images", "positions", "rotations", "instances", "boxes", "stn_edges", "empty_pointers"])
+    print(f"summary: {out / 'scenes_summary.json'}; pictures: {pictures}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="aod", description="Long-term active object detection on AVDB scenes.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    scenes = sub.add_parser("scenes", help="make, inspect and draw AVDB scans").add_subparsers(dest="scenes_command", required=True)
+    mk = scenes.add_parser("make", help="generate synthetic homes in the AVDB layout")
+    mk.add_argument("--out", required=True, type=Path)
+    mk.add_argument("--split", help="generate a whole split from configs/splits (e.g. synthetic)")
+    mk.add_argument("--homes", type=int, default=1)
+    mk.add_argument("--scans", type=int, default=2)
+    mk.add_argument("--seed", type=int, default=None)
+    mk.add_argument("--resolution", type=_resolution, default=None, help="WxH, default 320x180")
+    mk.add_argument("--rotations", type=int, default=None, help="headings per position, default 12")
+    mk.add_argument("--workers", type=int, default=None)
+    mk.add_argument("--overwrite", action="store_true")
+    mk.set_defaults(func=_cmd_scenes_make)
+
+    info = scenes.add_parser("info", help="summarise scan folders (real or synthetic)")
+    info.add_argument("dirs", nargs="+", type=Path, help="scan folders or roots holding them")
+    info.add_argument("--lenient", action="store_true", help="skip bad records and report them")
+    info.add_argument("--json", action="store_true")
+    info.set_defaults(func=_cmd_scenes_info)
+
+    show = scenes.add_parser("show", help="draw the top-down map, or one first-person view")
+    show.add_argument("scan", type=Path)
+    show.add_argument("--out", required=True, type=Path)
+    show.add_argument("--image", help="an image name: draw that view with its boxes instead of the map")
+    show.set_defaults(func=_cmd_scenes_show)
+
+    demo = sub.add_parser("demo", help="the main job on the embedded default (synthetic split)")
+    demo.add_argument("--out", type=Path, default=Path("runs/demo"))
+    demo.add_argument("--split", default="synthetic")
+    demo.add_argument("--workers", type=int, default=None)
+    demo.set_defaults(func=_cmd_demo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    from aod_lerobot.avdb.errors import AVDBFormatError
+
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except AVDBFormatError as exc:
+        print(f"aod: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,7 @@
+#!/usr/bin/env bash
+# The test suite, set up from scratch when needed.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/bootstrap.sh
+.venv/bin/ruff check aod_lerobot tests scripts
+exec .venv/bin/python -m pytest "$@"
