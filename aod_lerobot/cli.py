@@ -116,6 +116,48 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_expert_generate(args: argparse.Namespace) -> int:
+    from aod_lerobot.expert import generate, write_trajectories
+    from aod_lerobot.expert.generate import write_trajectory_meta
+
+    report = generate(args.scenes, args.strategy, max_tasks=args.max_tasks, targets=args.targets, goal_distance=args.goal_distance, seed=args.seed)
+    n = write_trajectories(args.out, report.trajectories)
+    write_trajectory_meta(args.out, args.scenes, report, args.goal_distance)
+    summary = report.summary()
+    print(f"tasks: {summary['tasks']}, trajectories: {n} -> {args.out}")
+    print("skipped: " + (", ".join(f"{k} {v}" for k, v in sorted(summary["skipped"].items())) or "none"))
+    print(f"APL: {summary['apl']}, states with the target in view: {100 * summary['in_view_share']:.1f}%")
+    print(report.speed_line())
+    return 0
+
+
+def _cmd_dataset_export(args: argparse.Namespace) -> int:
+    from aod_lerobot.datasets import export_dataset
+
+    r = export_dataset(args.trajectories, args.repo_id, args.root, scenes=args.scenes, resolution=args.resolution, overwrite=args.overwrite)
+    print(
+        f"dataset {args.repo_id} at {r['root']}: {r['episodes']} episodes, {r['frames']} frames in {r['seconds']:.1f} s "
+        f"({r['frames'] / r['seconds']:.0f} frames/s), {r['bytes'] / 1e6:.1f} MB on disk"
+    )
+    return 0
+
+
+def _cmd_dataset_push(args: argparse.Namespace) -> int:
+    from aod_lerobot.datasets import push_dataset
+
+    push_dataset(args.root, args.repo_id, private=args.private)
+    print(f"pushed {args.root} to {args.repo_id}")
+    return 0
+
+
+def _cmd_dataset_pull(args: argparse.Namespace) -> int:
+    from aod_lerobot.datasets import pull_dataset
+
+    ds = pull_dataset(args.repo_id, args.root)
+    print(f"pulled {args.repo_id} to {ds.root}: {ds.num_episodes} episodes, {ds.num_frames} frames")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="aod", description="Long-term active object detection on AVDB scenes.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -145,6 +187,36 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("--image", help="an image name: draw that view with its boxes instead of the map")
     show.set_defaults(func=_cmd_scenes_show)
 
+    expert = sub.add_parser("expert", help="expert trajectories").add_subparsers(dest="expert_command", required=True)
+    gen = expert.add_parser("generate", help="plan expert trajectories on scans and write them as JSON lines")
+    gen.add_argument("--scenes", nargs="+", required=True, type=Path, help="scan folders or roots holding them")
+    gen.add_argument("--strategy", required=True, choices=["paper", "astar", "heuristic", "optimal"])
+    gen.add_argument("--out", required=True, type=Path)
+    gen.add_argument("--max-tasks", type=int, default=None, help="a seeded sample of this many tasks")
+    gen.add_argument("--targets", nargs="+", default=None, help="instance names (default: every target of each scan)")
+    gen.add_argument("--goal-distance", type=float, default=1.0, help="metres")
+    gen.add_argument("--seed", type=int, default=0)
+    gen.set_defaults(func=_cmd_expert_generate)
+
+    dataset = sub.add_parser("dataset", help="LeRobot datasets of expert trajectories").add_subparsers(dest="dataset_command", required=True)
+    ex = dataset.add_parser("export", help="build a LeRobotDataset from a trajectory file")
+    ex.add_argument("--trajectories", required=True, type=Path)
+    ex.add_argument("--repo-id", required=True)
+    ex.add_argument("--root", required=True, type=Path)
+    ex.add_argument("--scenes", nargs="+", type=Path, default=None, help="scan folders (default: those the trajectory file's sidecar names)")
+    ex.add_argument("--resolution", type=_resolution, default=(160, 90), help="WxH of observation.image, default 160x90")
+    ex.add_argument("--overwrite", action="store_true")
+    ex.set_defaults(func=_cmd_dataset_export)
+    push = dataset.add_parser("push", help="upload a dataset folder to the Hugging Face Hub")
+    push.add_argument("--root", required=True, type=Path)
+    push.add_argument("--repo-id", required=True)
+    push.add_argument("--private", action="store_true")
+    push.set_defaults(func=_cmd_dataset_push)
+    pull = dataset.add_parser("pull", help="download a dataset from the Hugging Face Hub")
+    pull.add_argument("--repo-id", required=True)
+    pull.add_argument("--root", type=Path, default=None)
+    pull.set_defaults(func=_cmd_dataset_pull)
+
     demo = sub.add_parser("demo", help="the main job on the embedded default (synthetic split)")
     demo.add_argument("--out", type=Path, default=Path("runs/demo"))
     demo.add_argument("--split", default="synthetic")
@@ -159,8 +231,10 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except AVDBFormatError as exc:
-        print(f"aod: error: {exc}", file=sys.stderr)
+    except (AVDBFormatError, KeyError, ValueError, FileNotFoundError, FileExistsError) as exc:
+        # Bad input of any layer ends with one line that names the file, record and field.
+        msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+        print(f"aod: error: {msg}", file=sys.stderr)
         return 2
 
 

@@ -1,6 +1,6 @@
 """Scene-layer benchmark: synthetic generation speed and loading speed of a >= 1,000-image home.
 
-    .venv/bin/python benchmarks/bench_scenes.py [--workers 2]
+.venv/bin/python benchmarks/bench_scenes.py [--workers 2]
 """
 
 from __future__ import annotations

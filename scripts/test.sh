@@ -3,5 +3,5 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/bootstrap.sh
-.venv/bin/ruff check aod_lerobot tests scripts
+.venv/bin/ruff check aod_lerobot tests scripts benchmarks
 exec .venv/bin/python -m pytest "$@"

@@ -1,0 +1,30 @@
+"""The low-dimensional state shared by the LeRobot dataset (`observation.state`) and the environment
+(`agent_pos`): one layout, defined once.
+
+    [0:4]   target box x1, y1, x2, y2 divided by image width/height (in [0, 1]); zeros when not in view
+    [4:10]  feasibility of forward, backward, left, right, rotate_ccw, rotate_cw (1 = possible)
+    [10:14] pose x, y (metres, scan frame), cos(beta), sin(beta)
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from aod_lerobot.avdb.scene import MOVES, Scene
+
+STATE_NAMES: list[str] = ["box_x1", "box_y1", "box_x2", "box_y2"] + [f"can_{m}" for m in MOVES] + ["pose_x", "pose_y", "pose_cos", "pose_sin"]
+STATE_DIM = len(STATE_NAMES)
+
+
+def state_vector(scene: Scene, image: int, target_id: int) -> np.ndarray:
+    w, h = scene.image_size
+    out = np.zeros(STATE_DIM, dtype=np.float32)
+    box = scene.box_of(image, target_id)
+    if box is not None:
+        out[0:4] = (box.x1 / w, box.y1 / h, box.x2 / w, box.y2 / h)
+    out[4:10] = scene.pointers[image] >= 0
+    x, y, beta = scene.poses[image]
+    out[10:14] = (x, y, math.cos(beta), math.sin(beta))
+    return out

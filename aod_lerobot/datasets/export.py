@@ -1,0 +1,143 @@
+"""Building a LeRobotDataset (v3) from an expert trajectory file, through lerobot's own writer."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm.auto import tqdm
+
+from aod_lerobot import __version__
+from aod_lerobot.avdb.scene import ACTION_INDEX, ACTIONS, Scene, find_scans, load_scene
+from aod_lerobot.avdb.state import STATE_DIM, STATE_NAMES, state_vector
+from aod_lerobot.expert.trajectory import TrajectoryFileError, read_trajectories
+
+AOD_META_FILE = "meta/aod_lerobot.json"
+FPS = 10  # nominal: one frame per decision; AOD steps are discrete, not timed
+
+
+def trajectory_meta_path(trajectories: str | Path) -> Path:
+    """The sidecar `expert generate` writes beside a trajectory file (scans, strategy, generator)."""
+    return Path(f"{trajectories}.meta.json")
+
+
+def features(resolution: tuple[int, int]) -> dict:
+    w, h = resolution
+    return {
+        "observation.image": {"dtype": "image", "shape": (h, w, 3), "names": ["height", "width", "channels"]},
+        "observation.state": {"dtype": "float32", "shape": (STATE_DIM,), "names": STATE_NAMES},
+        "action": {"dtype": "int64", "shape": (1,), "names": ["action_index"]},
+        "scene": {"dtype": "string", "shape": (1,), "names": None},
+        "image_name": {"dtype": "string", "shape": (1,), "names": None},
+    }
+
+
+def card_text(meta: dict) -> str:
+    layout = "\n".join(f"  - `[{i}]` {n}" for i, n in enumerate(meta["state_names"]))
+    return (
+        "Expert trajectories for long-term active object detection (AOD) on AVDB-format scans, "
+        f"made with aod_lerobot {meta['aod_lerobot_version']}.\n\n"
+        f"- **Strategy:** `{meta['strategy']}`\n"
+        f"- **Scans:** {', '.join(meta['scans'])}\n"
+        f"- **Scene generator:** {meta.get('generator') or 'real AVDB'} (seed {meta.get('generator_seed')})\n"
+        f"- **Actions** (`action` is the index): {', '.join(f'{i} `{a}`' for i, a in enumerate(meta['actions']))}\n"
+        f"- **Task** string: the target's AVDB instance name; one episode per trajectory, the last action is `done`.\n"
+        f"- **`observation.state`** layout:\n{layout}\n"
+        f"- **Goal distance:** {meta.get('goal_distance')} m (median valid depth inside the target box)\n"
+    )
+
+
+def _scan_paths(traj_file: Path, scenes: list[str | Path] | None) -> tuple[dict[str, Path], dict]:
+    side = trajectory_meta_path(traj_file)
+    meta = json.loads(side.read_text()) if side.is_file() else {}
+    dirs = scenes if scenes else meta.get("scene_dirs")
+    if not dirs:
+        raise FileNotFoundError(f"{traj_file}: no --scenes given and no sidecar {side.name} naming the scan folders")
+    return {p.name: p for p in find_scans(dirs)}, meta
+
+
+def export_dataset(
+    trajectories: str | Path, repo_id: str, root: str | Path, *, scenes: list[str | Path] | None = None,
+    resolution: tuple[int, int] = (160, 90), overwrite: bool = False, progress: bool = True,
+) -> dict:  # fmt: skip
+    """Write one episode per trajectory; the folder appears at `root` only once it is complete."""
+    import datasets
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.datasets.utils import create_lerobot_dataset_card
+
+    datasets.disable_progress_bars()  # one bar per episode drowns our own progress bar
+    traj_file = Path(trajectories)
+    root = Path(root)
+    if root.exists() and not overwrite:
+        raise FileExistsError(f"{root} exists (pass overwrite to replace it)")
+    scans, side = _scan_paths(traj_file, scenes)
+    trajs = list(read_trajectories(traj_file))
+    if not trajs:
+        raise TrajectoryFileError(f"{traj_file}: no trajectories")
+    loaded: dict[str, Scene] = {}
+    pixels: dict[tuple[str, str], np.ndarray] = {}
+    root.parent.mkdir(parents=True, exist_ok=True)
+    tmp_parent = Path(tempfile.mkdtemp(prefix=f".{root.name}.", suffix=".tmp", dir=root.parent))
+    t0 = time.perf_counter()
+    frames = 0
+    ds = None
+    try:
+        ds = LeRobotDataset.create(repo_id, FPS, features(resolution), root=tmp_parent / "dataset", use_videos=False, image_writer_threads=4)
+        for lineno, t in enumerate(tqdm(trajs, desc="export", unit="episode", disable=not progress), start=1):
+            if t.scene not in scans:
+                raise TrajectoryFileError(f"{traj_file}, trajectory {lineno}: field 'scene' names {t.scene!r}, not among the scans {sorted(scans)}")
+            scene = loaded.get(t.scene) or loaded.setdefault(t.scene, load_scene(scans[t.scene]))
+            for name, action in zip(t.images, t.actions, strict=True):
+                if name not in scene.index:
+                    raise TrajectoryFileError(f"{traj_file}, trajectory {lineno}: field 'images' has {name!r}, not an image of {t.scene}")
+                key = (t.scene, name)
+                if key not in pixels:  # decoded and resized once per image, however many episodes use it
+                    pixels[key] = cv2.resize(scene.rgb(name), resolution, interpolation=cv2.INTER_AREA)
+                ds.add_frame({
+                    "observation.image": pixels[key],
+                    "observation.state": state_vector(scene, scene.index[name], t.target_id),
+                    "action": np.array([ACTION_INDEX[action]], dtype=np.int64),
+                    "scene": t.scene,
+                    "image_name": name,
+                    "task": t.target,
+                })  # fmt: skip
+                frames += 1
+            ds.save_episode()
+        ds.finalize()
+        # The writer's staging folder for PNGs is empty once frames are embedded in the parquet files.
+        shutil.rmtree(tmp_parent / "dataset" / "images", ignore_errors=True)
+        meta = {
+            "aod_lerobot_version": __version__, "actions": list(ACTIONS), "state_names": STATE_NAMES,
+            "strategy": side.get("strategy", "unknown"), "generator": side.get("generator"), "generator_seed": side.get("generator_seed"),
+            "goal_distance": side.get("goal_distance"), "scans": sorted(loaded), "resolution": list(resolution),
+            "episodes": len(trajs), "frames": frames,
+        }  # fmt: skip
+        (tmp_parent / "dataset" / AOD_META_FILE).write_text(json.dumps(meta, indent=2))
+        card = create_lerobot_dataset_card(
+            tags=["aod", "avdb", "active-object-detection"],
+            dataset_info=ds.meta.info,
+            license="apache-2.0",
+            repo_id=repo_id,
+            dataset_description=card_text(meta),
+        )
+        card.save(str(tmp_parent / "dataset" / "README.md"))
+        if root.exists():
+            shutil.rmtree(root)
+        (tmp_parent / "dataset").rename(root)
+    except BaseException:
+        if ds is not None:
+            # Flush lerobot's writer threads and buffered metadata into the temporary folder now;
+            # left to garbage collection they would recreate it after it is removed.
+            ds.clear_episode_buffer()
+            ds.finalize()
+        raise
+    finally:
+        shutil.rmtree(tmp_parent, ignore_errors=True)
+    seconds = time.perf_counter() - t0
+    size = sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
+    return {"episodes": len(trajs), "frames": frames, "seconds": seconds, "bytes": size, "root": str(root)}
