@@ -1,0 +1,71 @@
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from aod_lerobot.avdb import ACTIONS, MOVES
+from aod_lerobot.envs import ENV_ID, AODEnv
+from aod_lerobot.expert import ExpertPlanner
+
+
+def test_check_env(synth_root: Path) -> None:
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make(ENV_ID, scene_dirs=[synth_root / "Home_001_1"])
+    check_env(env.unwrapped, skip_render_check=True)
+
+
+def test_expert_replay_succeeds_and_rules_hold(synth_root: Path) -> None:
+    env = AODEnv([synth_root / "Home_001_1", synth_root / "Home_002_1"])
+    for seed in range(15):
+        obs, info = env.reset(seed=seed)
+        assert obs["pixels"].shape == (90, 160, 3) and obs["agent_pos"].shape == (14,)
+        planner = ExpertPlanner(env._scan.tasks)
+        path = planner.optimal(env.current_image, env.target_id)
+        for u, v in zip(path[:-1], path[1:], strict=True):
+            a = int(np.nonzero(env.scene.pointers[u] == v)[0][0])
+            obs, r, term, trunc, info = env.step(a)
+            assert not term and not trunc, info
+        obs, r, term, trunc, info = env.step(ACTIONS.index("done"))
+        assert term and info["is_success"] and r == 1.0 and info["distance"] <= 1.0
+
+
+def test_failures(synth_root: Path) -> None:
+    env = AODEnv(synth_root / "Home_001_1", max_steps=3)
+    env.reset(seed=0)
+    s = env.scene
+    blocked = np.argwhere(s.pointers < 0)
+    i, k = blocked[0]
+    task = next(t for t in env._scan.tasks.tasks() if t.start)  # any target for the reset
+    env.reset(options={"start": s.image_names[i], "target": task.target})
+    *_, term, _, info = env.step(int(k))
+    assert term and info["failure"] == "collision" and not info["is_success"]
+    env.reset(seed=1)
+    *_, term, _, info = env.step(ACTIONS.index("done"))
+    assert term and info["failure"] in {"done_too_far", "done_without_target"}
+    relaxed = AODEnv(synth_root / "Home_001_1", max_steps=3, keep_in_view=False)
+    relaxed.reset(seed=2)
+    rot = MOVES.index("rotate_ccw")
+    out = [relaxed.step(rot) for _ in range(3)]
+    assert out[-1][3] and out[-1][4]["failure"] == "max_steps"
+
+
+def test_torchrl_wrapper_and_parallel(synth_root: Path) -> None:
+    from torchrl.envs import GymWrapper
+    from torchrl.envs.utils import check_env_specs
+
+    env = GymWrapper(AODEnv([synth_root / "Home_001_1"]))
+    check_env_specs(env)
+    vec = gym.vector.SyncVectorEnv([lambda: AODEnv([synth_root / "Home_001_1"]) for _ in range(2)])
+    obs, _ = vec.reset(seed=0)
+    assert obs["pixels"].shape == (2, 90, 160, 3)
+    vec.step(np.array([4, 5]))
+
+
+def test_unknown_target(synth_root: Path) -> None:
+    env = AODEnv(synth_root / "Home_001_1")
+    with pytest.raises(KeyError, match="valid targets"):
+        env.reset(options={"start": "000110000010101.jpg", "target": "nope"})
