@@ -150,3 +150,12 @@ def test_cli_expert_generate(synth_root: Path, tmp_path: Path, capsys: pytest.Ca
     assert len(out.read_text().splitlines()) == 30
     assert json.loads(Path(f"{out}.meta.json").read_text())["strategy"] == "optimal"
     assert main(["expert", "generate", "--scenes", str(synth_root), "--strategy", "optimal", "--out", str(out), "--targets", "bogus"]) == 2
+
+
+def test_view_keeping_tasks_are_those_optimal_solves_in_view(planner: ExpertPlanner) -> None:
+    st = planner.tasks
+    keep = {(t.start, t.target_id) for t in st.tasks(keep_in_view=True)}
+    assert keep and keep <= {(t.start, t.target_id) for t in st.tasks()}
+    for t in st.tasks():
+        path = planner.optimal(planner.scene.index[t.start], t.target_id)
+        assert ((t.start, t.target_id) in keep) == (path_cost(st, t.target_id, path)[0] == 0)

@@ -93,9 +93,14 @@ class SceneTasks:
     def goals(self, target: str | int) -> np.ndarray:
         return self.target(target).goals(self.goal_distance)
 
-    def hops_to_goal(self, target: str | int) -> np.ndarray:
-        """(N,) fewest moves from each image to the goal set, -1 where no goal is reachable."""
+    def hops_to_goal(self, target: str | int, *, keep_in_view: bool = False) -> np.ndarray:
+        """(N,) fewest moves from each image to the goal set, -1 where no goal is reachable.
+
+        With `keep_in_view`, only paths whose every state has the target in view count: the tasks
+        an environment with the strict view rule can be solved on at all.
+        """
         goals = self.goals(target)
+        in_view = self.target(target).in_view
         hops = np.full(len(self.scene), -1, dtype=np.int64)
         queue = deque(np.nonzero(goals)[0].tolist())
         hops[goals] = 0
@@ -103,7 +108,7 @@ class SceneTasks:
         while queue:
             v = queue.popleft()
             for u in rev[v]:
-                if hops[u] < 0:
+                if hops[u] < 0 and (in_view[u] or not keep_in_view):
                     hops[u] = hops[v] + 1
                     queue.append(u)
         return hops
@@ -119,11 +124,16 @@ class SceneTasks:
             "no_reachable_goal": t.in_view & ~goals & (hops < 0),
         }
 
-    def tasks(self, target: str | int | None = None) -> list[Task]:
+    def tasks(self, target: str | int | None = None, *, keep_in_view: bool = False) -> list[Task]:
+        """Every task (of one target, or of all); `keep_in_view` keeps those some path can finish
+        without ever losing the target."""
         ids = [self.target(target).instance_id] if target is not None else list(self.targets)
         out = []
         for iid in ids:
             name = self.targets[iid].name
-            for i in np.nonzero(self.candidates(iid)["task"])[0]:
+            ok = self.candidates(iid)["task"]
+            if keep_in_view:
+                ok = ok & (self.hops_to_goal(iid, keep_in_view=True) > 0)
+            for i in np.nonzero(ok)[0]:
                 out.append(Task(self.scene.name, self.scene.image_names[i], name, iid))
         return out

@@ -49,14 +49,7 @@ class _Scan:
         """Tasks of the shared definition; under the strict view rule, only those some path can
         finish without losing the target (the others cannot be solved by any policy)."""
         if self._task_list is None:
-            from aod_lerobot.expert.strategies import ExpertPlanner
-
-            tasks = self.tasks.tasks()
-            if self.keep_in_view:
-                planner = ExpertPlanner(self.tasks)
-                n = len(self.scene) + 1
-                tasks = [t for t in tasks if planner.optimal_tables(t.target_id)[0][self.scene.index[t.start]] < n]
-            self._task_list = tasks
+            self._task_list = self.tasks.tasks(keep_in_view=self.keep_in_view)
         return self._task_list
 
 

@@ -233,8 +233,9 @@ def make_split(
     """Generate every scan a synthetic split names, with the split's own generator settings."""
     spec = load_split(split)
     gen = dict(spec.get("generator", {}))
-    seed = int(overrides.pop("seed", None) or gen.pop("seed", 0))
-    gen.pop("seed", None)
+    split_seed = gen.pop("seed", 0)
+    seed_override = overrides.pop("seed", None)
+    seed = int(split_seed if seed_override is None else seed_override)
     cfg = SynthConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in gen.items()})
     cfg = replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
     out = Path(out)

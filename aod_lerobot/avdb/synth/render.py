@@ -64,7 +64,6 @@ class Renderer:
         self.is_wall = np.array([k == "wall" for k in self.kind])
         # Full-height wall pieces occlude everything behind them in a column.
         self.is_full_wall = self.is_wall & (self.lo[:, 2] <= 0) & (self.hi[:, 2] >= WALL_HEIGHT)
-        self.room_of_point = layout.rooms
         pats = np.zeros((len(blocks), 3), dtype=np.float32)
         sec = np.zeros((len(blocks), 3), dtype=np.float32)
         for i, b in enumerate(blocks):
