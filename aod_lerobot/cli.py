@@ -112,6 +112,28 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             draw_view(scene, scene.image_names[best], pictures / f"{scene.name}_view.png")
     (out / "scenes_summary.json").write_text(json.dumps(rows, indent=2))
     _print_table(rows, ["part", "scan", "images", "positions", "rotations", "instances", "boxes", "stn_edges", "empty_pointers"])
+
+    from aod_lerobot.datasets import export_dataset
+    from aod_lerobot.expert import generate, write_trajectories
+    from aod_lerobot.expert.generate import write_trajectory_meta
+
+    train = parts["train"]
+    report = generate(train, "optimal")
+    traj = out / "expert" / "optimal_train.jsonl"
+    write_trajectories(traj, report.trajectories)
+    write_trajectory_meta(traj, train, report, 1.0)
+    s = report.summary()
+    print(f"expert optimal on train: {s['trajectories']} trajectories, APL {s['apl']}, in view {100 * s['in_view_share']:.1f}% -> {traj}")
+    print(report.speed_line())
+    # The longest trajectory drawn on its map shows what the expert does.
+    longest = max(report.trajectories, key=len)
+    draw_map(load_scene(next(p for p in train if p.name == longest.scene)), pictures / "expert_longest_path.png", path=longest.images,
+             title=f"{longest.scene}: optimal path to {longest.target} ({len(longest)} steps)")  # fmt: skip
+    sample = out / "expert" / "optimal_train_sample.jsonl"
+    write_trajectories(sample, report.trajectories[:: max(1, len(report.trajectories) // args.dataset_episodes)][: args.dataset_episodes])
+    write_trajectory_meta(sample, train, report, 1.0)
+    r = export_dataset(sample, "local/aod_optimal_demo", out / "lerobot" / "aod_optimal_demo", overwrite=True)
+    print(f"LeRobot dataset: {r['episodes']} episodes, {r['frames']} frames at {r['root']} ({r['bytes'] / 1e6:.1f} MB)")
     print(f"summary: {out / 'scenes_summary.json'}; pictures: {pictures}")
     return 0
 
@@ -221,6 +243,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", type=Path, default=Path("runs/demo"))
     demo.add_argument("--split", default="synthetic")
     demo.add_argument("--workers", type=int, default=None)
+    demo.add_argument("--dataset-episodes", type=int, default=300, help="episodes of the demo LeRobot dataset")
     demo.set_defaults(func=_cmd_demo)
     return p
 
@@ -229,6 +252,10 @@ def main(argv: list[str] | None = None) -> int:
     from aod_lerobot.avdb.errors import AVDBFormatError
 
     args = build_parser().parse_args(argv)
+    import logging
+
+    # lerobot logs a full traceback when torchcodec finds no FFmpeg; our datasets hold no videos.
+    logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)
     try:
         return int(args.func(args) or 0)
     except (AVDBFormatError, KeyError, ValueError, FileNotFoundError, FileExistsError) as exc:
