@@ -54,6 +54,7 @@ class SceneTasks:
     def __init__(self, scene: Scene, goal_distance: float = DEFAULT_GOAL_DISTANCE) -> None:
         self.scene = scene
         self.goal_distance = goal_distance
+        self._hops: dict[tuple[int, bool], np.ndarray] = {}
 
     @cached_property
     def targets(self) -> dict[int, TargetInfo]:
@@ -99,8 +100,12 @@ class SceneTasks:
         With `keep_in_view`, only paths whose every state has the target in view count: the tasks
         an environment with the strict view rule can be solved on at all.
         """
-        goals = self.goals(target)
-        in_view = self.target(target).in_view
+        t = self.target(target)
+        key = (t.instance_id, keep_in_view)
+        if key in self._hops:  # candidates, tasks and the env all ask for the same table
+            return self._hops[key]
+        goals = t.goals(self.goal_distance)
+        in_view = t.in_view
         hops = np.full(len(self.scene), -1, dtype=np.int64)
         queue = deque(np.nonzero(goals)[0].tolist())
         hops[goals] = 0
@@ -111,6 +116,7 @@ class SceneTasks:
                 if hops[u] < 0 and (in_view[u] or not keep_in_view):
                     hops[u] = hops[v] + 1
                     queue.append(u)
+        self._hops[key] = hops
         return hops
 
     def candidates(self, target: str | int) -> dict[str, np.ndarray]:

@@ -15,15 +15,10 @@ from tqdm.auto import tqdm
 from aod_lerobot import __version__
 from aod_lerobot.avdb.scene import ACTION_INDEX, ACTIONS, Scene, find_scans, load_scene
 from aod_lerobot.avdb.state import STATE_DIM, STATE_NAMES, state_vector
-from aod_lerobot.expert.trajectory import TrajectoryFileError, read_trajectories
+from aod_lerobot.expert.trajectory import TrajectoryFileError, read_trajectories, trajectory_meta_path
 
 AOD_META_FILE = "meta/aod_lerobot.json"
 FPS = 10  # nominal: one frame per decision; AOD steps are discrete, not timed
-
-
-def trajectory_meta_path(trajectories: str | Path) -> Path:
-    """The sidecar `expert generate` writes beside a trajectory file (scans, strategy, generator)."""
-    return Path(f"{trajectories}.meta.json")
 
 
 def features(resolution: tuple[int, int]) -> dict:

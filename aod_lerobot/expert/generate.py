@@ -15,7 +15,7 @@ from aod_lerobot.avdb.scene import find_scans, load_scene
 from aod_lerobot.avdb.synth.generate import LAYOUT_FILE
 from aod_lerobot.avdb.tasks import DEFAULT_GOAL_DISTANCE, SceneTasks, Task
 from aod_lerobot.expert.strategies import STRATEGIES, ExpertPlanner, StrategyFailed
-from aod_lerobot.expert.trajectory import Trajectory
+from aod_lerobot.expert.trajectory import Trajectory, trajectory_meta_path
 
 
 @dataclass
@@ -92,18 +92,17 @@ def generate(
     report.load_seconds = time.perf_counter() - t0
     chosen = _select(all_tasks, max_tasks, seed)
     report.tasks = len(chosen)
-    fn_name = strategy
     for task in tqdm(chosen, desc=f"expert {strategy}", unit="task", disable=not progress):
         planner = planners[task.scene]
         start = planner.scene.index[task.start]
         t1 = time.perf_counter()
         try:
-            path = getattr(planner, fn_name)(start, task.target_id)
+            path = getattr(planner, strategy)(start, task.target_id)
         except StrategyFailed:
-            report.strategy_seconds += time.perf_counter() - t1
             report.skipped["strategy_failed"] += 1
             continue
-        report.strategy_seconds += time.perf_counter() - t1
+        finally:
+            report.strategy_seconds += time.perf_counter() - t1
         traj = Trajectory.from_path(planner.scene, task.target, task.target_id, path)
         report.trajectories.append(traj)
         in_view = planner.tasks.targets[task.target_id].in_view
@@ -127,6 +126,6 @@ def write_trajectory_meta(traj_file: str | Path, scene_dirs: list[str | Path], r
         "scene_dirs": [str(Path(p).resolve()) for p in scans], "strategy": report.strategy, "goal_distance": goal_distance,
         "generator": generator, "generator_seed": seed, "summary": report.summary(),
     }  # fmt: skip
-    path = Path(f"{traj_file}.meta.json")
+    path = trajectory_meta_path(traj_file)
     path.write_text(json.dumps(meta, indent=2))
     return path

@@ -42,6 +42,11 @@ def action_between(scene: Scene, u: int, v: int) -> str:
     raise ValueError(f"{scene.name}: no move from {scene.image_names[u]} to {scene.image_names[v]}")
 
 
+def trajectory_meta_path(trajectories: str | Path) -> Path:
+    """The sidecar beside a trajectory file: scan folders, strategy, generator and seed."""
+    return Path(f"{trajectories}.meta.json")
+
+
 class TrajectoryFileError(ValueError):
     pass
 
