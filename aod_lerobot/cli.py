@@ -17,13 +17,6 @@ def _resolution(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(f"resolution must look like 320x180, got {text!r}") from exc
 
 
-def _print_table(rows: list[dict], cols: list[str]) -> None:
-    widths = [max(len(c), *(len(str(r[c])) for r in rows)) for c in cols]
-    print("  ".join(c.ljust(w) for c, w in zip(cols, widths, strict=False)))
-    for r in rows:
-        print("  ".join(str(r[c]).ljust(w) for c, w in zip(cols, widths, strict=False)))
-
-
 def _cmd_scenes_make(args: argparse.Namespace) -> int:
     from aod_lerobot.avdb.scene import find_scans, load_scene
     from aod_lerobot.avdb.synth import SynthConfig, make_homes, make_split
@@ -50,6 +43,7 @@ def _cmd_scenes_make(args: argparse.Namespace) -> int:
 
 def _cmd_scenes_info(args: argparse.Namespace) -> int:
     from aod_lerobot.avdb.scene import find_scans, load_scene
+    from aod_lerobot.demo import print_table
 
     rows = []
     for scan in find_scans(args.dirs):
@@ -60,7 +54,7 @@ def _cmd_scenes_info(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(rows, indent=2))
         return 0
-    _print_table(
+    print_table(
         rows,
         [
             "scan",
@@ -90,51 +84,10 @@ def _cmd_scenes_show(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    """The main job on the embedded default: make the synthetic split, summarise it, draw it."""
-    from aod_lerobot.avdb.scene import load_scene
-    from aod_lerobot.avdb.synth import make_split
-    from aod_lerobot.avdb.viz import draw_map, draw_view
+    from aod_lerobot.demo import DemoConfig, run_demo
 
-    out = Path(args.out)
-    scenes_dir = out / "scenes"
-    t0 = time.perf_counter()
-    parts = make_split(args.split, scenes_dir, workers=args.workers)
-    print(f"split {args.split} ready under {scenes_dir} in {time.perf_counter() - t0:.1f} s")
-    pictures = out / "pictures"
-    rows = []
-    for part, paths in parts.items():
-        for path in paths:
-            scene = load_scene(path)
-            rows.append({"part": part, **scene.summary()})
-            draw_map(scene, pictures / f"{scene.name}_map.png")
-            # The view with the most boxes shows the renderer and the annotations at once.
-            best = max(range(len(scene)), key=lambda i: (len(scene.boxes[i]), sum(b.width * b.height for b in scene.boxes[i])))
-            draw_view(scene, scene.image_names[best], pictures / f"{scene.name}_view.png")
-    (out / "scenes_summary.json").write_text(json.dumps(rows, indent=2))
-    _print_table(rows, ["part", "scan", "images", "positions", "rotations", "instances", "boxes", "stn_edges", "empty_pointers"])
-
-    from aod_lerobot.datasets import export_dataset
-    from aod_lerobot.expert import generate, write_trajectories
-    from aod_lerobot.expert.generate import write_trajectory_meta
-
-    train = parts["train"]
-    report = generate(train, "optimal")
-    traj = out / "expert" / "optimal_train.jsonl"
-    write_trajectories(traj, report.trajectories)
-    write_trajectory_meta(traj, train, report, 1.0)
-    s = report.summary()
-    print(f"expert optimal on train: {s['trajectories']} trajectories, APL {s['apl']}, in view {100 * s['in_view_share']:.1f}% -> {traj}")
-    print(report.speed_line())
-    # The longest trajectory drawn on its map shows what the expert does.
-    longest = max(report.trajectories, key=len)
-    draw_map(load_scene(next(p for p in train if p.name == longest.scene)), pictures / "expert_longest_path.png", path=longest.images,
-             title=f"{longest.scene}: optimal path to {longest.target} ({len(longest)} steps)")  # fmt: skip
-    sample = out / "expert" / "optimal_train_sample.jsonl"
-    write_trajectories(sample, report.trajectories[:: max(1, len(report.trajectories) // args.dataset_episodes)][: args.dataset_episodes])
-    write_trajectory_meta(sample, train, report, 1.0)
-    r = export_dataset(sample, "local/aod_optimal_demo", out / "lerobot" / "aod_optimal_demo", overwrite=True)
-    print(f"LeRobot dataset: {r['episodes']} episodes, {r['frames']} frames at {r['root']} ({r['bytes'] / 1e6:.1f} MB)")
-    print(f"summary: {out / 'scenes_summary.json'}; pictures: {pictures}")
+    run_demo(DemoConfig(out=args.out, split=args.split, workers=args.workers, dataset_episodes=args.dataset_episodes,
+                        train_steps=args.train_steps, tasks_per_scene=args.tasks_per_scene, seed=args.seed))  # fmt: skip
     return 0
 
 
@@ -177,6 +130,22 @@ def _cmd_dataset_pull(args: argparse.Namespace) -> int:
 
     ds = pull_dataset(args.repo_id, args.root)
     print(f"pulled {args.repo_id} to {ds.root}: {ds.num_episodes} episodes, {ds.num_frames} frames")
+    return 0
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from aod_lerobot.avdb.scene import find_scans
+    from aod_lerobot.avdb.synth.generate import split_scans
+    from aod_lerobot.eval import make_agent, markdown_table, run_long_term, write_results
+
+    scans = find_scans(args.scenes) if args.scenes else split_scans(args.split_file, args.split, args.scenes_root)
+    agent = make_agent(args.policy, seed=args.seed)
+    resolution = getattr(agent, "resolution", (160, 90))  # a learned policy sees what it was trained on
+    summary, results = run_long_term(agent, scans, tasks_per_scene=args.tasks_per_scene, seed=args.seed, resolution=resolution, max_steps=args.max_steps)
+    path = write_results(args.out, summary, results)
+    print(markdown_table(summary))
+    print(f"failures: {summary['failures']}")
+    print(f"results: {path}")
     return 0
 
 
@@ -239,11 +208,27 @@ def build_parser() -> argparse.ArgumentParser:
     pull.add_argument("--root", type=Path, default=None)
     pull.set_defaults(func=_cmd_dataset_pull)
 
+    ev = sub.add_parser("eval", help="long-term evaluation: SR, APL, ADT per eqs. (8)-(10)")
+    ev.add_argument("--policy", required=True, help="random, forward, expert, or a saved lerobot policy folder (pretrained_model)")
+    where = ev.add_mutually_exclusive_group(required=True)
+    where.add_argument("--split", choices=["ke", "ue", "train"], help="a part of --split-file")
+    where.add_argument("--scenes", nargs="+", type=Path, help="scan folders or roots holding them")
+    ev.add_argument("--split-file", default="synthetic", help="a split in configs/splits (or a path), default synthetic")
+    ev.add_argument("--scenes-root", type=Path, default=Path("runs/demo/scenes"), help="where the split's scans are (synthetic ones are made there)")
+    ev.add_argument("--tasks-per-scene", type=int, default=50)
+    ev.add_argument("--max-steps", type=int, default=100)
+    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--out", required=True, type=Path)
+    ev.set_defaults(func=_cmd_eval)
+
     demo = sub.add_parser("demo", help="the main job on the embedded default (synthetic split)")
     demo.add_argument("--out", type=Path, default=Path("runs/demo"))
     demo.add_argument("--split", default="synthetic")
     demo.add_argument("--workers", type=int, default=None)
-    demo.add_argument("--dataset-episodes", type=int, default=300, help="episodes of the demo LeRobot dataset")
+    demo.add_argument("--dataset-episodes", type=int, default=2000, help="episodes of the demo LeRobot dataset")
+    demo.add_argument("--train-steps", type=int, default=2000, help="lerobot-train steps of the BC baseline")
+    demo.add_argument("--tasks-per-scene", type=int, default=50)
+    demo.add_argument("--seed", type=int, default=0)
     demo.set_defaults(func=_cmd_demo)
     return p
 

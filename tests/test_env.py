@@ -69,3 +69,22 @@ def test_unknown_target(synth_root: Path) -> None:
     env = AODEnv(synth_root / "Home_001_1")
     with pytest.raises(KeyError, match="valid targets"):
         env.reset(options={"start": "000110000010101.jpg", "target": "nope"})
+
+
+def test_torchrl_parallel_env(synth_root: Path) -> None:
+    from functools import partial
+
+    from torchrl.envs import ParallelEnv
+
+    penv = ParallelEnv(2, partial(_wrapped, str(synth_root / "Home_001_1")), mp_start_method="fork")
+    try:
+        td = penv.rollout(3, break_when_any_done=False)
+        assert td.batch_size[0] == 2 and td["pixels"].shape[-3:] == (90, 160, 3)
+    finally:
+        penv.close()
+
+
+def _wrapped(scan: str):  # noqa: ANN202 - a picklable env factory for ParallelEnv
+    from torchrl.envs import GymWrapper
+
+    return GymWrapper(AODEnv(scan))

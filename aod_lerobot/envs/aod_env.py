@@ -63,6 +63,7 @@ class AODEnv(gym.Env):
         self.scan_paths = find_scans(scene_dirs)
         self.resolution = tuple(resolution)
         self.max_steps = max_steps
+        self._max_episode_steps = max_steps  # read by lerobot-eval's rollout through VectorEnv.call
         self.goal_distance = goal_distance
         self.keep_in_view = keep_in_view
         self.render_mode = render_mode
@@ -94,12 +95,30 @@ class AODEnv(gym.Env):
         return self._scan.scene
 
     @property
+    def scene_tasks(self) -> SceneTasks:
+        assert self._scan is not None, "call reset() first"
+        return self._scan.tasks
+
+    @property
+    def task_list(self) -> list[Task]:
+        """The tasks this env samples from in its current scan (see `_Scan.task_list`)."""
+        assert self._scan is not None, "call reset() first"
+        return self._scan.task_list
+
+    @property
     def current_image(self) -> int:
         return self._cur
 
     @property
     def target_id(self) -> int:
         return self._target
+
+    @property
+    def task_description(self) -> str:
+        """The task string policies see: the target's instance name (as in the dataset)."""
+        return self._target_name
+
+    task = task_description  # lerobot's rollout asks for either name
 
     def _observation(self) -> dict[str, np.ndarray]:
         # A copy: gymnasium requires fresh observation data per call (users keep what they get).
@@ -144,9 +163,11 @@ class AODEnv(gym.Env):
         return self._observation(), self._info()
 
     def step(self, action: int) -> tuple[dict, float, bool, bool, dict]:
-        a = int(action)
-        if not self.action_space.contains(a):
+        arr = np.asarray(action)
+        # lerobot's rollout hands a (1,) array per sub-env: accept any one-element action.
+        if arr.size != 1 or not np.issubdtype(arr.dtype, np.integer) or not self.action_space.contains(int(arr.reshape(-1)[0])):
             raise ValueError(f"action {action!r} is not in {self.action_space}")
+        a = int(arr.reshape(-1)[0])
         self._steps += 1
         t = self._scan.tasks.targets.get(self._target)
         if a == DONE:

@@ -255,3 +255,22 @@ def make_split(
             paths.append(dest)
         result[part] = paths
     return result
+
+
+SPLIT_PARTS = {"ke": "ke_test", "ue": "ue_test", "train": "train", "ke_test": "ke_test", "ue_test": "ue_test"}
+
+
+def split_scans(split: str | Path, part: str, root: str | Path) -> list[Path]:
+    """The scan folders of one part (train, ke, ue) of a split under `root`; a synthetic split's
+    missing scans are generated first, a real split's must already be there."""
+    spec = load_split(split)
+    key = SPLIT_PARTS.get(part)
+    if key is None:
+        raise ValueError(f"unknown split part {part!r}; choose one of ke, ue, train")
+    root = Path(root)
+    missing = [n for n in spec[key] if not (root / n).is_dir()]
+    if missing:
+        if "generator" not in spec:
+            raise FileNotFoundError(f"split {split}: scans {missing} are not under {root} (the real AVDB is not shipped; download it)")
+        make_split(split, root)
+    return [root / n for n in spec[key]]

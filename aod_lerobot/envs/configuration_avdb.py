@@ -1,0 +1,67 @@
+"""The lerobot `EnvConfig` of type `avdb`, so that `lerobot-eval --env.type=avdb
+--env.discover_packages_path=aod_lerobot --policy.path=...` evaluates a policy on AVDB scans."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lerobot.configs import FeatureType, PolicyFeature
+from lerobot.envs.configs import EnvConfig
+
+from aod_lerobot.avdb.state import STATE_DIM
+from aod_lerobot.envs.aod_env import ENV_ID
+
+
+@EnvConfig.register_subclass("avdb")
+@dataclass
+class AVDBEnvConfig(EnvConfig):
+    """`scene_dirs` (scan folders or roots) wins; otherwise the scans of `split` (train, ke_test,
+    ue_test) of the split file `split_file` under `scenes_root`, generated first when synthetic."""
+
+    task: str | None = "AOD-v0"
+    fps: int = 10
+    scene_dirs: list[str] = field(default_factory=list)
+    split_file: str = "synthetic"
+    split: str = "ue_test"
+    scenes_root: str = "runs/demo/scenes"
+    observation_width: int = 160
+    observation_height: int = 90
+    episode_length: int = 100
+    goal_distance: float = 1.0
+    keep_in_view: bool = True
+    render_mode: str = "rgb_array"  # lerobot-eval records videos from env.render()
+    features: dict[str, PolicyFeature] = field(default_factory=dict)
+    features_map: dict[str, str] = field(default_factory=lambda: {"action": "action", "agent_pos": "observation.state", "pixels": "observation.image"})
+
+    def __post_init__(self) -> None:
+        self.features = {
+            "action": PolicyFeature(type=FeatureType.ACTION, shape=(1,)),
+            "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(STATE_DIM,)),
+            "pixels": PolicyFeature(type=FeatureType.VISUAL, shape=(self.observation_height, self.observation_width, 3)),
+        }
+
+    @property
+    def package_name(self) -> str:
+        return "aod_lerobot.envs"
+
+    @property
+    def gym_id(self) -> str:
+        return ENV_ID
+
+    def resolved_scene_dirs(self) -> list[str]:
+        if self.scene_dirs:
+            return list(self.scene_dirs)
+        from aod_lerobot.avdb.synth.generate import split_scans
+
+        return [str(p) for p in split_scans(self.split_file, self.split, self.scenes_root)]
+
+    @property
+    def gym_kwargs(self) -> dict:
+        return {
+            "scene_dirs": self.resolved_scene_dirs(),
+            "resolution": (self.observation_width, self.observation_height),
+            "max_steps": self.episode_length,
+            "goal_distance": self.goal_distance,
+            "keep_in_view": self.keep_in_view,
+            "render_mode": self.render_mode,
+        }

@@ -1,0 +1,133 @@
+"""What `aod eval --policy` can run: the baselines, the expert, and any saved lerobot policy.
+
+An agent sees the observation and the env (for the task string, and for the expert's privileged
+state). `reset_scan` is called when a new scan starts, `reset_task` before each task.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from aod_lerobot.avdb.scene import ACTION_INDEX, DONE, MOVES
+from aod_lerobot.envs.aod_env import AODEnv
+
+
+class Agent(Protocol):
+    name: str
+
+    def reset_scan(self, env: AODEnv) -> None: ...
+
+    def reset_task(self, env: AODEnv) -> None: ...
+
+    def act(self, obs: dict[str, np.ndarray], env: AODEnv) -> int: ...
+
+
+class RandomAgent:
+    """Uniform over the 7 actions (Table III's Random)."""
+
+    name = "random"
+
+    def __init__(self, seed: int = 0) -> None:
+        self.seed = seed
+        self.rng = np.random.default_rng(seed)
+
+    def reset_scan(self, env: AODEnv) -> None:
+        self.rng = np.random.default_rng([self.seed, sum(map(ord, env.scene.name))])
+
+    def reset_task(self, env: AODEnv) -> None:
+        pass
+
+    def act(self, obs: dict[str, np.ndarray], env: AODEnv) -> int:
+        return int(self.rng.integers(len(MOVES) + 1))
+
+
+class ForwardAgent:
+    """Always `forward` (Table III's Forward)."""
+
+    name = "forward"
+
+    def reset_scan(self, env: AODEnv) -> None:
+        pass
+
+    def reset_task(self, env: AODEnv) -> None:
+        pass
+
+    def act(self, obs: dict[str, np.ndarray], env: AODEnv) -> int:
+        return ACTION_INDEX["forward"]
+
+
+class ExpertAgent:
+    """Replays the `optimal` expert from the env's true state (an upper bound, not a learner)."""
+
+    name = "expert"
+
+    def __init__(self) -> None:
+        self._planner = None
+
+    def reset_scan(self, env: AODEnv) -> None:
+        from aod_lerobot.expert.strategies import ExpertPlanner
+
+        self._planner = ExpertPlanner(env.scene_tasks)
+
+    def reset_task(self, env: AODEnv) -> None:
+        pass
+
+    def act(self, obs: dict[str, np.ndarray], env: AODEnv) -> int:
+        _, nxt = self._planner.optimal_tables(env.target_id)
+        v = int(nxt[env.current_image])
+        if v < 0:
+            return DONE
+        return int(np.nonzero(env.scene.pointers[env.current_image] == v)[0][0])
+
+
+class LeRobotAgent:
+    """A lerobot `PreTrainedPolicy` saved with `save_pretrained` (e.g. lerobot-train's `pretrained_model/`),
+    run through its own saved pre/post processors."""
+
+    def __init__(self, path: str | Path, device: str = "cpu") -> None:
+        from lerobot.configs.policies import PreTrainedConfig
+        from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+
+        import aod_lerobot.policies  # noqa: F401 - registers this project's policy types
+
+        path = Path(path)
+        if not (path / "config.json").is_file():
+            raise FileNotFoundError(f"{path}: not a saved lerobot policy (no config.json); pass .../pretrained_model")
+        cfg = PreTrainedConfig.from_pretrained(path)
+        cfg.pretrained_path = path
+        cfg.device = device
+        self.policy = get_policy_class(cfg.type).from_pretrained(path, config=cfg)
+        self.policy.eval()
+        self.pre, self.post = make_pre_post_processors(cfg, pretrained_path=str(path), preprocessor_overrides={"device_processor": {"device": device}})
+        self.name = f"{cfg.type}:{path}"
+        image = next(iter(cfg.image_features.values()))
+        self.resolution = (int(image.shape[2]), int(image.shape[1]))  # (W, H) from (C, H, W)
+
+    def reset_scan(self, env: AODEnv) -> None:
+        self.policy.reset()
+
+    def reset_task(self, env: AODEnv) -> None:
+        self.policy.reset()
+
+    def act(self, obs: dict[str, np.ndarray], env: AODEnv) -> int:
+        import torch
+        from lerobot.envs.utils import preprocess_observation
+
+        batch = preprocess_observation({"pixels": obs["pixels"][None], "agent_pos": obs["agent_pos"][None]})
+        batch["task"] = [env.task_description]
+        with torch.inference_mode():
+            action = self.post(self.policy.select_action(self.pre(batch)))
+        return int(action.reshape(-1)[0])
+
+
+def make_agent(spec: str, seed: int = 0) -> Agent:
+    if spec == "random":
+        return RandomAgent(seed)
+    if spec == "forward":
+        return ForwardAgent()
+    if spec == "expert":
+        return ExpertAgent()
+    return LeRobotAgent(spec)

@@ -1,0 +1,139 @@
+"""The long-term evaluation protocol and the paper's metrics, eqs. (8)-(10).
+
+Per test scan, a fixed seeded sequence of tasks runs in order in that scan, so that memory (the CMG,
+issue 5) can accumulate across tasks; agents are told when a new scan starts. Decision time is
+measured around the agent's decision only, never around the environment step.
+
+    SR  = successful tasks / all tasks                                    (8)
+    APL = sum of path lengths of successful tasks / successful tasks      (9)
+    ADT = decision time summed over successful tasks / their path length  (10)
+
+A path length is the number of actions taken, `done` included.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from aod_lerobot.envs.aod_env import AODEnv
+from aod_lerobot.eval.agents import Agent
+
+PL_BINS = [(1, 5), (6, 10), (11, 15), (16, 20), (21, 30), (31, 10**9)]
+
+
+@dataclass
+class TaskResult:
+    scene: str
+    index: int  # position in the scan's task sequence
+    start: str
+    target: str
+    success: bool
+    failure: str
+    path_length: int
+    decision_time: float
+    path: list[str] = field(default_factory=list)
+
+
+def metrics(results: list[TaskResult]) -> dict:
+    ok = [r for r in results if r.success]
+    pl = sum(r.path_length for r in ok)
+    return {
+        "sr": len(ok) / len(results) if results else float("nan"),
+        "apl": pl / len(ok) if ok else float("nan"),
+        "adt": sum(r.decision_time for r in ok) / pl if pl else float("nan"),
+        "tasks": len(results),
+        "successes": len(ok),
+        "failures": dict(Counter(r.failure for r in results if not r.success)),
+        "path_length_bins": {f"{a}-{b}" if b < 10**9 else f"{a}+": sum(a <= r.path_length <= b for r in ok) for a, b in PL_BINS},
+    }
+
+
+def task_sequence(env: AODEnv, n: int, seed: int) -> list:
+    """A fixed, seeded sequence of `n` tasks of the env's current scan (with repeats only if needed)."""
+    tasks = env.task_list
+    rng = np.random.default_rng([seed, sum(map(ord, env.scene.name))])
+    idx = rng.choice(len(tasks), size=n, replace=n > len(tasks))
+    return [tasks[i] for i in idx]
+
+
+def run_long_term(
+    agent: Agent, scan_paths: list[Path], *, tasks_per_scene: int = 50, seed: int = 0, resolution: tuple[int, int] = (160, 90),
+    max_steps: int = 100, goal_distance: float = 1.0, progress: bool = True,
+) -> tuple[dict, list[TaskResult]]:  # fmt: skip
+    results: list[TaskResult] = []
+    per_scan = {}
+    bar = tqdm(total=tasks_per_scene * len(scan_paths), desc=f"eval {agent.name}", unit="task", disable=not progress)
+    for scan in scan_paths:
+        env = AODEnv([scan], resolution=resolution, max_steps=max_steps, goal_distance=goal_distance)
+        env.reset(seed=seed)  # loads the scan; the tasks below are set explicitly
+        agent.reset_scan(env)
+        scan_results = []
+        for k, task in enumerate(task_sequence(env, tasks_per_scene, seed)):
+            obs, info = env.reset(options={"scene": task.scene, "start": task.start, "target": task.target})
+            agent.reset_task(env)
+            path = [info["image"]]
+            dt = 0.0
+            while True:
+                t0 = time.perf_counter()
+                a = agent.act(obs, env)
+                dt += time.perf_counter() - t0
+                obs, _, term, trunc, info = env.step(a)
+                path.append(info["image"])
+                if term or trunc:
+                    break
+            r = TaskResult(task.scene, k, task.start, task.target, bool(info["is_success"]), info["failure"], info["steps"], dt, path)
+            scan_results.append(r)
+            bar.update(1)
+            bar.set_postfix(sr=f"{np.mean([x.success for x in results + scan_results]):.2f}")
+        per_scan[env.scene.name] = metrics(scan_results)
+        results += scan_results
+    bar.close()
+    summary = {"policy": agent.name, **metrics(results), "per_scan": per_scan, "tasks_per_scene": tasks_per_scene, "seed": seed}
+    return summary, results
+
+
+def _fmt(x: float, nd: int = 3) -> str:
+    return "-" if x != x else f"{x:.{nd}f}"
+
+
+def markdown_table(summary: dict) -> str:
+    rows = ["| scan | tasks | SR | APL | ADT (s) |", "|---|---|---|---|---|"]
+    for name, m in summary["per_scan"].items():
+        rows.append(f"| {name} | {m['tasks']} | {_fmt(m['sr'])} | {_fmt(m['apl'])} | {_fmt(m['adt'], 6)} |")
+    rows.append(f"| **all** | {summary['tasks']} | {_fmt(summary['sr'])} | {_fmt(summary['apl'])} | {_fmt(summary['adt'], 6)} |")
+    return "\n".join(rows) + "\n"
+
+
+def write_results(out: str | Path, summary: dict, results: list[TaskResult]) -> Path:
+    """results.json, results.md, tasks.jsonl and the path-length plot (the paper's Fig. 8)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = out / ".results.json.tmp"
+    tmp.write_text(json.dumps(summary, indent=2))
+    tmp.replace(out / "results.json")
+    (out / "results.md").write_text(f"# {summary['policy']}\n\n" + markdown_table(summary) + f"\nfailures: {summary['failures']}\n")
+    with (out / "tasks.jsonl").open("w") as fh:
+        for r in results:
+            fh.write(json.dumps(asdict(r)) + "\n")
+    bins = summary["path_length_bins"]
+    total = max(1, summary["successes"])
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.bar(list(bins), [v / total for v in bins.values()], color="tab:blue")
+    ax.set_xlabel("path length of successful tasks (steps)")
+    ax.set_ylabel("share of successful tasks")
+    ax.set_title(f"{summary['policy']}: SR {_fmt(summary['sr'])}, APL {_fmt(summary['apl'])}")
+    fig.savefig(out / "path_lengths.png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return out / "results.json"

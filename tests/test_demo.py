@@ -1,0 +1,25 @@
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from aod_lerobot.demo import DemoConfig, run_demo
+
+
+def test_main_job_end_to_end_on_a_tiny_split(tmp_path: Path) -> None:
+    split = tmp_path / "tiny.json"
+    split.write_text(json.dumps({
+        "name": "tiny", "generator": {"seed": 2, "size": [3.6, 3.0], "rotations": 8, "resolution": [96, 54], "n_objects": 8},
+        "train": ["Home_001_1"], "ke_test": ["Home_001_2"], "ue_test": ["Home_002_1"],
+    }))  # fmt: skip
+    cfg = DemoConfig(out=tmp_path / "demo", split=str(split), workers=1, dataset_episodes=40, train_steps=20, batch_size=16, tasks_per_scene=6)
+    rows = run_demo(cfg)
+    by = {r["method"]: r for r in rows}
+    assert set(by) == {"Random", "Forward", "Expert", "BC"}
+    assert by["Expert"]["KE SR"] == 1.0 and by["Expert"]["UE SR"] == 1.0
+    out = cfg.out
+    assert (out / "results.md").read_text().startswith("| method | KE SR |")
+    for name in ("random_ke", "forward_ue", "expert_ke", "bc_ue"):
+        assert (out / "eval" / name / "results.json").is_file() and (out / "eval" / name / "path_lengths.png").is_file()
+    assert (out / "bc" / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
+    assert (out / "pictures" / "expert_longest_path.png").is_file()

@@ -1,0 +1,56 @@
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from aod_lerobot.eval import make_agent, metrics, run_long_term, write_results
+from aod_lerobot.eval.harness import TaskResult
+
+
+def test_metrics_follow_eqs_8_to_10() -> None:
+    rs = [
+        TaskResult("s", 0, "a", "t", True, "", 4, 0.4),
+        TaskResult("s", 1, "a", "t", True, "", 6, 0.2),
+        TaskResult("s", 2, "a", "t", False, "collision", 2, 5.0),
+    ]
+    m = metrics(rs)
+    assert m["sr"] == pytest.approx(2 / 3)
+    assert m["apl"] == pytest.approx(5.0)
+    assert m["adt"] == pytest.approx(0.6 / 10)  # failed tasks do not count
+    assert m["failures"] == {"collision": 1} and m["successes"] == 2 and m["tasks"] == 3
+    assert m["path_length_bins"]["1-5"] == 1 and m["path_length_bins"]["6-10"] == 1
+
+
+def test_expert_succeeds_on_every_split(synth_root: Path, tmp_path: Path) -> None:
+    for part, scan in (("ke", "Home_001_2"), ("ue", "Home_002_1")):
+        summary, results = run_long_term(make_agent("expert"), [synth_root / scan], tasks_per_scene=25, seed=1, progress=False)
+        assert summary["sr"] == 1.0 and summary["tasks"] == 25, part
+        # Every run ends with `done`, which does not move; the path length counts it.
+        assert all(r.path_length == len(r.path) - 1 and r.path[-1] == r.path[-2] for r in results)
+        write_results(tmp_path / part, summary, results)
+        saved = json.loads((tmp_path / part / "results.json").read_text())
+        assert {"sr", "apl", "adt", "tasks", "successes", "per_scan"} <= set(saved)
+        assert (tmp_path / part / "path_lengths.png").stat().st_size > 5000
+        assert "| **all** | 25 | 1.000 |" in (tmp_path / part / "results.md").read_text()
+
+
+def test_baselines_are_far_below_expert_and_sequences_are_fixed(synth_root: Path) -> None:
+    scans = [synth_root / "Home_002_1"]
+    rnd, r1 = run_long_term(make_agent("random", seed=3), scans, tasks_per_scene=30, seed=2, progress=False)
+    _, r2 = run_long_term(make_agent("random", seed=3), scans, tasks_per_scene=30, seed=2, progress=False)
+    fwd, r3 = run_long_term(make_agent("forward"), scans, tasks_per_scene=30, seed=2, progress=False)
+    assert [r.path for r in r1] == [r.path for r in r2]  # same seeds, same runs
+    assert [(r.start, r.target) for r in r1] == [(r.start, r.target) for r in r3]  # same task sequence for every policy
+    assert rnd["sr"] < 0.5 and fwd["sr"] < 0.5
+    assert math.isnan(fwd["apl"]) or fwd["apl"] >= 1
+
+
+def test_cli_eval(synth_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from aod_lerobot.cli import main
+
+    assert main(["eval", "--policy", "expert", "--scenes", str(synth_root / "Home_001_2"), "--tasks-per-scene", "5", "--out", str(tmp_path)]) == 0
+    assert "| **all** | 5 | 1.000 |" in capsys.readouterr().out
+    assert json.loads((tmp_path / "results.json").read_text())["successes"] == 5

@@ -1,0 +1,102 @@
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from aod_lerobot.avdb import ACTIONS
+from aod_lerobot.policies.aod_bc.configuration_aod_bc import AODBCConfig
+
+
+def test_registered_with_lerobot() -> None:
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.policies.factory import get_policy_class
+
+    assert "aod_bc" in PreTrainedConfig.get_known_choices()
+    assert get_policy_class("aod_bc").__name__ == "AODBCPolicy"
+    with pytest.raises(ValueError, match="encoder"):
+        AODBCConfig(encoder="vit")
+
+
+def test_lerobot_train_checkpoint_loads_and_acts(bc_checkpoint: Path, synth_root: Path) -> None:
+    from aod_lerobot.envs import AODEnv
+    from aod_lerobot.eval.agents import LeRobotAgent
+
+    cfg = json.loads((bc_checkpoint / "config.json").read_text())
+    assert cfg["type"] == "aod_bc"
+    agent = LeRobotAgent(bc_checkpoint)
+    assert agent.resolution == (80, 45)
+    env = AODEnv(synth_root / "Home_001_2", resolution=agent.resolution)
+    obs, _ = env.reset(seed=0)
+    agent.reset_scan(env)
+    a = agent.act(obs, env)
+    assert 0 <= a < len(ACTIONS)
+
+
+def test_save_load_same_decisions(bc_checkpoint: Path, tmp_path: Path) -> None:
+    from aod_lerobot.policies.aod_bc.modeling_aod_bc import AODBCPolicy
+
+    policy = AODBCPolicy.from_pretrained(bc_checkpoint)
+    policy.eval()
+    batch = {"observation.image": torch.rand(4, 3, 45, 80), "observation.state": torch.rand(4, 14)}
+    policy.save_pretrained(tmp_path / "copy")
+    again = AODBCPolicy.from_pretrained(tmp_path / "copy")
+    again.eval()
+    torch.testing.assert_close(policy.logits(batch), again.logits(batch))
+    assert policy.select_action(batch).shape == (4, 1) and policy.select_action(batch).dtype == torch.int64
+
+
+def test_loss_goes_down_on_real_batches(bc_dataset: Path) -> None:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+
+    ds = LeRobotDataset("local/aod_bc_test", root=bc_dataset)
+    cfg = AODBCConfig(device="cpu", dropout=0.0)
+    policy = make_policy(cfg, ds_meta=ds.meta)
+    pre, _ = make_pre_post_processors(cfg, dataset_stats=ds.meta.stats)
+    batch = pre(next(iter(torch.utils.data.DataLoader(ds, batch_size=64, shuffle=True, generator=torch.Generator().manual_seed(0)))))
+    opt = torch.optim.Adam(policy.get_optim_params(), lr=1e-3)
+    first = None
+    for _ in range(40):
+        loss, info = policy.forward(batch)
+        first = first if first is not None else loss.item()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert loss.item() < 0.5 * first and info["accuracy"] > 0.6
+
+
+def test_torchvision_backbone_builds() -> None:
+    from lerobot.configs.types import FeatureType, PolicyFeature
+
+    from aod_lerobot.policies.aod_bc.modeling_aod_bc import AODBCPolicy
+
+    cfg = AODBCConfig(encoder="torchvision:resnet18", freeze_backbone=True, device="cpu")
+    cfg.input_features = {
+        "observation.image": PolicyFeature(FeatureType.VISUAL, (3, 64, 64)),
+        "observation.state": PolicyFeature(FeatureType.STATE, (14,)),
+    }
+    cfg.output_features = {"action": PolicyFeature(FeatureType.ACTION, (1,))}
+    policy = AODBCPolicy(cfg)
+    assert not any(p.requires_grad for p in policy.backbone.parameters())
+    out = policy.select_action({"observation.image": torch.rand(2, 3, 64, 64), "observation.state": torch.rand(2, 14)})
+    assert out.shape == (2, 1)
+
+
+def test_lerobot_eval_runs_on_avdb(bc_checkpoint: Path, synth_root: Path, tmp_path: Path) -> None:
+    exe = Path(sys.executable).with_name("lerobot-eval")
+    cmd = [
+        str(exe), "--env.type=avdb", "--env.discover_packages_path=aod_lerobot", f"--env.scene_dirs=[\"{synth_root / 'Home_002_1'}\"]",
+        "--env.observation_width=80", "--env.observation_height=45", f"--policy.path={bc_checkpoint}", "--policy.device=cpu",
+        "--eval.n_episodes=2", "--eval.batch_size=1", f"--output_dir={tmp_path / 'eval'}",
+    ]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    info = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
+    assert info["overall"]["n_episodes"] == 2
+    assert np.isfinite(info["overall"]["pc_success"])
