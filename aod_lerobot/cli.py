@@ -109,7 +109,8 @@ def _cmd_expert_generate(args: argparse.Namespace) -> int:
 def _cmd_dataset_export(args: argparse.Namespace) -> int:
     from aod_lerobot.datasets import export_dataset
 
-    r = export_dataset(args.trajectories, args.repo_id, args.root, scenes=args.scenes, resolution=args.resolution, overwrite=args.overwrite)
+    r = export_dataset(args.trajectories, args.repo_id, args.root, scenes=args.scenes, resolution=args.resolution, overwrite=args.overwrite,
+                       cmg_feature=args.cmg_feature, n_step=args.n_step)  # fmt: skip
     print(
         f"dataset {args.repo_id} at {r['root']}: {r['episodes']} episodes, {r['frames']} frames in {r['seconds']:.1f} s "
         f"({r['frames'] / r['seconds']:.0f} frames/s), {r['bytes'] / 1e6:.1f} MB on disk"
@@ -141,6 +142,10 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     scans = find_scans(args.scenes) if args.scenes else split_scans(args.split_file, args.split, args.scenes_root)
     agent = make_agent(args.policy, seed=args.seed)
     resolution = getattr(agent, "resolution", (160, 90))  # a learned policy sees what it was trained on
+    if args.cmg:
+        from aod_lerobot.cmg import CMGAgent
+
+        agent = CMGAgent(agent, u_th=args.u_th, n_step=args.n_step, memory_dir=args.memory_dir)
     summary, results = run_long_term(agent, scans, tasks_per_scene=args.tasks_per_scene, seed=args.seed, resolution=resolution, max_steps=args.max_steps)
     path = write_results(args.out, summary, results)
     print(markdown_table(summary))
@@ -197,6 +202,8 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--scenes", nargs="+", type=Path, default=None, help="scan folders (default: those the trajectory file's sidecar names)")
     ex.add_argument("--resolution", type=_resolution, default=(160, 90), help="WxH of observation.image, default 160x90")
     ex.add_argument("--overwrite", action="store_true")
+    ex.add_argument("--cmg-feature", action="store_true", help="add observation.cmg, the CMG graph feature (for BC-G)")
+    ex.add_argument("--n-step", type=int, default=3, help="sub-CMG radius of observation.cmg")
     ex.set_defaults(func=_cmd_dataset_export)
     push = dataset.add_parser("push", help="upload a dataset folder to the Hugging Face Hub")
     push.add_argument("--root", required=True, type=Path)
@@ -219,6 +226,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--max-steps", type=int, default=100)
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--out", required=True, type=Path)
+    ev.add_argument("--cmg", action="store_true", help="wrap the policy in the CMG memory (Algorithm 1)")
+    ev.add_argument("--u-th", type=float, default=0.5, help="IoU threshold of eq. (7)")
+    ev.add_argument("--n-step", type=int, default=3, help="sub-CMG radius for the graph feature")
+    ev.add_argument("--memory-dir", type=Path, default=None, help="load and save each scan's CMG here (survives restarts)")
     ev.set_defaults(func=_cmd_eval)
 
     demo = sub.add_parser("demo", help="the main job on the embedded default (synthetic split)")

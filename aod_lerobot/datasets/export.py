@@ -21,9 +21,14 @@ AOD_META_FILE = "meta/aod_lerobot.json"
 FPS = 10  # nominal: one frame per decision; AOD steps are discrete, not timed
 
 
-def features(resolution: tuple[int, int]) -> dict:
+def features(resolution: tuple[int, int], cmg_feature: bool = False) -> dict:
     w, h = resolution
-    return {
+    extra = {}
+    if cmg_feature:
+        from aod_lerobot.cmg.features import GFE_DIM
+
+        extra["observation.cmg"] = {"dtype": "float32", "shape": (GFE_DIM,), "names": None}
+    return extra | {
         "observation.image": {"dtype": "image", "shape": (h, w, 3), "names": ["height", "width", "channels"]},
         "observation.state": {"dtype": "float32", "shape": (STATE_DIM,), "names": STATE_NAMES},
         "action": {"dtype": "int64", "shape": (1,), "names": ["action_index"]},
@@ -58,9 +63,13 @@ def _scan_paths(traj_file: Path, scenes: list[str | Path] | None) -> tuple[dict[
 
 def export_dataset(
     trajectories: str | Path, repo_id: str, root: str | Path, *, scenes: list[str | Path] | None = None,
-    resolution: tuple[int, int] = (160, 90), overwrite: bool = False, progress: bool = True,
+    resolution: tuple[int, int] = (160, 90), overwrite: bool = False, progress: bool = True, cmg_feature: bool = False, n_step: int = 3,
 ) -> dict:  # fmt: skip
-    """Write one episode per trajectory; the folder appears at `root` only once it is complete."""
+    """Write one episode per trajectory; the folder appears at `root` only once it is complete.
+
+    With `cmg_feature`, each frame also gets `observation.cmg`: the GFE of the CMG the robot would
+    have built by then, replaying the file's trajectories in order per scan as one long-term task
+    sequence (memory written after each, since expert trajectories succeed)."""
     import datasets
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.datasets.utils import create_lerobot_dataset_card
@@ -82,26 +91,34 @@ def export_dataset(
     frames = 0
     ds = None
     try:
-        ds = LeRobotDataset.create(repo_id, FPS, features(resolution), root=tmp_parent / "dataset", use_videos=False, image_writer_threads=4)
+        ds = LeRobotDataset.create(repo_id, FPS, features(resolution, cmg_feature), root=tmp_parent / "dataset", use_videos=False, image_writer_threads=4)
+        memory = _CMGReplay(n_step) if cmg_feature else None
         for lineno, t in enumerate(tqdm(trajs, desc="export", unit="episode", disable=not progress), start=1):
             if t.scene not in scans:
                 raise TrajectoryFileError(f"{traj_file}, trajectory {lineno}: field 'scene' names {t.scene!r}, not among the scans {sorted(scans)}")
             scene = loaded.get(t.scene) or loaded.setdefault(t.scene, load_scene(scans[t.scene]))
+            if memory is not None:
+                memory.start(scene, t)
             for name, action in zip(t.images, t.actions, strict=True):
                 if name not in scene.index:
                     raise TrajectoryFileError(f"{traj_file}, trajectory {lineno}: field 'images' has {name!r}, not an image of {t.scene}")
                 key = (t.scene, name)
                 if key not in pixels:  # decoded and resized once per image, however many episodes use it
                     pixels[key] = cv2.resize(scene.rgb(name), resolution, interpolation=cv2.INTER_AREA)
-                ds.add_frame({
+                frame = {
                     "observation.image": pixels[key],
                     "observation.state": state_vector(scene, scene.index[name], t.target_id),
                     "action": np.array([ACTION_INDEX[action]], dtype=np.int64),
                     "scene": t.scene,
                     "image_name": name,
                     "task": t.target,
-                })  # fmt: skip
+                }
+                if memory is not None:
+                    frame["observation.cmg"] = memory.step(pixels[key], frame["observation.state"], ACTION_INDEX[action])
+                ds.add_frame(frame)
                 frames += 1
+            if memory is not None:
+                memory.finish()
             ds.save_episode()
         ds.finalize()
         # The writer's staging folder for PNGs is empty once frames are embedded in the parquet files.
@@ -110,7 +127,7 @@ def export_dataset(
             "aod_lerobot_version": __version__, "actions": list(ACTIONS), "state_names": STATE_NAMES,
             "strategy": side.get("strategy", "unknown"), "generator": side.get("generator"), "generator_seed": side.get("generator_seed"),
             "goal_distance": side.get("goal_distance"), "scans": sorted(loaded), "resolution": list(resolution),
-            "episodes": len(trajs), "frames": frames,
+            "episodes": len(trajs), "frames": frames, "cmg_feature": cmg_feature, "n_step": n_step if cmg_feature else None,
         }  # fmt: skip
         (tmp_parent / "dataset" / AOD_META_FILE).write_text(json.dumps(meta, indent=2))
         card = create_lerobot_dataset_card(
@@ -136,3 +153,36 @@ def export_dataset(
     seconds = time.perf_counter() - t0
     size = sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
     return {"episodes": len(trajs), "frames": frames, "seconds": seconds, "bytes": size, "root": str(root)}
+
+
+class _CMGReplay:
+    """The CMG of each scan as the robot would build it walking the trajectories in order."""
+
+    def __init__(self, n_step: int) -> None:
+        self.n_step = n_step
+        self.graphs: dict = {}
+
+    def start(self, scene: Scene, traj) -> None:  # noqa: ANN001 - a Trajectory
+        from aod_lerobot.cmg.graph import ContextualizedMemoryGraph
+        from aod_lerobot.cmg.tracker import TaskTracker
+
+        cmg = self.graphs.get(scene.name) or self.graphs.setdefault(
+            scene.name, ContextualizedMemoryGraph(scene.translation_step, scene.rotation_step, scene.name)
+        )
+        self.cmg = cmg
+        self.tracker = TaskTracker(cmg, tuple(scene.poses[scene.index[traj.start]]))
+        self.target = traj.target_id
+        self.steps: list = []
+
+    def step(self, pixels: np.ndarray, state: np.ndarray, action: int) -> np.ndarray:
+        from aod_lerobot.cmg.features import graph_feature
+        from aod_lerobot.cmg.wrapper import box_of
+
+        node = self.tracker.observe(pixels)
+        feature = graph_feature(self.cmg, node, self.cmg.t, self.n_step)
+        self.steps.append((node, box_of(state), action))
+        self.tracker.acted(action)
+        return feature
+
+    def finish(self) -> None:
+        self.cmg.commit(self.target, self.steps)

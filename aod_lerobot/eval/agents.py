@@ -105,6 +105,8 @@ class LeRobotAgent:
         self.name = f"{cfg.type}:{path}"
         image = next(iter(cfg.image_features.values()))
         self.resolution = (int(image.shape[2]), int(image.shape[1]))  # (W, H) from (C, H, W)
+        # BC-G and its kin take the CMG's graph feature: the CMG wrapper puts it in obs["cmg"].
+        self.uses_cmg_feature = "observation.cmg" in cfg.input_features
 
     def reset_scan(self, env: AODEnv) -> None:
         self.policy.reset()
@@ -118,6 +120,10 @@ class LeRobotAgent:
 
         batch = preprocess_observation({"pixels": obs["pixels"][None], "agent_pos": obs["agent_pos"][None]})
         batch["task"] = [env.task_description]
+        if self.uses_cmg_feature:
+            if "cmg" not in obs:
+                raise ValueError(f"{self.name} takes the CMG feature: run it wrapped in the CMG (aod eval --cmg)")
+            batch["observation.cmg"] = torch.from_numpy(obs["cmg"])[None].float()
         with torch.inference_mode():
             action = self.post(self.policy.select_action(self.pre(batch)))
         return int(action.reshape(-1)[0])

@@ -39,6 +39,7 @@ class TaskResult:
     path_length: int
     decision_time: float
     path: list[str] = field(default_factory=list)
+    branches: list[str] = field(default_factory=list)  # per decision: plan / memory / policy
 
 
 def metrics(results: list[TaskResult]) -> dict:
@@ -52,7 +53,23 @@ def metrics(results: list[TaskResult]) -> dict:
         "successes": len(ok),
         "failures": dict(Counter(r.failure for r in results if not r.success)),
         "path_length_bins": {f"{a}-{b}" if b < 10**9 else f"{a}+": sum(a <= r.path_length <= b for r in ok) for a, b in PL_BINS},
+        "memory_share": _memory_share(results),
+        "memory_hit_rate_by_task_index": _hit_rate_by_index(results),
     }
+
+
+def _memory_share(results: list[TaskResult]) -> float:
+    """Steps decided by the memory (a CMG plan or a remembered action) / all steps."""
+    steps = [b for r in results for b in r.branches]
+    return sum(b != "policy" for b in steps) / len(steps) if steps else 0.0
+
+
+def _hit_rate_by_index(results: list[TaskResult]) -> list[float]:
+    """Per task index within a scan, the share of decisions the memory made (over all scans)."""
+    by: dict[int, list[str]] = {}
+    for r in results:
+        by.setdefault(r.index, []).extend(r.branches)
+    return [round(sum(b != "policy" for b in by[i]) / len(by[i]), 4) if by[i] else 0.0 for i in sorted(by)]
 
 
 def task_sequence(env: AODEnv, n: int, seed: int) -> list:
@@ -79,16 +96,20 @@ def run_long_term(
             obs, info = env.reset(options={"scene": task.scene, "start": task.start, "target": task.target})
             agent.reset_task(env)
             path = [info["image"]]
+            branches = []
             dt = 0.0
             while True:
                 t0 = time.perf_counter()
                 a = agent.act(obs, env)
                 dt += time.perf_counter() - t0
+                branches.append(getattr(agent, "last_branch", "policy"))
                 obs, _, term, trunc, info = env.step(a)
                 path.append(info["image"])
                 if term or trunc:
                     break
-            r = TaskResult(task.scene, k, task.start, task.target, bool(info["is_success"]), info["failure"], info["steps"], dt, path)
+            if hasattr(agent, "end_task"):
+                agent.end_task(env, info)  # memory is written here, after the task, only on success
+            r = TaskResult(task.scene, k, task.start, task.target, bool(info["is_success"]), info["failure"], info["steps"], dt, path, branches)
             scan_results.append(r)
             bar.update(1)
             bar.set_postfix(sr=f"{np.mean([x.success for x in results + scan_results]):.2f}")
@@ -108,6 +129,7 @@ def markdown_table(summary: dict) -> str:
     for name, m in summary["per_scan"].items():
         rows.append(f"| {name} | {m['tasks']} | {_fmt(m['sr'])} | {_fmt(m['apl'])} | {_fmt(m['adt'], 6)} |")
     rows.append(f"| **all** | {summary['tasks']} | {_fmt(summary['sr'])} | {_fmt(summary['apl'])} | {_fmt(summary['adt'], 6)} |")
+    rows.append(f"\nmemory share (steps decided by the CMG): {summary['memory_share']:.3f}")
     return "\n".join(rows) + "\n"
 
 
@@ -136,4 +158,14 @@ def write_results(out: str | Path, summary: dict, results: list[TaskResult]) -> 
     ax.set_title(f"{summary['policy']}: SR {_fmt(summary['sr'])}, APL {_fmt(summary['apl'])}")
     fig.savefig(out / "path_lengths.png", dpi=110, bbox_inches="tight")
     plt.close(fig)
+    hits = summary["memory_hit_rate_by_task_index"]
+    if any(hits):
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        ax.plot(range(1, len(hits) + 1), hits, "-o", ms=3)
+        ax.set_xlabel("task index within a scan")
+        ax.set_ylabel("decisions made by memory")
+        ax.set_ylim(0, 1)
+        ax.set_title(f"{summary['policy']}: memory share {summary['memory_share']:.3f}")
+        fig.savefig(out / "memory_hit_rate.png", dpi=110, bbox_inches="tight")
+        plt.close(fig)
     return out / "results.json"

@@ -11,6 +11,7 @@ from aod_lerobot.policies.aod_bc.configuration_aod_bc import AODBCConfig
 
 OBS_IMAGE = "observation.image"
 OBS_STATE = "observation.state"
+OBS_CMG = "observation.cmg"  # the CMG's graph feature (GFE), present for BC-G
 ACTION = "action"
 
 
@@ -80,8 +81,11 @@ class AODBCPolicy(PreTrainedPolicy):
         self.backbone, img_dim = build_backbone(config)
         state_dim = config.robot_state_feature.shape[0]
         self.state_mlp = nn.Sequential(nn.Linear(state_dim, config.state_feature_dim), nn.ReLU())
+        cmg = config.input_features.get(OBS_CMG)
+        self.cmg_mlp = nn.Sequential(nn.Linear(cmg.shape[0], config.state_feature_dim), nn.ReLU()) if cmg is not None else None
+        fused = img_dim + config.state_feature_dim * (2 if cmg is not None else 1)
         self.head = nn.Sequential(
-            nn.Linear(img_dim + config.state_feature_dim, config.hidden_dim), nn.ReLU(), nn.Dropout(config.dropout),
+            nn.Linear(fused, config.hidden_dim), nn.ReLU(), nn.Dropout(config.dropout),
             nn.Linear(config.hidden_dim, config.hidden_dim), nn.ReLU(),
             nn.Linear(config.hidden_dim, config.n_actions),
         )  # fmt: skip
@@ -99,7 +103,11 @@ class AODBCPolicy(PreTrainedPolicy):
         state = batch[OBS_STATE]
         if state.ndim == 3:
             state = state[:, -1]
-        return self.head(torch.cat([self.backbone(image), self.state_mlp(state)], dim=-1))
+        parts = [self.backbone(image), self.state_mlp(state)]
+        if self.cmg_mlp is not None:
+            cmg = batch[OBS_CMG]
+            parts.append(self.cmg_mlp(cmg[:, -1] if cmg.ndim == 3 else cmg))
+        return self.head(torch.cat(parts, dim=-1))
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         logits = self.logits(batch)
