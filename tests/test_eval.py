@@ -54,3 +54,15 @@ def test_cli_eval(synth_root: Path, tmp_path: Path, capsys: pytest.CaptureFixtur
     assert main(["eval", "--policy", "expert", "--scenes", str(synth_root / "Home_001_2"), "--tasks-per-scene", "5", "--out", str(tmp_path)]) == 0
     assert "| **all** | 5 | 1.000 |" in capsys.readouterr().out
     assert json.loads((tmp_path / "results.json").read_text())["successes"] == 5
+
+
+def test_cli_eval_with_cmg_and_memory_dir(synth_root: Path, tmp_path: Path) -> None:
+    from aod_lerobot.cli import main
+
+    args = ["eval", "--policy", "expert", "--scenes", str(synth_root / "Home_002_1"), "--tasks-per-scene", "30", "--cmg", "--u-th", "0.6"]
+    assert main([*args, "--n-step", "2", "--memory-dir", str(tmp_path / "mem"), "--out", str(tmp_path / "run")]) == 0
+    saved = json.loads((tmp_path / "run" / "results.json").read_text())
+    assert saved["policy"] == "expert+cmg" and saved["sr"] == 1.0
+    assert 0 < saved["memory_share"] < 1 and len(saved["memory_hit_rate_by_task_index"]) == 30
+    assert (tmp_path / "run" / "memory_hit_rate.png").is_file()
+    assert (tmp_path / "mem" / "Home_002_1.cmg.json").is_file()

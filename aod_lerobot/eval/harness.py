@@ -161,7 +161,11 @@ def write_results(out: str | Path, summary: dict, results: list[TaskResult]) -> 
     hits = summary["memory_hit_rate_by_task_index"]
     if any(hits):
         fig, ax = plt.subplots(figsize=(6, 3.5))
-        ax.plot(range(1, len(hits) + 1), hits, "-o", ms=3)
+        ax.plot(range(1, len(hits) + 1), hits, "o", ms=2, alpha=0.5, label="per task index")
+        w = max(1, len(hits) // 20)  # a rolling mean shows the trend through the per-task noise
+        smooth = np.convolve(hits, np.ones(w) / w, mode="valid")
+        ax.plot(np.arange(len(smooth)) + (w + 1) / 2, smooth, "-", lw=2, label=f"rolling mean ({w})")
+        ax.legend(fontsize=7)
         ax.set_xlabel("task index within a scan")
         ax.set_ylabel("decisions made by memory")
         ax.set_ylim(0, 1)
