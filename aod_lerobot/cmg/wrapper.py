@@ -18,8 +18,6 @@ from aod_lerobot.cmg.features import graph_feature
 from aod_lerobot.cmg.graph import ContextualizedMemoryGraph, iou
 from aod_lerobot.cmg.tracker import TaskTracker
 
-BRANCHES = ("plan", "memory", "policy")
-
 
 def box_of(agent_pos: np.ndarray) -> tuple[float, float, float, float] | None:
     """The normalised target box of an observation's state, None when the target is not in view."""

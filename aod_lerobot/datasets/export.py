@@ -166,11 +166,10 @@ class _CMGReplay:
         from aod_lerobot.cmg.graph import ContextualizedMemoryGraph
         from aod_lerobot.cmg.tracker import TaskTracker
 
-        cmg = self.graphs.get(scene.name) or self.graphs.setdefault(
-            scene.name, ContextualizedMemoryGraph(scene.translation_step, scene.rotation_step, scene.name)
-        )
-        self.cmg = cmg
-        self.tracker = TaskTracker(cmg, tuple(scene.poses[scene.index[traj.start]]))
+        if scene.name not in self.graphs:  # (an empty CMG is falsy: no `get(...) or ...` here)
+            self.graphs[scene.name] = ContextualizedMemoryGraph(scene.translation_step, scene.rotation_step, scene.name)
+        self.cmg = self.graphs[scene.name]
+        self.tracker = TaskTracker(self.cmg, tuple(scene.poses[scene.index[traj.start]]))
         self.target = traj.target_id
         self.steps: list = []
 

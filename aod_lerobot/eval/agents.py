@@ -1,7 +1,8 @@
 """What `aod eval --policy` can run: the baselines, the expert, and any saved lerobot policy.
 
 An agent sees the observation and the env (for the task string, and for the expert's privileged
-state). `reset_scan` is called when a new scan starts, `reset_task` before each task.
+state). `reset_scan` is called when a new scan starts, `reset_task` before each task, and an
+optional `end_task(env, info)` after it (the CMG writes its memory there).
 """
 
 from __future__ import annotations
@@ -76,11 +77,11 @@ class ExpertAgent:
         pass
 
     def act(self, obs: dict[str, np.ndarray], env: AODEnv) -> int:
+        from aod_lerobot.expert.trajectory import action_between
+
         _, nxt = self._planner.optimal_tables(env.target_id)
         v = int(nxt[env.current_image])
-        if v < 0:
-            return DONE
-        return int(np.nonzero(env.scene.pointers[env.current_image] == v)[0][0])
+        return DONE if v < 0 else ACTION_INDEX[action_between(env.scene, env.current_image, v)]
 
 
 class LeRobotAgent:
