@@ -8,6 +8,9 @@ import sys
 import time
 from pathlib import Path
 
+from aod_lerobot.cmg.odometry import ODOMETRY_MODELS
+from aod_lerobot.errors import AODInputError
+
 
 def _resolution(text: str) -> tuple[int, int]:
     try:
@@ -23,7 +26,7 @@ def _cmd_scenes_make(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     if args.split:
-        overrides = {"resolution": args.resolution, "rotations": args.rotations, "seed": args.seed}
+        overrides = {"resolution": args.resolution, "rotations": args.rotations, "seed": args.seed, "textured": False if args.untextured else None}
         parts = make_split(args.split, args.out, workers=args.workers, overwrite=args.overwrite, **overrides)
         paths = [p for ps in parts.values() for p in ps]
         for part, ps in parts.items():
@@ -34,6 +37,7 @@ def _cmd_scenes_make(args: argparse.Namespace) -> int:
             cfg.resolution = args.resolution
         if args.rotations:
             cfg.rotations = args.rotations
+        cfg.textured = not args.untextured
         paths = make_homes(args.out, args.homes, args.scans, seed=args.seed or 0, cfg=cfg, workers=args.workers, overwrite=args.overwrite)
     dt = time.perf_counter() - t0
     n = sum(len(load_scene(p)) for p in find_scans(paths))
@@ -106,11 +110,22 @@ def _cmd_expert_generate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _gfe(args: argparse.Namespace, base: object | None = None) -> object:
+    """The GFE settings: the flags given, else `base` (a policy's own), else the project default."""
+    from dataclasses import replace
+
+    from aod_lerobot.cmg import GFEConfig
+
+    cfg = base or GFEConfig()
+    given = {k: v for k, v in (("n_step", args.n_step), ("time_unit", args.gfe_time_unit), ("tau", args.gfe_tau)) if v is not None}
+    return replace(cfg, **given)
+
+
 def _cmd_dataset_export(args: argparse.Namespace) -> int:
     from aod_lerobot.datasets import export_dataset
 
     r = export_dataset(args.trajectories, args.repo_id, args.root, scenes=args.scenes, resolution=args.resolution, overwrite=args.overwrite,
-                       cmg_feature=args.cmg_feature, n_step=args.n_step)  # fmt: skip
+                       cmg_feature=args.cmg_feature, gfe=_gfe(args), cmg_sequence_length=args.cmg_sequence_length, seed=args.seed)  # fmt: skip
     print(
         f"dataset {args.repo_id} at {r['root']}: {r['episodes']} episodes, {r['frames']} frames in {r['seconds']:.1f} s "
         f"({r['frames'] / r['seconds']:.0f} frames/s), {r['bytes'] / 1e6:.1f} MB on disk"
@@ -143,9 +158,10 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     agent = make_agent(args.policy, seed=args.seed)
     resolution = getattr(agent, "resolution", (160, 90))  # a learned policy sees what it was trained on
     if args.cmg:
-        from aod_lerobot.cmg import CMGAgent
+        from aod_lerobot.cmg import CMGAgent, CMGConfig
 
-        agent = CMGAgent(agent, u_th=args.u_th, n_step=args.n_step, memory_dir=args.memory_dir)
+        config = CMGConfig(args.cmg_odometry, args.odometry_noise, args.view_tol, _gfe(args, getattr(agent, "gfe_config", None)), args.seed)
+        agent = CMGAgent(agent, u_th=args.u_th, config=config, memory_dir=args.memory_dir)
     summary, results = run_long_term(agent, scans, tasks_per_scene=args.tasks_per_scene, seed=args.seed, resolution=resolution, max_steps=args.max_steps)
     path = write_results(args.out, summary, results)
     print(markdown_table(summary))
@@ -154,8 +170,27 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _tasks_per_scene(text: str) -> int | str:
+    if text == "all":
+        return text
+    try:
+        n = int(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected a number of tasks or 'all', got {text!r}") from exc
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected at least one task, got {n}")
+    return n
+
+
+def _gfe_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--n-step", type=int, default=None, help="sub-CMG radius of the graph feature (default: the policy's, else 3)")
+    p.add_argument("--gfe-time-unit", choices=["decision", "task"], default=None, help="unit of t in eq. (3) (default: the policy's, else task)")
+    p.add_argument("--gfe-tau", type=float, default=None, help="decay constant of eq. (3) in those units (default: the policy's, else 50)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="aod", description="Long-term active object detection on AVDB scenes.")
+    p.add_argument("--debug", action="store_true", help="show the full traceback of input errors too")
     sub = p.add_subparsers(dest="command", required=True)
 
     scenes = sub.add_parser("scenes", help="make, inspect and draw AVDB scans").add_subparsers(dest="scenes_command", required=True)
@@ -168,6 +203,7 @@ def build_parser() -> argparse.ArgumentParser:
     mk.add_argument("--resolution", type=_resolution, default=None, help="WxH, default 320x180")
     mk.add_argument("--rotations", type=int, default=None, help="headings per position, default 12")
     mk.add_argument("--workers", type=int, default=None)
+    mk.add_argument("--untextured", action="store_true", help="plain walls, floor and ceiling: views of different places look alike")
     mk.add_argument("--overwrite", action="store_true")
     mk.set_defaults(func=_cmd_scenes_make)
 
@@ -203,7 +239,9 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--resolution", type=_resolution, default=(160, 90), help="WxH of observation.image, default 160x90")
     ex.add_argument("--overwrite", action="store_true")
     ex.add_argument("--cmg-feature", action="store_true", help="add observation.cmg, the CMG graph feature (for BC-G)")
-    ex.add_argument("--n-step", type=int, default=3, help="sub-CMG radius of observation.cmg")
+    ex.add_argument("--cmg-sequence-length", type=int, default=50, help="tasks per long-term sequence the feature is built over (eval's tasks per scan)")
+    ex.add_argument("--seed", type=int, default=0, help="order of the long-term sequences")
+    _gfe_flags(ex)
     ex.set_defaults(func=_cmd_dataset_export)
     push = dataset.add_parser("push", help="upload a dataset folder to the Hugging Face Hub")
     push.add_argument("--root", required=True, type=Path)
@@ -222,13 +260,17 @@ def build_parser() -> argparse.ArgumentParser:
     where.add_argument("--scenes", nargs="+", type=Path, help="scan folders or roots holding them")
     ev.add_argument("--split-file", default="synthetic", help="a split in configs/splits (or a path), default synthetic")
     ev.add_argument("--scenes-root", type=Path, default=Path("runs/demo/scenes"), help="where the split's scans are (synthetic ones are made there)")
-    ev.add_argument("--tasks-per-scene", type=int, default=50)
+    ev.add_argument("--tasks-per-scene", type=_tasks_per_scene, default=50, help="a number, or 'all': every task of each scan once, in a seeded order")
     ev.add_argument("--max-steps", type=int, default=100)
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--out", required=True, type=Path)
     ev.add_argument("--cmg", action="store_true", help="wrap the policy in the CMG memory (Algorithm 1)")
     ev.add_argument("--u-th", type=float, default=0.5, help="IoU threshold of eq. (7)")
-    ev.add_argument("--n-step", type=int, default=3, help="sub-CMG radius for the graph feature")
+    ev.add_argument("--cmg-odometry", choices=ODOMETRY_MODELS, default="measured",
+                    help="measured: each move's pose change as odometry reports it (ours, default); eq6: the paper's idealised model")  # fmt: skip
+    ev.add_argument("--odometry-noise", type=float, default=0.0, help="relative Gaussian odometry noise (0.05 = 5%% of each move)")
+    ev.add_argument("--view-tol", type=float, default=None, help="also require the stored view to match within this mean difference (off by default)")
+    _gfe_flags(ev)
     ev.add_argument("--memory-dir", type=Path, default=None, help="load and save each scan's CMG here (survives restarts)")
     ev.set_defaults(func=_cmd_eval)
 
@@ -245,8 +287,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from aod_lerobot.avdb.errors import AVDBFormatError
-
     args = build_parser().parse_args(argv)
     import logging
 
@@ -254,10 +294,12 @@ def main(argv: list[str] | None = None) -> int:
     logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)
     try:
         return int(args.func(args) or 0)
-    except (AVDBFormatError, KeyError, ValueError, FileNotFoundError, FileExistsError) as exc:
-        # Bad input of any layer ends with one line that names the file, record and field.
-        msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        print(f"aod: error: {msg}", file=sys.stderr)
+    except (AODInputError, FileNotFoundError, FileExistsError) as exc:
+        # The project's own input errors end with one line naming the file, record and field; anything
+        # else is a bug and keeps its traceback.
+        if args.debug:
+            raise
+        print(f"aod: error: {exc}", file=sys.stderr)
         return 2
 
 

@@ -7,6 +7,7 @@ synthetic split -> optimal expert data -> LeRobot dataset -> stock `lerobot-trai
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 import time
@@ -72,16 +73,38 @@ def _expert_dataset(cfg: DemoConfig, train: list[Path]) -> Path:
     draw_map(load_scene(next(p for p in train if p.name == longest.scene)), cfg.out / "pictures" / "expert_longest_path.png",
              path=longest.images, title=f"{longest.scene}: optimal path to {longest.target} ({len(longest)} steps)")  # fmt: skip
     root = cfg.out / "lerobot" / "aod_optimal_demo"
-    if (root / "meta" / "info.json").is_file():
-        print(f"LeRobot dataset already at {root}")
+    recipe = dataset_recipe(cfg, report)
+    if (root / "meta" / "info.json").is_file() and recipe_matches(root, recipe):
+        print(f"LeRobot dataset already at {root} (same recipe)")
         return root
     sample = cfg.out / "expert" / "optimal_train_sample.jsonl"
     step = max(1, len(report.trajectories) // cfg.dataset_episodes)
     write_trajectories(sample, report.trajectories[::step][: cfg.dataset_episodes])
     write_trajectory_meta(sample, train, report, 1.0)
     r = export_dataset(sample, "local/aod_optimal_demo", root, overwrite=True)
+    write_recipe(root, recipe)
     print(f"LeRobot dataset: {r['episodes']} episodes, {r['frames']} frames at {r['root']} ({r['bytes'] / 1e6:.1f} MB)")
     return root
+
+
+def dataset_recipe(cfg: DemoConfig, report: object) -> dict:
+    """What the demo dataset is made of: reused only when all of it matches."""
+    return {"split": str(cfg.split), "episodes": cfg.dataset_episodes, "trajectories": len(report.trajectories), "strategy": report.strategy}
+
+
+def _recipe_path(artefact: Path) -> Path:
+    return artefact.with_name(artefact.name + ".recipe.json")
+
+
+def recipe_matches(artefact: Path, recipe: dict) -> bool:
+    path = _recipe_path(artefact)
+    return path.is_file() and json.loads(path.read_text()) == recipe
+
+
+def write_recipe(artefact: Path, recipe: dict) -> None:
+    tmp = _recipe_path(artefact).with_suffix(".tmp")
+    tmp.write_text(json.dumps(recipe, indent=2, sort_keys=True))
+    tmp.replace(_recipe_path(artefact))
 
 
 def lerobot_train_command(dataset_root: Path, output_dir: Path, steps: int, batch_size: int, seed: int) -> list[str]:
@@ -98,9 +121,12 @@ def lerobot_train_command(dataset_root: Path, output_dir: Path, steps: int, batc
 def _train_bc(cfg: DemoConfig, dataset_root: Path) -> Path:
     run = cfg.out / "bc"
     ckpt = run / "checkpoints" / "last" / "pretrained_model"
-    if (ckpt / "model.safetensors").is_file():
-        print(f"BC checkpoint already at {ckpt}")
+    recipe = {"dataset": json.loads(_recipe_path(dataset_root).read_text()), "steps": cfg.train_steps, "batch_size": cfg.batch_size, "seed": cfg.seed}
+    if (ckpt / "model.safetensors").is_file() and recipe_matches(run, recipe):
+        print(f"BC checkpoint already at {ckpt} (same recipe)")
         return ckpt
+    if run.exists():
+        shutil.rmtree(run)  # lerobot-train refuses an existing output folder unless resuming
     cmd = lerobot_train_command(dataset_root, run, cfg.train_steps, cfg.batch_size, cfg.seed)
     print("training BC:", " ".join(cmd))
     log = cfg.out / "bc_train.log"
@@ -108,6 +134,7 @@ def _train_bc(cfg: DemoConfig, dataset_root: Path) -> Path:
         proc = subprocess.run(cmd, stdout=fh, stderr=subprocess.STDOUT)
     if proc.returncode != 0:
         raise RuntimeError(f"lerobot-train failed (exit {proc.returncode}); see {log}")
+    write_recipe(run, recipe)
     return ckpt
 
 

@@ -2,9 +2,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from aod_lerobot.avdb.synth import SynthConfig, make_homes
+from aod_lerobot.avdb.writer import ImageRecord, ScanWriter
 
 # Small homes keep the suite fast on 2 cores while running every real code path.
 SMALL = SynthConfig(size=(3.6, 3.0), rotations=12, resolution=(160, 90), n_objects=8)
@@ -21,9 +23,10 @@ def synth_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="session")
 def synth_root8(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """One home at 8 headings of 45 degrees, like the paper's own real scene."""
+    """One home at 8 headings of 45 degrees, like the paper's own real scene: a diagonal move is sqrt(2)
+    times a straight one, and its walls are plain (views of different places look alike)."""
     root = tmp_path_factory.mktemp("avdb8")
-    cfg = SynthConfig(size=(3.6, 3.0), rotations=8, resolution=(160, 90), n_objects=8)
+    cfg = SynthConfig(size=(3.6, 3.0), rotations=8, resolution=(160, 90), n_objects=8, textured=False)
     make_homes(root, [3], [1], seed=5, cfg=cfg, workers=1, progress=False)
     return root
 
@@ -59,3 +62,48 @@ def bc_checkpoint(bc_dataset: Path, tmp_path_factory: pytest.TempPathFactory) ->
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     return out / "checkpoints" / "last" / "pretrained_model"
+
+
+def hand_scan(root: Path, name: str, records: list[ImageRecord], depth_mm: dict[str, int], present: list[str]) -> Path:
+    """A scan written by hand through the AVDB writer: blank images, each with a uniform depth."""
+    w = ScanWriter(root, name)
+    rgb = np.zeros((60, 80, 3), np.uint8)
+    for r in records:
+        w.write_pixels(r.name, rgb, np.full((60, 80), depth_mm.get(r.name, 2000), np.uint16))
+        w.add(r)
+    return w.close(present)
+
+
+@pytest.fixture(scope="session")
+def detour_scan(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A scan where the only shortest path loses the target and a longer one keeps it.
+
+    Positions S (0, 0), A (0.3, 0), G (0.6, 0) and, 0.3 m to the left, B, C, D; four headings each.
+    Facing +x, the target (hunts_sauce, id 12) is in view from S, B, C, D and G but hidden from A; G
+    is within 1 m of it. From S facing +x: S -> A -> G (2 moves, A out of view) or
+    S -> B -> C -> D -> G (left, forward, forward, right: 4 moves, all in view). There is no move
+    from C to A, so every other way through A is longer.
+    """
+    import math
+
+    from aod_lerobot.avdb.scene import difficulty_of
+
+    pos = {"S": (0.0, 0.0), "A": (0.3, 0.0), "G": (0.6, 0.0), "B": (0.0, 0.3), "C": (0.3, 0.3), "D": (0.6, 0.3)}
+    keys = list(pos)
+    name = {(p, k): f"00091{keys.index(p) * 4 + k + 1:06d}0101.jpg" for p in keys for k in range(4)}
+    # Translations facing +x (heading 0): forward +x, backward -x, left +y, right -y.
+    moves = {("S", "forward"): "A", ("A", "forward"): "G", ("A", "backward"): "S", ("G", "backward"): "A",
+             ("S", "left"): "B", ("B", "right"): "S", ("B", "forward"): "C", ("C", "backward"): "B",
+             ("C", "forward"): "D", ("D", "backward"): "C", ("D", "right"): "G", ("G", "left"): "D",
+             ("A", "left"): "C"}  # fmt: skip
+    box = [20, 20, 50, 45, 12, difficulty_of(30, 25)]
+    records = []
+    for p in keys:
+        for k in range(4):
+            ptr = {"rotate_ccw": name[p, (k + 1) % 4], "rotate_cw": name[p, (k - 1) % 4]}
+            if k == 0:
+                ptr.update({m: name[q, 0] for (src, m), q in moves.items() if src == p})
+            boxes = [box] if k == 0 and p != "A" else []
+            records.append(ImageRecord(name[p, k], *pos[p], k * math.pi / 2, 1.0, boxes, ptr))
+    root = tmp_path_factory.mktemp("detour")
+    return hand_scan(root, "Home_009_1", records, {name["G", 0]: 800}, ["hunts_sauce"])

@@ -79,3 +79,13 @@ def test_interrupted_export_leaves_no_dataset(exported: tuple[Path, Path, list],
     with pytest.raises(ValueError, match="trajectory 2"):
         export_dataset(broken, "local/broken", tmp_path / "ds", progress=False)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["broken.jsonl", "broken.jsonl.meta.json"]
+
+
+def test_a_killed_exports_leftovers_are_removed(exported: tuple[Path, Path, list], tmp_path: Path) -> None:
+    traj, _, _ = exported
+    stale = tmp_path / ".again.abc123.tmp"
+    (stale / "dataset").mkdir(parents=True)
+    other = tmp_path / ".other.abc123.tmp"
+    other.mkdir()
+    export_dataset(traj, "local/again", tmp_path / "again", resolution=(80, 45), progress=False)
+    assert not stale.exists() and other.exists() and (tmp_path / "again" / "meta" / "info.json").is_file()

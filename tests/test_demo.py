@@ -23,3 +23,8 @@ def test_main_job_end_to_end_on_a_tiny_split(tmp_path: Path) -> None:
         assert (out / "eval" / name / "results.json").is_file() and (out / "eval" / name / "path_lengths.png").is_file()
     assert (out / "bc" / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
     assert (out / "pictures" / "expert_longest_path.png").is_file()
+    # A second run reuses only what matches: the dataset stays, a changed training length retrains.
+    dataset_mtime = (out / "lerobot" / "aod_optimal_demo" / "meta" / "info.json").stat().st_mtime
+    run_demo(DemoConfig(**{**cfg.__dict__, "train_steps": 10}))
+    assert (out / "lerobot" / "aod_optimal_demo" / "meta" / "info.json").stat().st_mtime == dataset_mtime
+    assert json.loads((out / "bc.recipe.json").read_text())["steps"] == 10

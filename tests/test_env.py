@@ -53,6 +53,42 @@ def test_failures(synth_root: Path) -> None:
     assert out[-1][3] and out[-1][4]["failure"] == "max_steps"
 
 
+def test_losing_the_target_ends_the_task(detour_scan: Path) -> None:
+    start = {"start": "000910000010101.jpg", "target": "hunts_sauce"}
+    env = AODEnv(detour_scan)
+    env.reset(options=start)
+    *_, term, trunc, info = env.step(MOVES.index("forward"))  # into A, where the target is hidden
+    assert term and not trunc and info["failure"] == "target_lost" and not info["is_success"]
+    np.testing.assert_allclose(info["odometry"], [0.3, 0.0, 0.0], atol=1e-6)
+    relaxed = AODEnv(detour_scan, keep_in_view=False)
+    relaxed.reset(options=start)
+    *_, term, trunc, info = relaxed.step(MOVES.index("forward"))
+    assert not term and not trunc and info["failure"] == ""
+    relaxed.step(MOVES.index("forward"))
+    *_, term, _, info = relaxed.step(ACTIONS.index("done"))  # G: in view and 0.8 m away
+    assert term and info["is_success"]
+
+
+def test_registered_on_import_without_torch() -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, gymnasium as gym, aod_lerobot; "
+        "assert 'aod_lerobot/AOD-v0' in gym.registry; "
+        "assert 'torch' not in sys.modules and 'lerobot' not in sys.modules, 'import aod_lerobot pulled in torch or lerobot'; "
+        "print('ok')"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
+
+
+def test_gym_make_with_module_prefix(synth_root: Path) -> None:
+    env = gym.make("aod_lerobot:aod_lerobot/AOD-v0", scene_dirs=[synth_root / "Home_001_1"])
+    obs, _ = env.reset(seed=0)
+    assert obs["pixels"].shape == (90, 160, 3)
+
+
 def test_torchrl_wrapper_and_parallel(synth_root: Path) -> None:
     from torchrl.envs import GymWrapper
     from torchrl.envs.utils import check_env_specs

@@ -48,6 +48,67 @@ def test_baselines_are_far_below_expert_and_sequences_are_fixed(synth_root: Path
     assert math.isnan(fwd["apl"]) or fwd["apl"] >= 1
 
 
+def test_decision_time_excludes_the_env_step(synth_root: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import time
+
+    from aod_lerobot.envs.aod_env import AODEnv
+
+    step = AODEnv.step
+
+    def slow_step(self, action):  # noqa: ANN001, ANN202
+        time.sleep(0.02)
+        return step(self, action)
+
+    monkeypatch.setattr(AODEnv, "step", slow_step)
+    fast, _ = run_long_term(make_agent("expert"), [synth_root / "Home_002_1"], tasks_per_scene=4, progress=False)
+    assert fast["adt"] < 0.005  # 20 ms per env step are not the agent's decision time
+
+    class Slow:
+        name = "slow"
+        inner = make_agent("expert")
+
+        def reset_scan(self, env) -> None:  # noqa: ANN001
+            self.inner.reset_scan(env)
+
+        def reset_task(self, env) -> None:  # noqa: ANN001
+            pass
+
+        def act(self, obs, env) -> int:  # noqa: ANN001
+            time.sleep(0.01)
+            return self.inner.act(obs, env)
+
+    slow, _ = run_long_term(Slow(), [synth_root / "Home_002_1"], tasks_per_scene=4, progress=False)
+    assert 0.01 <= slow["adt"] < 0.02
+
+
+def test_per_scan_streams_are_distinct() -> None:
+    from aod_lerobot.avdb.names import scan_seed
+
+    names = [f"Home_{h:03d}_{s}" for h in range(1, 20) for s in (1, 2, 3)]
+    assert len({scan_seed(n) for n in names}) == len(names)
+    assert scan_seed("Home_001_2") != scan_seed("Home_002_1") and scan_seed("Home_005_2") != scan_seed("Home_006_1")
+    assert scan_seed("Home_001_2") == scan_seed("Home_001_2")
+
+
+def test_spl_all_tasks_and_branch_share(synth_root: Path) -> None:
+    from aod_lerobot.eval.harness import TaskResult, spl
+
+    assert spl(TaskResult("s", 0, "a", "t", True, "", 8, 0.1, optimal_length=4)) == pytest.approx(0.5)
+    assert spl(TaskResult("s", 0, "a", "t", True, "", 3, 0.1, optimal_length=4)) == pytest.approx(1.0)
+    assert spl(TaskResult("s", 0, "a", "t", False, "collision", 2, 0.1, optimal_length=4)) == 0.0
+    scans = [synth_root / "Home_002_1"]
+    expert, results = run_long_term(make_agent("expert"), scans, tasks_per_scene="all", seed=4, progress=False)
+    from aod_lerobot.envs import AODEnv
+
+    env = AODEnv(scans)
+    env.reset(seed=0)
+    assert expert["tasks"] == len(env.task_list) == len({(r.start, r.target) for r in results})
+    assert expert["sr"] == 1.0 and expert["spl"] == pytest.approx(1.0)
+    assert expert["branch_share"] == {"plan": 0.0, "memory": 0.0, "policy": 1.0}
+    rnd, _ = run_long_term(make_agent("random", seed=1), scans, tasks_per_scene=30, seed=4, progress=False)
+    assert rnd["spl"] <= rnd["sr"]
+
+
 def test_cli_eval(synth_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from aod_lerobot.cli import main
 

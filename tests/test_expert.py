@@ -102,10 +102,19 @@ def test_optimal_is_exact_on_a_small_graph(planner: ExpertPlanner) -> None:
         assert path_cost(st, iid, planner.optimal(s, iid)) == found
 
 
-def test_paper_repair_improves_astar_view(synth_root: Path) -> None:
-    a = generate([synth_root / "Home_001_1"], "astar", seed=2, progress=False)
-    p = generate([synth_root / "Home_001_1"], "paper", seed=2, progress=False)
-    assert p.in_view_share >= a.in_view_share
+def test_paper_repair_keeps_the_target_where_astar_loses_it(detour_scan: Path) -> None:
+    # The only shortest path S -> A -> G passes A, where the target is hidden; eq. (1) must detour.
+    st = SceneTasks(load_scene(detour_scan))
+    planner = ExpertPlanner(st)
+    s = st.scene.index["000910000010101.jpg"]
+    in_view = st.targets[12].in_view
+    astar, paper = planner.astar(s, 12), planner.paper(s, 12)
+    assert len(astar) == 3 and not in_view[astar].all()
+    assert in_view[paper].all() and len(paper) == 5 and paper[-1] == astar[-1]
+    assert path_cost(st, 12, paper) == (0, 4) == path_cost(st, 12, planner.optimal(s, 12))
+    a = generate([detour_scan], "astar", progress=False)
+    p = generate([detour_scan], "paper", progress=False)
+    assert p.in_view_share == 1.0 > a.in_view_share
 
 
 def test_unknown_target_lists_valid_names(synth_root: Path) -> None:

@@ -88,6 +88,44 @@ def test_torchvision_backbone_builds() -> None:
     assert out.shape == (2, 1)
 
 
+def test_backbone_weights_must_fit(tmp_path: Path) -> None:
+    import torchvision
+
+    from aod_lerobot.errors import AODInputError
+    from aod_lerobot.policies.encoders import build_encoder
+
+    full = torchvision.models.resnet18(weights=None).state_dict()
+    torch.save(full, tmp_path / "resnet18.pth")  # with its classification head: the encoder drops it
+    model, dim = build_encoder("torchvision:resnet18", 128, str(tmp_path / "resnet18.pth"), freeze=True)
+    assert dim == 512
+    torch.testing.assert_close(model.module.conv1.weight, full["conv1.weight"])
+    model.train()
+    assert not model.module.training and not any(p.requires_grad for p in model.parameters())
+    torch.save({k: v for k, v in full.items() if not k.startswith("layer4.")}, tmp_path / "partial.pth")
+    with pytest.raises(AODInputError, match="missing keys .*layer4"):
+        build_encoder("torchvision:resnet18", 128, str(tmp_path / "partial.pth"))
+    torch.save({**full, "extra.weight": torch.zeros(1)}, tmp_path / "extra.pth")
+    with pytest.raises(AODInputError, match="unexpected keys .*extra.weight"):
+        build_encoder("torchvision:resnet18", 128, str(tmp_path / "extra.pth"))
+    with pytest.raises(AODInputError, match="does not exist"):
+        build_encoder("cnn", 128, str(tmp_path / "nope.pt"))
+
+
+def test_pose_input_is_off_by_default(bc_dataset: Path) -> None:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.factory import make_policy
+
+    ds = LeRobotDataset("local/aod_bc_test", root=bc_dataset)
+    paper = make_policy(AODBCConfig(device="cpu", dropout=0.0), ds_meta=ds.meta)
+    posed = make_policy(AODBCConfig(device="cpu", dropout=0.0, use_pose=True), ds_meta=ds.meta)
+    assert paper.state_mlp[0].in_features == 10 and posed.state_mlp[0].in_features == 14
+    paper.eval()
+    batch = {"observation.image": torch.rand(2, 3, 45, 80), "observation.state": torch.rand(2, 14)}
+    moved = {**batch, "observation.state": batch["observation.state"].clone()}
+    moved["observation.state"][:, 10:] += 5.0  # another home's frame
+    torch.testing.assert_close(paper.logits(batch), paper.logits(moved))
+
+
 def test_lerobot_eval_runs_on_avdb(bc_checkpoint: Path, synth_root: Path, tmp_path: Path) -> None:
     exe = Path(sys.executable).with_name("lerobot-eval")
     cmd = [

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from aod_lerobot.errors import AODInputError
 
-class AVDBFormatError(ValueError):
+
+class AVDBFormatError(AODInputError):
     """A scan folder does not follow the AVDB layout.
 
     The message always names the file, and where it applies the image (record) and the field, so

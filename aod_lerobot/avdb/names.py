@@ -7,7 +7,10 @@ digit 1 scene type (0 home, 1 office), 2-4 scene number, 5 scan, 6-11 image inde
 from __future__ import annotations
 
 import re
+import zlib
 from dataclasses import dataclass
+
+from aod_lerobot.errors import AODInputError
 
 _NAME = re.compile(r"^(\d)(\d{3})(\d)(\d{6})(\d{2})(\d{2})\.(jpg|png)$")
 SCAN_NAME = re.compile(r"^(Home|Office)_(\d{3})_(\d)$")
@@ -30,7 +33,7 @@ class ImageName:
 def parse_image_name(name: str) -> ImageName:
     m = _NAME.match(name)
     if m is None:
-        raise ValueError(f"not an AVDB image name: {name!r}")
+        raise AODInputError(f"not an AVDB image name: {name!r}")
     st, sn, scan, idx, cam, typ, _ = m.groups()
     return ImageName(int(st), int(sn), int(scan), int(idx), int(cam), int(typ))
 
@@ -49,3 +52,10 @@ def parse_scan_folder(name: str) -> tuple[int, int, int] | None:
     if m is None:
         return None
     return (0 if m.group(1) == "Home" else 1, int(m.group(2)), int(m.group(3)))
+
+
+def scan_seed(name: str) -> int:
+    """A stable 32-bit number of a scan name, for per-scan random streams (task sequences, random
+    agents). A hash of the bytes: names that are anagrams or share a character sum stay apart
+    (`sum(map(ord, ...))` made Home_001_2 and Home_002_1 collide)."""
+    return zlib.crc32(name.encode("utf-8"))

@@ -16,6 +16,12 @@ from aod_lerobot.avdb.scene import MOVES, Scene
 
 STATE_NAMES: list[str] = ["box_x1", "box_y1", "box_x2", "box_y2"] + [f"can_{m}" for m in MOVES] + ["pose_x", "pose_y", "pose_cos", "pose_sin"]
 STATE_DIM = len(STATE_NAMES)
+BOX = slice(0, 4)
+FEASIBLE = slice(4, 10)
+POSE = slice(10, 14)
+# The paper's inputs are the box and the feasible-action mask. The pose is in each scan's own frame,
+# so it means nothing in an unseen home: policies leave it out unless asked to take it.
+PAPER_STATE_DIM = FEASIBLE.stop
 
 
 def state_vector(scene: Scene, image: int, target_id: int) -> np.ndarray:
@@ -23,8 +29,8 @@ def state_vector(scene: Scene, image: int, target_id: int) -> np.ndarray:
     out = np.zeros(STATE_DIM, dtype=np.float32)
     box = scene.box_of(image, target_id)
     if box is not None:
-        out[0:4] = (box.x1 / w, box.y1 / h, box.x2 / w, box.y2 / h)
-    out[4:10] = scene.pointers[image] >= 0
+        out[BOX] = (box.x1 / w, box.y1 / h, box.x2 / w, box.y2 / h)
+    out[FEASIBLE] = scene.pointers[image] >= 0
     x, y, beta = scene.poses[image]
-    out[10:14] = (x, y, math.cos(beta), math.sin(beta))
+    out[POSE] = (x, y, math.cos(beta), math.sin(beta))
     return out

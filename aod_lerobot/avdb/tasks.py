@@ -16,6 +16,7 @@ from functools import cached_property
 import numpy as np
 
 from aod_lerobot.avdb.scene import Scene
+from aod_lerobot.errors import UnknownNameError
 
 DEFAULT_GOAL_DISTANCE = 1.0
 
@@ -79,7 +80,7 @@ class SceneTasks:
                 if t.name == name_or_id:
                     return t
             valid = sorted(t.name for t in self.targets.values())
-            raise KeyError(f"{self.scene.name}: no target named {name_or_id!r}; valid targets: {', '.join(valid)}")
+            raise UnknownNameError(f"{self.scene.name}: no target named {name_or_id!r}; valid targets: {', '.join(valid)}")
         return self.targets[name_or_id]
 
     @cached_property

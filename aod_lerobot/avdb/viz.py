@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from aod_lerobot.avdb.scene import Scene
+from aod_lerobot.errors import UnknownNameError
 
 
 def _layout_of(scene: Scene) -> dict | None:
@@ -87,7 +88,7 @@ def draw_view(scene: Scene, image: str, out: str | Path) -> Path:
     import cv2
 
     if image not in scene.index:
-        raise KeyError(f"{scene.name} has no image {image!r}")
+        raise UnknownNameError(f"{scene.name} has no image {image!r}")
     rgb = scene.rgb(image).copy()
     scale = max(1, int(round(640 / rgb.shape[1])))
     if scale > 1:

@@ -1,10 +1,15 @@
 """The contextualized memory graph (CMG), Section III-D of the seed paper.
 
-A node is a pose v = (x, y, beta) (eq. 5); the pose after an action follows eq. (6) with the scan's
-translation step d and rotation step alpha. A pose within a tolerance of an existing node *is* that
-node (which also re-anchors odometry there). Nodes keep the image feature of their view and the
-time step they were created at; edges keep their action. The local memory (LM, Fig. 5b) holds, per
-node and target, the box and the action taken there; it is written only when a task succeeds.
+A node is a pose v = (x, y, beta) (eq. 5). A pose within `pos_tol` and half a rotation step of an
+existing node *is* that node, which also re-anchors odometry there. Identity comes from the pose
+alone; an appearance check (`view_tol`, the mean absolute difference of the stored 8x6 view) is an
+optional extra. Nodes keep the image feature of their view and the time they were created (in
+decisions and in tasks of the scan's sequence); edges keep their action. The graph also remembers
+moves that collided (`blocked`): structure the robot has seen, whatever the task's outcome.
+
+The local memory (LM, Fig. 5b) holds, per node and target, the box and the action taken there; it is
+written only when a task succeeds, and the node where that task said `done` becomes an end state of
+the target.
 """
 
 from __future__ import annotations
@@ -19,35 +24,17 @@ from pathlib import Path
 import networkx as nx
 import numpy as np
 
+from aod_lerobot.avdb.poses import wrap_angle
 from aod_lerobot.avdb.scene import ACTIONS
+from aod_lerobot.errors import AODInputError
 
 FORMAT = "aod_lerobot.cmg"
-VERSION = 1
-
-# Translation directions relative to the heading; rotations turn by +/- alpha (eq. 6).
-_OFFSET = {"forward": 0.0, "backward": math.pi, "left": math.pi / 2, "right": -math.pi / 2}
+VERSION = 2
+DONE = ACTIONS.index("done")
 
 
-class CMGFileError(ValueError):
-    pass
-
-
-def next_pose(pose: tuple[float, float, float], action: str, d: float, alpha: float) -> tuple[float, float, float]:
-    """Eq. (6): rotations turn in place by +alpha (rotate_ccw) or -alpha (rotate_cw); translations move
-    d along the heading (forward), against it (backward) or at +/-90 degrees (left/right), keeping it."""
-    x, y, b = pose
-    if action == "rotate_ccw":
-        return (x, y, _wrap(b + alpha))
-    if action == "rotate_cw":
-        return (x, y, _wrap(b - alpha))
-    if action in _OFFSET:
-        a = b + _OFFSET[action]
-        return (x + d * math.cos(a), y + d * math.sin(a), b)
-    return pose  # done
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
+class CMGFileError(AODInputError):
+    """A memory file that cannot be used; the message names the file and the field."""
 
 
 def iou(a: tuple[float, ...] | None, b: tuple[float, ...] | None) -> float:
@@ -71,17 +58,18 @@ class ContextualizedMemoryGraph:
     d: float  # translation step, metres
     alpha: float  # rotation step, radians
     scene: str = ""
-    pos_tol: float | None = None  # default d / 2
-    # Odometry drifts (eq. 6 assumes every translation is exactly d along the heading), so a pose
-    # match is only trusted when the stored view also looks alike (mean absolute difference in [0, 1]).
-    view_tol: float = 0.01
+    pos_tol: float | None = None  # default d / 2: half the distance to the nearest other position
+    view_tol: float | None = None  # None: identity from pose alone
     poses: list[tuple[float, float, float]] = field(default_factory=list)
     features: list[np.ndarray] = field(default_factory=list)
-    created: list[int] = field(default_factory=list)
+    created: list[int] = field(default_factory=list)  # decision count at creation
+    created_task: list[int] = field(default_factory=list)  # task count at creation
     edges: dict[tuple[int, int], int] = field(default_factory=dict)  # (node, action) -> node
+    blocked: set[tuple[int, int]] = field(default_factory=set)  # (node, action) that collided
     memory: dict[int, dict[int, Memory]] = field(default_factory=dict)  # node -> target -> LM entry
     end_states: dict[int, set[int]] = field(default_factory=dict)  # target -> nodes where done succeeded
-    t: int = 0  # the time step of eq. (3): one per decision over the scan's whole task sequence
+    t: int = 0  # decisions so far over the scan's task sequence
+    tasks: int = 0  # tasks so far over the scan's task sequence
 
     def __post_init__(self) -> None:
         if self.pos_tol is None:
@@ -89,6 +77,7 @@ class ContextualizedMemoryGraph:
         # Indexes over `edges` (the only source of truth), so planning and the sub-CMG never scan all edges.
         self.out: dict[int, dict[int, int]] = {}  # node -> action -> node
         self.adjacent: dict[int, set[int]] = {}  # undirected, self-loops left out
+        self.max_step = 0.0  # the longest move seen, for an admissible A* heuristic on any geometry
         for (u, a), v in list(self.edges.items()):
             self.add_edge(u, a, v)
 
@@ -97,30 +86,30 @@ class ContextualizedMemoryGraph:
 
     # -- nodes and edges --------------------------------------------------------------------
     def find(self, pose: tuple[float, float, float], feature: np.ndarray | None = None) -> int | None:
-        """The node this pose is (within pos_tol, half a rotation step and, given a view feature,
-        view_tol), or None."""
+        """The node this pose is (within pos_tol and half a rotation step, and within view_tol of
+        its stored view when that check is on), or None."""
         if not self.poses:
             return None
         p = np.asarray(self.poses)
         dist = np.hypot(p[:, 0] - pose[0], p[:, 1] - pose[1])
         dang = np.abs(np.angle(np.exp(1j * (p[:, 2] - pose[2]))))
-        ok = (dist <= self.pos_tol) & (dang < self.alpha / 2)
-        cand = np.nonzero(ok)[0]
-        if feature is not None and cand.size:
+        cand = np.nonzero((dist <= self.pos_tol) & (dang < self.alpha / 2))[0]
+        if self.view_tol is not None and feature is not None and cand.size:
             f = np.asarray(feature, dtype=np.float32)
             cand = np.array([c for c in cand if self.features[c].shape == f.shape and np.abs(self.features[c] - f).mean() <= self.view_tol], dtype=int)
         if cand.size == 0:
             return None
         return int(cand[np.argmin(dist[cand])])
 
-    def locate(self, pose: tuple[float, float, float], feature: np.ndarray, t: int) -> int:
-        """The node of `pose`, created (with its view's feature and time step) if new."""
+    def locate(self, pose: tuple[float, float, float], feature: np.ndarray) -> int:
+        """The node of `pose`, created (with its view's feature and the current time) if new."""
         node = self.find(pose, feature)
         if node is not None:
             return node
-        self.poses.append(tuple(float(v) for v in pose))
+        self.poses.append((float(pose[0]), float(pose[1]), wrap_angle(float(pose[2]))))
         self.features.append(np.asarray(feature, dtype=np.float32))
-        self.created.append(int(t))
+        self.created.append(self.t)
+        self.created_task.append(self.tasks)
         return len(self.poses) - 1
 
     def add_edge(self, u: int, action: int, v: int) -> None:
@@ -135,6 +124,12 @@ class ContextualizedMemoryGraph:
         if u != v:
             self.adjacent.setdefault(u, set()).add(v)
             self.adjacent.setdefault(v, set()).add(u)
+            (xu, yu, _), (xv, yv, _) = self.poses[u], self.poses[v]
+            self.max_step = max(self.max_step, math.hypot(xu - xv, yu - yv))
+
+    def block(self, node: int, action: int) -> None:
+        """A move from `node` collided: never take it from memory again."""
+        self.blocked.add((int(node), int(action)))
 
     # -- local memory -----------------------------------------------------------------------
     def commit(self, target: int, steps: list[tuple[int, tuple[float, float, float, float] | None, int]]) -> None:
@@ -142,7 +137,7 @@ class ContextualizedMemoryGraph:
         for node, box, action in steps:
             if box is not None:
                 self.memory.setdefault(node, {})[target] = Memory(tuple(float(v) for v in box), int(action))
-        if steps and steps[-1][2] == ACTIONS.index("done"):
+        if steps and steps[-1][2] == DONE:
             self.end_states.setdefault(target, set()).add(steps[-1][0])
 
     def remembered(self, node: int, target: int) -> Memory | None:
@@ -153,18 +148,18 @@ class ContextualizedMemoryGraph:
 
     def plan(self, start: int, target: int) -> list[int] | None:
         """Actions of a shortest path (A* on the CMG) from `start` to a remembered end state of the
-        target, through nodes remembered for it (where it was in view on a successful task), ending
-        with done; None when there is none."""
+        target, through nodes remembered for it (where it was in view on a successful task) and
+        never along a move that collided, ending with done; None when there is none."""
         ends = self.end_states.get(target)
         # Memory search only starts from a state the memory holds for this target (Section III-E).
         if not ends or self.remembered(start, target) is None:
             return None
         if start in ends:
-            return [ACTIONS.index("done")]
+            return [DONE]
         g = nx.DiGraph()
         for u in self.remembered_nodes(target):
             for a, v in self.out.get(u, {}).items():
-                if v != u and self.remembered(v, target) is not None:
+                if v != u and (u, a) not in self.blocked and self.remembered(v, target) is not None:
                     g.add_edge(u, v, action=a)
         if start not in g:
             return None
@@ -180,11 +175,12 @@ class ContextualizedMemoryGraph:
                 best = path
         if best is None:
             return None
-        return [g.edges[u, v]["action"] for u, v in zip(best[:-1], best[1:], strict=True)] + [ACTIONS.index("done")]
+        return [g.edges[u, v]["action"] for u, v in zip(best[:-1], best[1:], strict=True)] + [DONE]
 
     def _heuristic(self, a: int, b: int) -> float:
+        # Admissible whatever the scan's geometry: no move is longer than the longest one seen.
         pa, pb = self.poses[a], self.poses[b]
-        return math.hypot(pa[0] - pb[0], pa[1] - pb[1]) / (self.d * 1.5)
+        return math.hypot(pa[0] - pb[0], pa[1] - pb[1]) / max(self.max_step, 1e-9)
 
     # -- persistence ------------------------------------------------------------------------
     def to_json(self) -> dict:
@@ -192,9 +188,10 @@ class ContextualizedMemoryGraph:
             "format": FORMAT, "version": VERSION, "scene": self.scene, "d": self.d, "alpha": self.alpha, "pos_tol": self.pos_tol,
             "view_tol": self.view_tol,
             "poses": self.poses, "features": [f.tolist() for f in self.features], "created": self.created,
-            "edges": [[u, a, v] for (u, a), v in self.edges.items()],
+            "created_task": self.created_task, "edges": [[u, a, v] for (u, a), v in self.edges.items()],
+            "blocked": sorted([u, a] for u, a in self.blocked),
             "memory": [[n, t, list(m.box), m.action] for n, ms in self.memory.items() for t, m in ms.items()],
-            "end_states": {str(t): sorted(ns) for t, ns in self.end_states.items()}, "t": self.t,
+            "end_states": {str(t): sorted(ns) for t, ns in self.end_states.items()}, "t": self.t, "tasks": self.tasks,
         }  # fmt: skip
 
     def save(self, path: str | Path) -> Path:
@@ -225,18 +222,40 @@ class ContextualizedMemoryGraph:
         if scene is not None and data.get("scene") != scene:
             raise CMGFileError(f"{path}: memory of scan {data.get('scene')!r}, not of {scene!r}")
         try:
-            g = cls(float(data["d"]), float(data["alpha"]), data["scene"], float(data["pos_tol"]), float(data["view_tol"]))
-            g.poses = [tuple(p) for p in data["poses"]]
+            view_tol = data["view_tol"]
+            g = cls(float(data["d"]), float(data["alpha"]), data["scene"], float(data["pos_tol"]), None if view_tol is None else float(view_tol))
+            g.poses = [(float(x), float(y), float(b)) for x, y, b in data["poses"]]
             g.features = [np.asarray(f, dtype=np.float32) for f in data["features"]]
             g.created = [int(t) for t in data["created"]]
-            for u, a, v in data["edges"]:
-                g.add_edge(int(u), int(a), int(v))
-            for n, t, box, a in data["memory"]:
-                g.memory.setdefault(int(n), {})[int(t)] = Memory(tuple(box), int(a))
-            g.end_states = {int(t): set(ns) for t, ns in data["end_states"].items()}
-            g.t = int(data["t"])
+            g.created_task = [int(t) for t in data["created_task"]]
+            edges = [(int(u), int(a), int(v)) for u, a, v in data["edges"]]
+            blocked = [(int(u), int(a)) for u, a in data["blocked"]]
+            memory = [(int(n), int(t), tuple(float(v) for v in box), int(a)) for n, t, box, a in data["memory"]]
+            end_states = {int(t): {int(n) for n in ns} for t, ns in data["end_states"].items()}
+            g.t, g.tasks = int(data["t"]), int(data["tasks"])
         except (KeyError, TypeError, ValueError) as exc:
             raise CMGFileError(f"{path}: malformed CMG file ({exc!r})") from exc
-        if not (len(g.poses) == len(g.features) == len(g.created)):
-            raise CMGFileError(f"{path}: fields 'poses', 'features' and 'created' differ in length")
+        n = len(g.poses)
+        if not (n == len(g.features) == len(g.created) == len(g.created_task)):
+            raise CMGFileError(f"{path}: fields 'poses', 'features', 'created' and 'created_task' differ in length")
+        _check_ids(path, "edges", [i for u, _, v in edges for i in (u, v)], n)
+        _check_ids(path, "blocked", [u for u, _ in blocked], n)
+        _check_ids(path, "memory", [m[0] for m in memory], n)
+        _check_ids(path, "end_states", [i for ns in end_states.values() for i in ns], n)
+        for field_name, actions in (("edges", [a for _, a, _ in edges]), ("blocked", [a for _, a in blocked]), ("memory", [m[3] for m in memory])):
+            bad = [a for a in actions if not 0 <= a < len(ACTIONS)]
+            if bad:
+                raise CMGFileError(f"{path}: field {field_name!r} has action index {bad[0]}, not one of 0..{len(ACTIONS) - 1}")
+        for u, a, v in edges:
+            g.add_edge(u, a, v)
+        g.blocked = set(blocked)
+        for node, target, box, a in memory:
+            g.memory.setdefault(node, {})[target] = Memory(box, a)
+        g.end_states = end_states
         return g
+
+
+def _check_ids(path: Path, field_name: str, ids: list[int], n: int) -> None:
+    bad = [i for i in ids if not 0 <= i < n]
+    if bad:
+        raise CMGFileError(f"{path}: field {field_name!r} refers to node {bad[0]}, but the graph has nodes 0..{n - 1}")

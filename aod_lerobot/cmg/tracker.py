@@ -1,30 +1,35 @@
 """Where the robot is in the CMG during one task: localised at the start (the scan's pose of the start
-image), then moved by eq. (6) after each action, the node found or created from pose and view."""
+image, as a robot that knows where it stands in its home), then moved by odometry after each action;
+the node is found or created from the pose (and, when that check is on, the view)."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from aod_lerobot.avdb.poses import compose
 from aod_lerobot.avdb.scene import ACTIONS, DONE
 from aod_lerobot.cmg.features import view_feature
-from aod_lerobot.cmg.graph import ContextualizedMemoryGraph, next_pose
+from aod_lerobot.cmg.graph import ContextualizedMemoryGraph
+from aod_lerobot.cmg.odometry import Odometry
 
 
 class TaskTracker:
-    def __init__(self, cmg: ContextualizedMemoryGraph, start_pose: tuple[float, float, float]) -> None:
+    def __init__(self, cmg: ContextualizedMemoryGraph, start_pose: tuple[float, float, float], odometry: Odometry | None = None) -> None:
         self.cmg = cmg
+        self.odometry = odometry or Odometry()
         self.start_pose = tuple(float(v) for v in start_pose)
         self.node: int | None = None
         self.pose: tuple[float, float, float] = self.start_pose
         self.prev_action: int | None = None
 
-    def observe(self, pixels: np.ndarray) -> int:
-        """The node of the current view (call once per decision, before deciding)."""
+    def observe(self, pixels: np.ndarray, measured: np.ndarray | None = None) -> int:
+        """The node of the current view (call once per decision, before deciding); `measured` is the
+        odometry of the previous action (the env's `info["odometry"]`)."""
         if self.node is None:
-            self.node = self.cmg.locate(self.start_pose, view_feature(pixels), self.cmg.t)
+            self.node = self.cmg.locate(self.start_pose, view_feature(pixels))
         elif self.prev_action != DONE:
-            pose = next_pose(self.pose, ACTIONS[self.prev_action], self.cmg.d, self.cmg.alpha)
-            node = self.cmg.locate(pose, view_feature(pixels), self.cmg.t)
+            motion = self.odometry.motion(ACTIONS[self.prev_action], measured, self.cmg.d, self.cmg.alpha)
+            node = self.cmg.locate(compose(self.pose, motion), view_feature(pixels))
             self.cmg.add_edge(self.node, self.prev_action, node)
             self.node = node
         # An existing node re-anchors odometry at its pose; a new one keeps the predicted pose.

@@ -1,11 +1,20 @@
 """Algorithm 1 as a wrapper around any agent of the evaluation harness.
 
-At each step: (1) if A* on the CMG finds a path from the current node to a remembered end state of
-this target, follow it (re-checking each step lands on the planned node) and end with `done`;
-(2) else, if the current node remembers this target and IoU(current box, remembered box) > u_th,
-take the remembered action; (3) else ask the wrapped policy. The robot is localised at the start of
-each task (the scan's pose of the start image) and follows eq. (6) within it. Memory is written only
-when a task succeeds; the CMG lives across the tasks of one scan and is reset for a new scan.
+Memory search starts only from a state the CMG remembers for this target (Section III-E), and only
+when the memory still agrees with what the robot sees: IoU(current box, remembered box) > u_th
+(eq. 7). Our reading of "if Ts cannot be obtained due to incompleteness of the CMG":
+
+1. **plan** — A* on the CMG from the current node to a remembered end state of the target, through
+   nodes remembered for it and never along a move that collided; followed step by step, and dropped
+   as soon as a step lands on another node than planned, the box there disagrees with the memory
+   (IoU <= u_th) or the planned move is not possible from here (the feasible-action mask of the
+   observation). Once the world has contradicted a plan, the rest of the task plans no more: a stale
+   memory (objects moved, odometry drifted) must not be followed to its end.
+2. **memory** — else the action remembered at this node, when the box agrees (IoU > u_th), the move
+   is possible from here and it never collided here: a single step on local evidence.
+3. **policy** — else the wrapped policy decides (fed the GFE when it takes the CMG feature).
+
+Each decision records its branch (`last_branch`); the harness reports each branch's share.
 """
 
 from __future__ import annotations
@@ -14,84 +23,90 @@ from pathlib import Path
 
 import numpy as np
 
-from aod_lerobot.cmg.features import graph_feature
+from aod_lerobot.avdb.scene import DONE
+from aod_lerobot.avdb.state import FEASIBLE
+from aod_lerobot.cmg.features import GFEConfig
 from aod_lerobot.cmg.graph import ContextualizedMemoryGraph, iou
-from aod_lerobot.cmg.tracker import TaskTracker
+from aod_lerobot.cmg.memory import CMGConfig, LongTermMemory
 
-
-def box_of(agent_pos: np.ndarray) -> tuple[float, float, float, float] | None:
-    """The normalised target box of an observation's state, None when the target is not in view."""
-    box = tuple(float(v) for v in agent_pos[:4])
-    return None if box[2] <= box[0] or box[3] <= box[1] else box
+BRANCHES: tuple[str, ...] = ("plan", "memory", "policy")
 
 
 class CMGAgent:
-    def __init__(self, inner: object, *, u_th: float = 0.5, n_step: int = 3, use_memory: bool = True, memory_dir: str | Path | None = None) -> None:
+    def __init__(
+        self, inner: object, *, u_th: float = 0.5, config: CMGConfig | None = None, use_memory: bool = True, memory_dir: str | Path | None = None,
+    ) -> None:  # fmt: skip
         self.inner = inner
         self.u_th = u_th
-        self.n_step = n_step
         self.use_memory = use_memory
-        self.memory_dir = Path(memory_dir) if memory_dir else None
+        # The graph feature follows the wrapped policy's own settings (those it was trained with).
+        self.memory = LongTermMemory(config or CMGConfig(gfe=getattr(inner, "gfe_config", GFEConfig())), memory_dir=memory_dir)
         self.name = f"{getattr(inner, 'name', 'policy')}+cmg"
-        self.cmg: ContextualizedMemoryGraph | None = None
         self.last_branch = "policy"
+        if hasattr(inner, "resolution"):
+            self.resolution = inner.resolution
+
+    @property
+    def cmg(self) -> ContextualizedMemoryGraph | None:
+        return self.memory.cmg
+
+    @property
+    def node(self) -> int:
+        return self.memory.node
 
     # -- harness hooks ------------------------------------------------------------------------
     def reset_scan(self, env) -> None:  # noqa: ANN001 - an AODEnv
-        s = env.scene
-        path = self._memory_path(s.name)
-        if path is not None and path.is_file():
-            self.cmg = ContextualizedMemoryGraph.load(path, scene=s.name)
-        else:
-            self.cmg = ContextualizedMemoryGraph(s.translation_step, s.rotation_step, s.name)
+        self.memory.reset_scan(env.scene)
         self.inner.reset_scan(env)
 
     def reset_task(self, env) -> None:  # noqa: ANN001
-        self.tracker = TaskTracker(self.cmg, tuple(env.scene.poses[env.current_image]))
-        self.target = env.target_id
-        self.steps: list[tuple[int, tuple | None, int]] = []
+        self.memory.start_task(tuple(env.scene.poses[env.current_image]), env.target_id)
         self.plan: list[int] = []
         self.expected: int | None = None
+        self.plans_trusted = True
         self.inner.reset_task(env)
 
     def end_task(self, env, info: dict) -> None:  # noqa: ANN001
-        if info.get("is_success"):
-            self.cmg.commit(self.target, self.steps)
-            if self.memory_dir is not None:
-                self.cmg.save(self._memory_path(self.cmg.scene))
+        self.memory.end_task(info)
         if hasattr(self.inner, "end_task"):
             self.inner.end_task(env, info)
 
     # -- the decision -------------------------------------------------------------------------
-    @property
-    def node(self) -> int | None:
-        return self.tracker.node
-
     def act(self, obs: dict[str, np.ndarray], env) -> int:  # noqa: ANN001
-        node = self.tracker.observe(obs["pixels"])
-        box = box_of(obs["agent_pos"])
-        a, branch = self._decide(obs, env, box)
-        self.steps.append((node, box, a))
-        self.tracker.acted(a)
+        self.memory.observe(obs["pixels"], obs["agent_pos"], getattr(env, "odometry", None))
+        a, branch = self._decide(obs, env)
+        self.memory.record(a)
         self.last_branch = branch
         return a
 
-    def _decide(self, obs: dict[str, np.ndarray], env, box: tuple | None) -> tuple[int, str]:  # noqa: ANN001
+    def _agrees(self) -> bool:
+        mem = self.cmg.remembered(self.node, self.memory.target)
+        return mem is not None and iou(self.memory.box, mem.box) > self.u_th
+
+    def _decide(self, obs: dict[str, np.ndarray], env) -> tuple[int, str]:  # noqa: ANN001
         if self.use_memory:
-            if self.plan and self.expected is not None and self.node != self.expected:
-                self.plan = []  # the world did not go as remembered: stop following the plan
-            if not self.plan:
-                self.plan = self.cmg.plan(self.node, self.target) or []
+            cmg, node, target = self.cmg, self.node, self.memory.target
+            feasible = np.asarray(obs["agent_pos"])[FEASIBLE] > 0.5
+
+            def possible(a: int) -> bool:
+                return a == DONE or bool(feasible[a])
+
+            agrees = self._agrees()
+            if self.plan and (node != self.expected or not agrees or not possible(self.plan[0])):
+                self.plan = []  # the world did not go as remembered
+                self.plans_trusted = False
+            if not self.plan and self.plans_trusted and agrees:
+                self.plan = cmg.plan(node, target) or []
+                if self.plan and not possible(self.plan[0]):
+                    self.plan = []
+                    self.plans_trusted = False
             if self.plan:
                 a = self.plan.pop(0)
-                self.expected = self.cmg.edges.get((self.node, a))
+                self.expected = cmg.edges.get((node, a), node)
                 return a, "plan"
-            mem = self.cmg.remembered(self.node, self.target)
-            if mem is not None and iou(box, mem.box) > self.u_th:
+            mem = cmg.remembered(node, target)
+            if agrees and possible(mem.action) and (node, mem.action) not in cmg.blocked:
                 return mem.action, "memory"
         if getattr(self.inner, "uses_cmg_feature", False):
-            obs = {**obs, "cmg": graph_feature(self.cmg, self.node, self.cmg.t, self.n_step)}
+            obs = {**obs, "cmg": self.memory.feature()}
         return int(self.inner.act(obs, env)), "policy"
-
-    def _memory_path(self, scene: str) -> Path | None:
-        return None if self.memory_dir is None else self.memory_dir / f"{scene}.cmg.json"

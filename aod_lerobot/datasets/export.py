@@ -13,9 +13,12 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from aod_lerobot import __version__
+from aod_lerobot.avdb.names import scan_seed
 from aod_lerobot.avdb.scene import ACTION_INDEX, ACTIONS, Scene, find_scans, load_scene
 from aod_lerobot.avdb.state import STATE_DIM, STATE_NAMES, state_vector
-from aod_lerobot.expert.trajectory import TrajectoryFileError, read_trajectories, trajectory_meta_path
+from aod_lerobot.cmg.features import GFE_DIM, GFEConfig
+from aod_lerobot.cmg.memory import CMGConfig
+from aod_lerobot.expert.trajectory import Trajectory, TrajectoryFileError, read_trajectories, trajectory_meta_path
 
 AOD_META_FILE = "meta/aod_lerobot.json"
 FPS = 10  # nominal: one frame per decision; AOD steps are discrete, not timed
@@ -25,8 +28,6 @@ def features(resolution: tuple[int, int], cmg_feature: bool = False) -> dict:
     w, h = resolution
     extra = {}
     if cmg_feature:
-        from aod_lerobot.cmg.features import GFE_DIM
-
         extra["observation.cmg"] = {"dtype": "float32", "shape": (GFE_DIM,), "names": None}
     return extra | {
         "observation.image": {"dtype": "image", "shape": (h, w, 3), "names": ["height", "width", "channels"]},
@@ -63,13 +64,16 @@ def _scan_paths(traj_file: Path, scenes: list[str | Path] | None) -> tuple[dict[
 
 def export_dataset(
     trajectories: str | Path, repo_id: str, root: str | Path, *, scenes: list[str | Path] | None = None,
-    resolution: tuple[int, int] = (160, 90), overwrite: bool = False, progress: bool = True, cmg_feature: bool = False, n_step: int = 3,
+    resolution: tuple[int, int] = (160, 90), overwrite: bool = False, progress: bool = True, cmg_feature: bool = False,
+    gfe: GFEConfig | None = None, cmg_sequence_length: int = 50, seed: int = 0,
 ) -> dict:  # fmt: skip
     """Write one episode per trajectory; the folder appears at `root` only once it is complete.
 
-    With `cmg_feature`, each frame also gets `observation.cmg`: the GFE of the CMG the robot would
-    have built by then, replaying the file's trajectories in order per scan as one long-term task
-    sequence (memory written after each, since expert trajectories succeed)."""
+    With `cmg_feature`, each frame also gets `observation.cmg`: the GFE of the CMG the robot has built
+    by then, drawn the way evaluation draws it. Per scan the trajectories are put in a seeded order
+    and cut into long-term sequences of `cmg_sequence_length` tasks (evaluation's tasks per scan),
+    each replayed through the environment with one fresh CMG (`envs.wrappers.CMGObservation`, the same
+    memory code as `CMGAgent`), the memory written after every successful one."""
     import datasets
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.datasets.utils import create_lerobot_dataset_card
@@ -79,10 +83,15 @@ def export_dataset(
     root = Path(root)
     if root.exists() and not overwrite:
         raise FileExistsError(f"{root} exists (pass overwrite to replace it)")
+    # A killed export leaves its hidden temporary folder; the next export of the same root removes it.
+    for stale in root.parent.glob(f".{root.name}.*.tmp") if root.parent.is_dir() else ():
+        shutil.rmtree(stale, ignore_errors=True)
     scans, side = _scan_paths(traj_file, scenes)
     trajs = list(read_trajectories(traj_file))
     if not trajs:
         raise TrajectoryFileError(f"{traj_file}: no trajectories")
+    gfe = gfe or GFEConfig()
+    cmg = _replay_cmg_features(traj_file, trajs, scans, resolution, gfe, cmg_sequence_length, seed, progress) if cmg_feature else None
     loaded: dict[str, Scene] = {}
     pixels: dict[tuple[str, str], np.ndarray] = {}
     root.parent.mkdir(parents=True, exist_ok=True)
@@ -92,14 +101,11 @@ def export_dataset(
     ds = None
     try:
         ds = LeRobotDataset.create(repo_id, FPS, features(resolution, cmg_feature), root=tmp_parent / "dataset", use_videos=False, image_writer_threads=4)
-        memory = _CMGReplay(n_step) if cmg_feature else None
         for lineno, t in enumerate(tqdm(trajs, desc="export", unit="episode", disable=not progress), start=1):
             if t.scene not in scans:
                 raise TrajectoryFileError(f"{traj_file}, trajectory {lineno}: field 'scene' names {t.scene!r}, not among the scans {sorted(scans)}")
             scene = loaded.get(t.scene) or loaded.setdefault(t.scene, load_scene(scans[t.scene]))
-            if memory is not None:
-                memory.start(scene, t)
-            for name, action in zip(t.images, t.actions, strict=True):
+            for k, (name, action) in enumerate(zip(t.images, t.actions, strict=True)):
                 if name not in scene.index:
                     raise TrajectoryFileError(f"{traj_file}, trajectory {lineno}: field 'images' has {name!r}, not an image of {t.scene}")
                 key = (t.scene, name)
@@ -113,12 +119,10 @@ def export_dataset(
                     "image_name": name,
                     "task": t.target,
                 }
-                if memory is not None:
-                    frame["observation.cmg"] = memory.step(pixels[key], frame["observation.state"], ACTION_INDEX[action])
+                if cmg is not None:
+                    frame["observation.cmg"] = cmg[lineno - 1][k]
                 ds.add_frame(frame)
                 frames += 1
-            if memory is not None:
-                memory.finish()
             ds.save_episode()
         ds.finalize()
         # The writer's staging folder for PNGs is empty once frames are embedded in the parquet files.
@@ -127,7 +131,8 @@ def export_dataset(
             "aod_lerobot_version": __version__, "actions": list(ACTIONS), "state_names": STATE_NAMES,
             "strategy": side.get("strategy", "unknown"), "generator": side.get("generator"), "generator_seed": side.get("generator_seed"),
             "goal_distance": side.get("goal_distance"), "scans": sorted(loaded), "resolution": list(resolution),
-            "episodes": len(trajs), "frames": frames, "cmg_feature": cmg_feature, "n_step": n_step if cmg_feature else None,
+            "episodes": len(trajs), "frames": frames, "cmg_feature": cmg_feature,
+            "gfe": gfe.to_json() if cmg_feature else None, "cmg_sequence_length": cmg_sequence_length if cmg_feature else None,
         }  # fmt: skip
         (tmp_parent / "dataset" / AOD_META_FILE).write_text(json.dumps(meta, indent=2))
         card = create_lerobot_dataset_card(
@@ -155,33 +160,33 @@ def export_dataset(
     return {"episodes": len(trajs), "frames": frames, "seconds": seconds, "bytes": size, "root": str(root)}
 
 
-class _CMGReplay:
-    """The CMG of each scan as the robot would build it walking the trajectories in order."""
+def _replay_cmg_features(
+    traj_file: Path, trajs: list[Trajectory], scans: dict[str, Path], resolution: tuple[int, int], gfe: GFEConfig, sequence_length: int,
+    seed: int, progress: bool,
+) -> list[list[np.ndarray]]:  # fmt: skip
+    """Per trajectory, the `observation.cmg` of each of its frames (see `export_dataset`)."""
+    from aod_lerobot.envs.aod_env import AODEnv
+    from aod_lerobot.envs.wrappers import CMGObservation
 
-    def __init__(self, n_step: int) -> None:
-        self.n_step = n_step
-        self.graphs: dict = {}
-
-    def start(self, scene: Scene, traj) -> None:  # noqa: ANN001 - a Trajectory
-        from aod_lerobot.cmg.graph import ContextualizedMemoryGraph
-        from aod_lerobot.cmg.tracker import TaskTracker
-
-        if scene.name not in self.graphs:  # (an empty CMG is falsy: no `get(...) or ...` here)
-            self.graphs[scene.name] = ContextualizedMemoryGraph(scene.translation_step, scene.rotation_step, scene.name)
-        self.cmg = self.graphs[scene.name]
-        self.tracker = TaskTracker(self.cmg, tuple(scene.poses[scene.index[traj.start]]))
-        self.target = traj.target_id
-        self.steps: list = []
-
-    def step(self, pixels: np.ndarray, state: np.ndarray, action: int) -> np.ndarray:
-        from aod_lerobot.cmg.features import graph_feature
-        from aod_lerobot.cmg.wrapper import box_of
-
-        node = self.tracker.observe(pixels)
-        feature = graph_feature(self.cmg, node, self.cmg.t, self.n_step)
-        self.steps.append((node, box_of(state), action))
-        self.tracker.acted(action)
-        return feature
-
-    def finish(self) -> None:
-        self.cmg.commit(self.target, self.steps)
+    by_scan: dict[str, list[int]] = {}
+    for i, t in enumerate(trajs):
+        if t.scene not in scans:
+            raise TrajectoryFileError(f"{traj_file}, trajectory {i + 1}: field 'scene' names {t.scene!r}, not among the scans {sorted(scans)}")
+        by_scan.setdefault(t.scene, []).append(i)
+    out: list[list[np.ndarray]] = [[] for _ in trajs]
+    bar = tqdm(total=len(trajs), desc="CMG feature", unit="episode", disable=not progress)
+    for scan, idxs in by_scan.items():
+        # The expert's few unavoidable out-of-view states must not end the replay early.
+        env = CMGObservation(AODEnv([scans[scan]], resolution=resolution, keep_in_view=False, max_steps=10**6), CMGConfig(gfe=gfe),
+                             sequence_length=sequence_length)  # fmt: skip
+        for i in np.random.default_rng([seed, scan_seed(scan)]).permutation(idxs):
+            t = trajs[i]
+            obs, info = env.reset(options={"scene": scan, "start": t.start, "target": t.target})
+            for name, action in zip(t.images, t.actions, strict=True):
+                if info["image"] != name:
+                    raise TrajectoryFileError(f"{traj_file}, trajectory {i + 1}: field 'images' has {name!r} where its actions lead to {info['image']!r}")
+                out[i].append(obs["cmg"])
+                obs, _, _, _, info = env.step(ACTION_INDEX[action])
+            bar.update(1)
+    bar.close()
+    return out

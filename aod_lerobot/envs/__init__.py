@@ -1,13 +1,8 @@
-"""Gymnasium environments; importing this module registers `aod_lerobot/AOD-v0` with gymnasium and
-the `avdb` env type with lerobot."""
+"""Gymnasium environments and wrappers; importing this module also registers the `avdb` env type
+with lerobot (the gymnasium id `aod_lerobot/AOD-v0` is registered by `import aod_lerobot`)."""
 
-import gymnasium as gym
-
-from aod_lerobot.envs.aod_env import ENV_ID, AODEnv
-
-if ENV_ID not in gym.registry:
-    gym.register(id=ENV_ID, entry_point="aod_lerobot.envs.aod_env:AODEnv", disable_env_checker=False)
-
-from aod_lerobot.envs.configuration_avdb import AVDBEnvConfig  # noqa: E402 - registers after gym
+from aod_lerobot import ENV_ID
+from aod_lerobot.envs.aod_env import AODEnv
+from aod_lerobot.envs.configuration_avdb import AVDBEnvConfig
 
 __all__ = ["ENV_ID", "AODEnv", "AVDBEnvConfig"]

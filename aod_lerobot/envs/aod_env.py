@@ -4,6 +4,10 @@
 - The target leaving the view: terminated, failure (`keep_in_view=False` relaxes it).
 - `done` succeeds iff the target is in view within the goal distance; either way it ends the episode.
 - `max_steps` moves without `done`: truncated.
+
+Each step also reports what the robot's odometry measures (`info["odometry"]`, and the `odometry`
+property): the move's (forward, left, turn) in the robot's frame, from the scan's measured camera
+poses of the two images; zeros for `done` and for a collision (the robot did not move).
 """
 
 from __future__ import annotations
@@ -16,11 +20,12 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from aod_lerobot import ENV_ID  # noqa: F401 - re-exported for older imports
+from aod_lerobot.avdb.poses import relative_motion
 from aod_lerobot.avdb.scene import ACTIONS, DONE, Scene, find_scans, load_scene
 from aod_lerobot.avdb.state import STATE_DIM, state_vector
 from aod_lerobot.avdb.tasks import DEFAULT_GOAL_DISTANCE, SceneTasks, Task
-
-ENV_ID = "aod_lerobot/AOD-v0"
+from aod_lerobot.errors import UnknownNameError
 
 
 class _Scan:
@@ -79,13 +84,14 @@ class AODEnv(gym.Env):
         self._target = 0
         self._target_name = ""
         self._steps = 0
+        self._odometry = np.zeros(3)
 
     # -- scans and tasks -----------------------------------------------------------------------
     def scan(self, name: str) -> _Scan:
         if name not in self._scans:
             path = next((p for p in self.scan_paths if p.name == name), None)
             if path is None:
-                raise KeyError(f"no scan {name!r}; scans: {[p.name for p in self.scan_paths]}")
+                raise UnknownNameError(f"no scan {name!r}; scans: {[p.name for p in self.scan_paths]}")
             self._scans[name] = _Scan(path, self.resolution, self.goal_distance, self.keep_in_view)
         return self._scans[name]
 
@@ -120,6 +126,11 @@ class AODEnv(gym.Env):
 
     task = task_description  # lerobot's rollout asks for either name
 
+    @property
+    def odometry(self) -> np.ndarray:
+        """The last step's measured motion (forward, left, turn); zeros after a reset."""
+        return self._odometry.copy()
+
     def _observation(self) -> dict[str, np.ndarray]:
         # A copy: gymnasium requires fresh observation data per call (users keep what they get).
         return {"pixels": self._scan.pixels[self._cur].copy(), "agent_pos": state_vector(self._scan.scene, self._cur, self._target)}
@@ -130,6 +141,7 @@ class AODEnv(gym.Env):
         return {
             "scene": self.scene.name, "image": self.scene.image_names[self._cur], "target": self._target_name,
             "distance": dist, "is_success": success, "failure": failure or "", "steps": self._steps,
+            "odometry": self._odometry.copy(),
         }  # fmt: skip
 
     # -- gymnasium API -------------------------------------------------------------------------
@@ -141,7 +153,7 @@ class AODEnv(gym.Env):
             if scan_name is None:
                 scan_name = next((p.name for p in self.scan_paths if options["start"] in self.scan(p.name).scene.index), None)
                 if scan_name is None:
-                    raise KeyError(f"start image {options['start']!r} is in none of the scans")
+                    raise UnknownNameError(f"start image {options['start']!r} is in none of the scans")
             self._scan = self.scan(scan_name)
             info = self._scan.tasks.target(options["target"])
             self._cur = self._scan.scene.index[options["start"]]
@@ -160,6 +172,7 @@ class AODEnv(gym.Env):
             self._cur = scan.scene.index[task.start]
             self._target, self._target_name = task.target_id, task.target
         self._steps = 0
+        self._odometry = np.zeros(3)
         return self._observation(), self._info()
 
     def step(self, action: int) -> tuple[dict, float, bool, bool, dict]:
@@ -169,6 +182,7 @@ class AODEnv(gym.Env):
             raise ValueError(f"action {action!r} is not in {self.action_space}")
         a = int(arr.reshape(-1)[0])
         self._steps += 1
+        self._odometry = np.zeros(3)
         t = self._scan.tasks.targets.get(self._target)
         if a == DONE:
             in_view = t is not None and bool(t.in_view[self._cur])
@@ -178,6 +192,7 @@ class AODEnv(gym.Env):
         nxt = int(self._scan.scene.pointers[self._cur, a])
         if nxt < 0:
             return self._observation(), 0.0, True, False, self._info(False, "collision")
+        self._odometry = relative_motion(self._scan.scene.poses[self._cur], self._scan.scene.poses[nxt])
         self._cur = nxt
         if self.keep_in_view and (t is None or not t.in_view[nxt]):
             return self._observation(), 0.0, True, False, self._info(False, "target_lost")

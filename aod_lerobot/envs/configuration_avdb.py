@@ -8,8 +8,8 @@ from dataclasses import dataclass, field
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 
+from aod_lerobot import ENV_ID
 from aod_lerobot.avdb.state import STATE_DIM
-from aod_lerobot.envs.aod_env import ENV_ID
 
 
 @EnvConfig.register_subclass("avdb")

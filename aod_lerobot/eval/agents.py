@@ -12,8 +12,11 @@ from typing import Protocol
 
 import numpy as np
 
+from aod_lerobot.avdb.names import scan_seed
 from aod_lerobot.avdb.scene import ACTION_INDEX, DONE, MOVES
+from aod_lerobot.cmg.features import GFEConfig
 from aod_lerobot.envs.aod_env import AODEnv
+from aod_lerobot.errors import AODInputError
 
 
 class Agent(Protocol):
@@ -36,7 +39,7 @@ class RandomAgent:
         self.rng = np.random.default_rng(seed)
 
     def reset_scan(self, env: AODEnv) -> None:
-        self.rng = np.random.default_rng([self.seed, sum(map(ord, env.scene.name))])
+        self.rng = np.random.default_rng([self.seed, scan_seed(env.scene.name)])
 
     def reset_task(self, env: AODEnv) -> None:
         pass
@@ -106,8 +109,10 @@ class LeRobotAgent:
         self.name = f"{cfg.type}:{path}"
         image = next(iter(cfg.image_features.values()))
         self.resolution = (int(image.shape[2]), int(image.shape[1]))  # (W, H) from (C, H, W)
-        # BC-G and its kin take the CMG's graph feature: the CMG wrapper puts it in obs["cmg"].
+        # BC-G and its kin take the CMG's graph feature: the CMG wrapper puts it in obs["cmg"], computed
+        # with the settings the policy was trained with.
         self.uses_cmg_feature = "observation.cmg" in cfg.input_features
+        self.gfe_config = gfe_config_of(cfg)
 
     def reset_scan(self, env: AODEnv) -> None:
         self.policy.reset()
@@ -123,11 +128,21 @@ class LeRobotAgent:
         batch["task"] = [env.task_description]
         if self.uses_cmg_feature:
             if "cmg" not in obs:
-                raise ValueError(f"{self.name} takes the CMG feature: run it wrapped in the CMG (aod eval --cmg)")
+                raise AODInputError(f"{self.name} takes the CMG feature: run it wrapped in the CMG (aod eval --cmg)")
             batch["observation.cmg"] = torch.from_numpy(obs["cmg"])[None].float()
         with torch.inference_mode():
             action = self.post(self.policy.select_action(self.pre(batch)))
         return int(action.reshape(-1)[0])
+
+
+def gfe_config_of(policy_config: object) -> GFEConfig:
+    """The CMG feature settings a policy config records (the project default where it has none)."""
+    default = GFEConfig()
+    return GFEConfig(
+        int(getattr(policy_config, "gfe_n_step", default.n_step)),
+        getattr(policy_config, "gfe_time_unit", default.time_unit),
+        float(getattr(policy_config, "gfe_tau", default.tau)),
+    )
 
 
 def make_agent(spec: str, seed: int = 0) -> Agent:

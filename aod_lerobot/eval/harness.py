@@ -8,7 +8,11 @@ measured around the agent's decision only, never around the environment step.
     APL = sum of path lengths of successful tasks / successful tasks      (9)
     ADT = decision time summed over successful tasks / their path length  (10)
 
-A path length is the number of actions taken, `done` included.
+A path length is the number of actions taken, `done` included. Beyond the paper, SPL (success
+weighted by path length, as embodied-navigation benchmarks report it) is the mean over tasks of
+success x optimal length / max(path length, optimal length), the optimal length being the exact
+expert's (`optimal` strategy) under the same rules, so that methods that succeed only on short
+tasks cannot look efficient.
 """
 
 from __future__ import annotations
@@ -22,8 +26,10 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
+from aod_lerobot.avdb.names import scan_seed
 from aod_lerobot.envs.aod_env import AODEnv
 from aod_lerobot.eval.agents import Agent
+from aod_lerobot.expert.strategies import ExpertPlanner
 
 PL_BINS = [(1, 5), (6, 10), (11, 15), (16, 20), (21, 30), (31, 10**9)]
 
@@ -40,6 +46,14 @@ class TaskResult:
     decision_time: float
     path: list[str] = field(default_factory=list)
     branches: list[str] = field(default_factory=list)  # per decision: plan / memory / policy
+    optimal_length: int = 0  # the exact expert's path length for this task, done included
+    nodes: list[int] = field(default_factory=list)  # per decision: the CMG node the robot was placed at (-1: no CMG)
+
+
+def spl(r: TaskResult) -> float:
+    if not r.success or r.optimal_length <= 0:
+        return 0.0
+    return r.optimal_length / max(r.path_length, r.optimal_length)
 
 
 def metrics(results: list[TaskResult]) -> dict:
@@ -47,6 +61,7 @@ def metrics(results: list[TaskResult]) -> dict:
     pl = sum(r.path_length for r in ok)
     return {
         "sr": len(ok) / len(results) if results else float("nan"),
+        "spl": float(np.mean([spl(r) for r in results])) if results else float("nan"),
         "apl": pl / len(ok) if ok else float("nan"),
         "adt": sum(r.decision_time for r in ok) / pl if pl else float("nan"),
         "tasks": len(results),
@@ -54,6 +69,7 @@ def metrics(results: list[TaskResult]) -> dict:
         "failures": dict(Counter(r.failure for r in results if not r.success)),
         "path_length_bins": {f"{a}-{b}" if b < 10**9 else f"{a}+": sum(a <= r.path_length <= b for r in ok) for a, b in PL_BINS},
         "memory_share": _memory_share(results),
+        "branch_share": _branch_share(results),
         "memory_hit_rate_by_task_index": _hit_rate_by_index(results),
     }
 
@@ -64,6 +80,13 @@ def _memory_share(results: list[TaskResult]) -> float:
     return sum(b != "policy" for b in steps) / len(steps) if steps else 0.0
 
 
+def _branch_share(results: list[TaskResult]) -> dict[str, float]:
+    """Share of all decisions taken by each branch of Algorithm 1 (policy alone: all "policy")."""
+    steps = Counter(b for r in results for b in r.branches)
+    total = sum(steps.values())
+    return {b: steps.get(b, 0) / total if total else 0.0 for b in ("plan", "memory", "policy")}
+
+
 def _hit_rate_by_index(results: list[TaskResult]) -> list[float]:
     """Per task index within a scan, the share of decisions the memory made (over all scans)."""
     by: dict[int, list[str]] = {}
@@ -72,44 +95,54 @@ def _hit_rate_by_index(results: list[TaskResult]) -> list[float]:
     return [round(sum(b != "policy" for b in by[i]) / len(by[i]), 4) if by[i] else 0.0 for i in sorted(by)]
 
 
-def task_sequence(env: AODEnv, n: int, seed: int) -> list:
-    """A fixed, seeded sequence of `n` tasks of the env's current scan (with repeats only if needed)."""
+ALL_TASKS = "all"
+
+
+def task_sequence(env: AODEnv, n: int | str, seed: int) -> list:
+    """A fixed, seeded sequence of `n` tasks of the env's current scan (with repeats only if needed);
+    `n = "all"`: every task the env samples from, each once, in a seeded order."""
     tasks = env.task_list
-    rng = np.random.default_rng([seed, sum(map(ord, env.scene.name))])
-    idx = rng.choice(len(tasks), size=n, replace=n > len(tasks))
+    rng = np.random.default_rng([seed, scan_seed(env.scene.name)])
+    if n == ALL_TASKS:
+        return [tasks[i] for i in rng.permutation(len(tasks))]
+    idx = rng.choice(len(tasks), size=int(n), replace=int(n) > len(tasks))
     return [tasks[i] for i in idx]
 
 
 def run_long_term(
-    agent: Agent, scan_paths: list[Path], *, tasks_per_scene: int = 50, seed: int = 0, resolution: tuple[int, int] = (160, 90),
+    agent: Agent, scan_paths: list[Path], *, tasks_per_scene: int | str = 50, seed: int = 0, resolution: tuple[int, int] = (160, 90),
     max_steps: int = 100, goal_distance: float = 1.0, progress: bool = True,
 ) -> tuple[dict, list[TaskResult]]:  # fmt: skip
     results: list[TaskResult] = []
     per_scan = {}
-    bar = tqdm(total=tasks_per_scene * len(scan_paths), desc=f"eval {agent.name}", unit="task", disable=not progress)
+    bar = tqdm(total=None if tasks_per_scene == ALL_TASKS else tasks_per_scene * len(scan_paths), desc=f"eval {agent.name}", unit="task",
+               disable=not progress)  # fmt: skip
     for scan in scan_paths:
         env = AODEnv([scan], resolution=resolution, max_steps=max_steps, goal_distance=goal_distance)
         env.reset(seed=seed)  # loads the scan; the tasks below are set explicitly
         agent.reset_scan(env)
+        planner = ExpertPlanner(env.scene_tasks)
         scan_results = []
         for k, task in enumerate(task_sequence(env, tasks_per_scene, seed)):
             obs, info = env.reset(options={"scene": task.scene, "start": task.start, "target": task.target})
             agent.reset_task(env)
             path = [info["image"]]
-            branches = []
+            branches, nodes = [], []
             dt = 0.0
             while True:
                 t0 = time.perf_counter()
                 a = agent.act(obs, env)
                 dt += time.perf_counter() - t0
                 branches.append(getattr(agent, "last_branch", "policy"))
+                nodes.append(getattr(agent, "node", -1))
                 obs, _, term, trunc, info = env.step(a)
                 path.append(info["image"])
                 if term or trunc:
                     break
             if hasattr(agent, "end_task"):
                 agent.end_task(env, info)  # memory is written here, after the task, only on success
-            r = TaskResult(task.scene, k, task.start, task.target, bool(info["is_success"]), info["failure"], info["steps"], dt, path, branches)
+            optimal = len(planner.optimal(env.scene.index[task.start], env.target_id))  # states = moves + done
+            r = TaskResult(task.scene, k, task.start, task.target, bool(info["is_success"]), info["failure"], info["steps"], dt, path, branches, optimal, nodes)
             scan_results.append(r)
             bar.update(1)
             bar.set_postfix(sr=f"{np.mean([x.success for x in results + scan_results]):.2f}")
@@ -125,11 +158,13 @@ def _fmt(x: float, nd: int = 3) -> str:
 
 
 def markdown_table(summary: dict) -> str:
-    rows = ["| scan | tasks | SR | APL | ADT (s) |", "|---|---|---|---|---|"]
+    rows = ["| scan | tasks | SR | SPL | APL | ADT (s) |", "|---|---|---|---|---|---|"]
     for name, m in summary["per_scan"].items():
-        rows.append(f"| {name} | {m['tasks']} | {_fmt(m['sr'])} | {_fmt(m['apl'])} | {_fmt(m['adt'], 6)} |")
-    rows.append(f"| **all** | {summary['tasks']} | {_fmt(summary['sr'])} | {_fmt(summary['apl'])} | {_fmt(summary['adt'], 6)} |")
-    rows.append(f"\nmemory share (steps decided by the CMG): {summary['memory_share']:.3f}")
+        rows.append(f"| {name} | {m['tasks']} | {_fmt(m['sr'])} | {_fmt(m['spl'])} | {_fmt(m['apl'])} | {_fmt(m['adt'], 6)} |")
+    rows.append(f"| **all** | {summary['tasks']} | {_fmt(summary['sr'])} | {_fmt(summary['spl'])} | {_fmt(summary['apl'])} | {_fmt(summary['adt'], 6)} |")
+    share = summary["branch_share"]
+    rows.append(f"\nmemory share (steps decided by the CMG): {summary['memory_share']:.3f} "
+                f"(plan {share['plan']:.3f}, remembered action {share['memory']:.3f}, policy {share['policy']:.3f})")  # fmt: skip
     return "\n".join(rows) + "\n"
 
 

@@ -14,6 +14,7 @@ from tqdm.auto import tqdm
 from aod_lerobot.avdb.scene import find_scans, load_scene
 from aod_lerobot.avdb.synth.generate import LAYOUT_FILE
 from aod_lerobot.avdb.tasks import DEFAULT_GOAL_DISTANCE, SceneTasks, Task
+from aod_lerobot.errors import AODInputError, UnknownNameError
 from aod_lerobot.expert.strategies import STRATEGIES, ExpertPlanner, StrategyFailed
 from aod_lerobot.expert.trajectory import Trajectory, trajectory_meta_path
 
@@ -63,7 +64,7 @@ def generate(
 ) -> ExpertReport:  # fmt: skip
     """Plan every task (or a seeded sample of `max_tasks`) of the scans with one strategy."""
     if strategy not in STRATEGIES:
-        raise ValueError(f"unknown strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")
+        raise AODInputError(f"unknown strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")
     report = ExpertReport(strategy)
     planners: dict[str, ExpertPlanner] = {}
     all_tasks: list[Task] = []
@@ -77,7 +78,7 @@ def generate(
             unknown = [n for n in targets if n not in st.scene.instance_map or n == "background"]
             if unknown:
                 valid = sorted(n for n in st.scene.instance_map if n != "background")
-                raise KeyError(f"unknown target name(s) {', '.join(map(repr, unknown))}; valid names: {', '.join(valid)}")
+                raise UnknownNameError(f"unknown target name(s) {', '.join(map(repr, unknown))}; valid names: {', '.join(valid)}")
             present = {t.name: iid for iid, t in st.targets.items()}
             report.skipped["target_not_in_scan"] += sum(n not in present for n in targets)
             wanted = [present[n] for n in targets if n in present]

@@ -10,6 +10,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from aod_lerobot.avdb.scene import ACTIONS, MOVES, Scene
+from aod_lerobot.errors import AODInputError
 
 _KEYS = ("scene", "target", "target_id", "start", "images", "actions")
 
@@ -47,8 +48,8 @@ def trajectory_meta_path(trajectories: str | Path) -> Path:
     return Path(f"{trajectories}.meta.json")
 
 
-class TrajectoryFileError(ValueError):
-    pass
+class TrajectoryFileError(AODInputError):
+    """A trajectory file or line that cannot be read; the message names the file and the line."""
 
 
 def read_trajectories(path: str | Path) -> Iterator[Trajectory]:

@@ -18,6 +18,7 @@ from aod_lerobot.avdb.scene import MOVES, difficulty_of
 from aod_lerobot.avdb.synth.layout import CAMERA_HEIGHT, HomeLayout, make_layout, rearrange
 from aod_lerobot.avdb.synth.render import AVDB_WIDTH, Camera, Renderer, boxes_from_instances, depth_to_mm
 from aod_lerobot.avdb.writer import ImageRecord, ScanWriter, write_pixels
+from aod_lerobot.errors import AODInputError, UnknownNameError
 
 LAYOUT_FILE = "synth_layout.json"  # sidecar, not part of AVDB: readers ignore it, `scenes show` draws walls from it
 GENERATOR = f"aod_lerobot.synth {__version__}"
@@ -38,6 +39,9 @@ class SynthConfig:
     n_objects: int = 10
     min_box_pixels: int = 4
     jpeg_quality: int = 92
+    # False: plain walls (one colour for every room), floor and ceiling, so that views of different
+    # places look alike, as in homes with bare walls; objects keep their appearance.
+    textured: bool = True
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -130,8 +134,8 @@ def build_pointers(layout: HomeLayout, grid: Grid, cfg: SynthConfig) -> np.ndarr
 _WORKER: dict = {}
 
 
-def _init_worker(layout_json: dict, resolution: tuple[int, int]) -> None:
-    _WORKER["renderer"] = Renderer(HomeLayout.from_json(layout_json), Camera(*resolution))
+def _init_worker(layout_json: dict, resolution: tuple[int, int], textured: bool = True) -> None:
+    _WORKER["renderer"] = Renderer(HomeLayout.from_json(layout_json), Camera(*resolution), textured=textured)
 
 
 def _render_chunk(args: tuple) -> list[tuple[str, list[list[int]]]]:
@@ -168,7 +172,7 @@ def generate_scan(
     boxes: dict[str, list] = {}
     with writer, tqdm(total=len(jobs), desc=f"render {scan_name}", unit="img", disable=not progress) as bar:
         if workers <= 1:
-            _init_worker(layout.to_json(), cfg.resolution)
+            _init_worker(layout.to_json(), cfg.resolution, cfg.textured)
             results = map(_render_chunk, chunks)
             for res in results:
                 boxes.update(res)
@@ -176,7 +180,8 @@ def generate_scan(
         else:
             import multiprocessing as mp
 
-            with ProcessPoolExecutor(workers, mp_context=mp.get_context("fork"), initializer=_init_worker, initargs=(layout.to_json(), cfg.resolution)) as ex:
+            init = (layout.to_json(), cfg.resolution, cfg.textured)
+            with ProcessPoolExecutor(workers, mp_context=mp.get_context("fork"), initializer=_init_worker, initargs=init) as ex:
                 for res in ex.map(_render_chunk, chunks):
                     boxes.update(res)
                     bar.update(len(res))
@@ -247,7 +252,7 @@ def make_split(
         for scan_name in spec[part]:
             parsed = parse_scan_folder(scan_name)
             if parsed is None:
-                raise ValueError(f"split {split}: {scan_name!r} is not a scan name like Home_001_1")
+                raise AODInputError(f"split {split}: {scan_name!r} is not a scan name like Home_001_1")
             _, h, s = parsed
             dest = out / scan_name
             if not dest.exists() or overwrite:
@@ -266,7 +271,7 @@ def split_scans(split: str | Path, part: str, root: str | Path) -> list[Path]:
     spec = load_split(split)
     key = SPLIT_PARTS.get(part)
     if key is None:
-        raise ValueError(f"unknown split part {part!r}; choose one of ke, ue, train")
+        raise UnknownNameError(f"unknown split part {part!r}; choose one of ke, ue, train")
     root = Path(root)
     missing = [n for n in spec[key] if not (root / n).is_dir()]
     if missing:

@@ -51,8 +51,9 @@ class Render:
 
 
 class Renderer:
-    def __init__(self, layout: HomeLayout, camera: Camera, camera_height: float = CAMERA_HEIGHT) -> None:
+    def __init__(self, layout: HomeLayout, camera: Camera, camera_height: float = CAMERA_HEIGHT, *, textured: bool = True) -> None:
         self.layout = layout
+        self.textured = textured
         self.camera = camera
         self.zc = camera_height
         blocks = layout.blocks
@@ -80,6 +81,8 @@ class Renderer:
 
     def _wall_colour(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
         out = np.full(px.shape + (3,), 0.85, dtype=np.float32)
+        if not self.textured:
+            return out
         for r in self.layout.rooms:
             m = (px >= r.lo[0] - 0.06) & (px <= r.hi[0] + 0.06) & (py >= r.lo[1] - 0.06) & (py <= r.hi[1] + 0.06)
             out[m] = r.wall_colour
@@ -178,7 +181,9 @@ class Renderer:
             top = axis[objs] == 2
             mix = np.where(top, 0.0, mix)
             base[objs] = np.where(mix[:, None] > 0.5, self.secondary[b], self.colour[b])
-        if is_floor.any():
+        if is_floor.any() and not self.textured:
+            base[is_floor] = (0.6, 0.5, 0.4)
+        elif is_floor.any():
             plank = np.floor(px[is_floor] / 0.18) + 7 * np.floor(py[is_floor] / 1.2)
             grain = 0.85 + 0.15 * np.sin(plank * 12.9898) ** 2
             seam = (np.abs(px[is_floor] / 0.18 - np.round(px[is_floor] / 0.18)) < 0.04).astype(np.float32)

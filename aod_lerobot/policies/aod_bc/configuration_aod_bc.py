@@ -8,6 +8,9 @@ from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
 
 from aod_lerobot.avdb.scene import ACTIONS
+from aod_lerobot.cmg.features import GFEConfig
+from aod_lerobot.errors import AODInputError
+from aod_lerobot.policies.encoders import check_encoder_name
 
 
 @PreTrainedConfig.register_subclass("aod_bc")
@@ -20,10 +23,20 @@ class AODBCConfig(PreTrainedConfig):
     is installed). `pretrained_backbone_weights` is a local weights file, or for torchvision a weights
     enum name (`DEFAULT`, `IMAGENET1K_V1`) that torchvision can load from its cache; nothing is
     downloaded unless the user's torch hub cache lacks it and a network is there.
+
+    Inputs are the paper's: the image, the target box and the feasible-action mask of
+    `observation.state`, plus `observation.cmg` (BC-G) when the dataset has it. `use_pose=True` also
+    feeds the scan-frame pose (`observation.state[10:14]`), which means nothing in an unseen home.
+    `gfe_*` are the settings of the CMG feature the policy is evaluated with (they must match the
+    dataset's `observation.cmg`, see `aod dataset export --cmg-feature`).
     """
 
     n_obs_steps: int = 1
     n_actions: int = len(ACTIONS)
+    use_pose: bool = False
+    gfe_n_step: int = 3
+    gfe_time_unit: str = "task"
+    gfe_tau: float = 50.0
     encoder: str = "cnn"
     pretrained_backbone_weights: str | None = None
     freeze_backbone: bool = False
@@ -44,9 +57,8 @@ class AODBCConfig(PreTrainedConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        kind = self.encoder.split(":", 1)[0]
-        if kind not in ("cnn", "torchvision", "timm"):
-            raise ValueError(f"aod_bc: encoder must be 'cnn', 'torchvision:<name>' or 'timm:<name>', got {self.encoder!r}")
+        check_encoder_name(self.encoder)
+        GFEConfig(self.gfe_n_step, self.gfe_time_unit, self.gfe_tau)  # fails early on a bad setting
 
     def get_optimizer_preset(self) -> AdamWConfig:
         return AdamWConfig(lr=self.optimizer_lr, weight_decay=self.optimizer_weight_decay)
@@ -56,9 +68,9 @@ class AODBCConfig(PreTrainedConfig):
 
     def validate_features(self) -> None:
         if not self.image_features:
-            raise ValueError("aod_bc needs an image input (observation.image)")
+            raise AODInputError("aod_bc needs an image input (observation.image)")
         if self.robot_state_feature is None:
-            raise ValueError("aod_bc needs observation.state (target box, feasible moves, pose)")
+            raise AODInputError("aod_bc needs observation.state (target box, feasible moves, pose)")
 
     @property
     def observation_delta_indices(self) -> None:

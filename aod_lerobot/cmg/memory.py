@@ -1,0 +1,113 @@
+"""The robot's long-term memory over a scan's task sequence: the one implementation of the CMG's life
+cycle that evaluation (`CMGAgent`), training rollouts (`envs.wrappers.CMGObservation`) and the
+dataset export (`observation.cmg`) all use.
+
+Per scan one CMG lives across the tasks; per task the robot is localised at its start, its node is
+tracked by odometry, every decision is recorded, and at the end of the task the memory of actions is
+written only if the task succeeded. A move that collided is remembered whatever the outcome.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from aod_lerobot.avdb.names import scan_seed
+from aod_lerobot.avdb.scene import Scene
+from aod_lerobot.avdb.state import BOX
+from aod_lerobot.cmg.features import GFEConfig, graph_feature
+from aod_lerobot.cmg.graph import ContextualizedMemoryGraph
+from aod_lerobot.cmg.odometry import Odometry, OdometryModel
+from aod_lerobot.cmg.tracker import TaskTracker
+
+Box = tuple[float, float, float, float]
+
+
+def box_of(agent_pos: np.ndarray) -> Box | None:
+    """The normalised target box of an observation's state, None when the target is not in view."""
+    box = tuple(float(v) for v in agent_pos[BOX])
+    return None if box[2] <= box[0] or box[3] <= box[1] else box
+
+
+@dataclass(frozen=True)
+class CMGConfig:
+    """How the CMG is built: odometry model and noise, the identity rule, and the graph feature."""
+
+    odometry: OdometryModel = "measured"
+    odometry_noise: float = 0.0
+    view_tol: float | None = None  # None: node identity from pose alone
+    gfe: GFEConfig = field(default_factory=GFEConfig)
+    seed: int = 0  # odometry noise stream (per scan)
+
+
+class LongTermMemory:
+    def __init__(self, config: CMGConfig | None = None, *, memory_dir: str | Path | None = None) -> None:
+        self.config = config or CMGConfig()
+        self.memory_dir = Path(memory_dir) if memory_dir else None
+        self.graphs: dict[str, ContextualizedMemoryGraph] = {}
+        self._odometry: dict[str, Odometry] = {}
+        self.cmg: ContextualizedMemoryGraph | None = None
+        self.tracker: TaskTracker | None = None
+        self.target = -1
+        self.steps: list[tuple[int, Box | None, int]] = []
+        self._box: Box | None = None
+
+    # -- scans and tasks ----------------------------------------------------------------------
+    def reset_scan(self, scene: Scene, *, keep: bool = False) -> ContextualizedMemoryGraph:
+        """Switch to `scene`'s CMG. `keep=False` (evaluation) starts it afresh, or from its file in
+        `memory_dir`; `keep=True` (training over many episodes) goes on with the one already built."""
+        if not (keep and scene.name in self.graphs):
+            path = self.memory_path(scene.name)
+            if path is not None and path.is_file():
+                self.graphs[scene.name] = ContextualizedMemoryGraph.load(path, scene=scene.name)
+            else:
+                self.graphs[scene.name] = ContextualizedMemoryGraph(scene.translation_step, scene.rotation_step, scene.name, view_tol=self.config.view_tol)
+            self._odometry[scene.name] = Odometry(self.config.odometry, self.config.odometry_noise, seed=[self.config.seed, scan_seed(scene.name)])
+        self.cmg = self.graphs[scene.name]
+        self.odometry = self._odometry[scene.name]
+        return self.cmg
+
+    def start_task(self, start_pose: tuple[float, float, float], target: int) -> None:
+        self.tracker = TaskTracker(self.cmg, start_pose, self.odometry)
+        self.target = int(target)
+        self.steps = []
+
+    def observe(self, pixels: np.ndarray, agent_pos: np.ndarray, measured: np.ndarray | None = None) -> int:
+        """The current node, after the previous action's odometry; call once per decision."""
+        self._box = box_of(agent_pos)
+        return self.tracker.observe(pixels, measured)
+
+    @property
+    def node(self) -> int:
+        return self.tracker.node
+
+    @property
+    def box(self) -> Box | None:
+        return self._box
+
+    def feature(self) -> np.ndarray:
+        """The GFE of the current node (eqs. 2-3)."""
+        return graph_feature(self.cmg, self.tracker.node, self.config.gfe)
+
+    def record(self, action: int) -> None:
+        self.steps.append((self.tracker.node, self._box, int(action)))
+        self.tracker.acted(action)
+
+    def end_task(self, info: dict) -> None:
+        changed = False
+        if info.get("failure") == "collision" and self.steps:
+            node, _, action = self.steps[-1]
+            self.cmg.block(node, action)
+            changed = True
+        if info.get("is_success"):
+            self.cmg.commit(self.target, self.steps)
+            changed = True
+        self.cmg.tasks += 1
+        path = self.memory_path(self.cmg.scene)
+        if path is not None and changed:  # the memory survives a restart; the graph goes along with it
+            self.cmg.save(path)
+
+    def memory_path(self, scene: str) -> Path | None:
+        return None if self.memory_dir is None else self.memory_dir / f"{scene}.cmg.json"

@@ -1,0 +1,132 @@
+"""Image encoders every policy of the project shares: `cnn` (a small CNN trained from scratch; works
+offline), `torchvision:<name>` and `timm:<name>` (e.g. `timm:seresnet50`, the paper's SE-ResNet50),
+optionally with the user's own weights and frozen.
+
+Weights are never downloaded by this module: `pretrained_backbone_weights` is a local file (.pt,
+.pth, .bin, .safetensors), or for torchvision a weights enum name (`DEFAULT`, `IMAGENET1K_V1`) that
+torchvision resolves from the user's torch hub cache. A weights file must fit the backbone exactly
+(the classification head aside, which the encoder drops): a missing or unexpected key is an error,
+never a silently random backbone.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from torch import Tensor, nn
+
+from aod_lerobot.errors import AODInputError
+
+ENCODER_KINDS = ("cnn", "torchvision", "timm")
+WEIGHT_SUFFIXES = (".pt", ".pth", ".safetensors", ".bin")
+
+
+def check_encoder_name(encoder: str) -> None:
+    kind = encoder.split(":", 1)[0]
+    if kind not in ENCODER_KINDS or (kind != "cnn" and not encoder.partition(":")[2]):
+        raise AODInputError(f"encoder must be 'cnn', 'torchvision:<name>' or 'timm:<name>', got {encoder!r}")
+
+
+class SmallCNN(nn.Module):
+    """A compact encoder that trains from scratch on a CPU in minutes."""
+
+    def __init__(self, out_dim: int) -> None:
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Conv2d(3, 32, 5, stride=2, padding=2), nn.ReLU(),
+            nn.Conv2d(32, 64, 3, stride=2, padding=1), nn.ReLU(),
+            nn.Conv2d(64, 64, 3, stride=2, padding=1), nn.ReLU(),
+            nn.Conv2d(64, 128, 3, stride=2, padding=1), nn.ReLU(),
+            nn.AdaptiveAvgPool2d((2, 4)), nn.Flatten(),
+        )  # fmt: skip
+        self.proj = nn.Linear(128 * 8, out_dim)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.proj(self.net(x))
+
+
+def _read_state_dict(path: str) -> dict[str, Tensor]:
+    if not Path(path).is_file():
+        raise AODInputError(f"backbone weights file {path} does not exist")
+    if path.endswith(".safetensors"):
+        from safetensors.torch import load_file
+
+        return load_file(path)
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    if isinstance(state, dict) and "state_dict" in state and isinstance(state["state_dict"], dict):
+        state = state["state_dict"]  # a training checkpoint around the weights
+    if not isinstance(state, dict):
+        raise AODInputError(f"backbone weights file {path}: expected a state dict, got {type(state).__name__}")
+    return state
+
+
+def load_backbone_weights(model: nn.Module, path: str, head_prefixes: tuple[str, ...] = ()) -> None:
+    """Load `path` into `model` strictly; keys of the dropped classification head are ignored."""
+    state = {k: v for k, v in _read_state_dict(path).items() if not k.startswith(head_prefixes)}
+    result = model.load_state_dict(state, strict=False)
+    problems = []
+    if result.missing_keys:
+        problems.append(f"missing keys {result.missing_keys[:5]}{' ...' if len(result.missing_keys) > 5 else ''} ({len(result.missing_keys)})")
+    if result.unexpected_keys:
+        n = len(result.unexpected_keys)
+        problems.append(f"unexpected keys {result.unexpected_keys[:5]}{' ...' if n > 5 else ''} ({n})")
+    if problems:
+        raise AODInputError(f"backbone weights file {path} does not fit {type(model).__name__}: {'; '.join(problems)}")
+
+
+def build_encoder(encoder: str, out_dim: int, weights: str | None = None, freeze: bool = False) -> tuple[nn.Module, int]:
+    """(module mapping (B, 3, H, W) in [0, 1] to (B, D), D)."""
+    check_encoder_name(encoder)
+    kind, _, name = encoder.partition(":")
+    if kind == "cnn":
+        model: nn.Module = SmallCNN(out_dim)
+        dim = out_dim
+        if weights:
+            load_backbone_weights(model, weights)
+    elif kind == "torchvision":
+        import torchvision
+
+        is_file = weights is not None and weights.endswith(WEIGHT_SUFFIXES)
+        model = torchvision.models.get_model(name, weights=None if (weights is None or is_file) else weights)
+        if hasattr(model, "fc"):
+            dim, head = model.fc.in_features, ("fc.",)
+            model.fc = nn.Identity()
+        else:
+            dim, head = model.classifier[-1].in_features, ("classifier.",)
+            model.classifier = nn.Identity()
+        if is_file:
+            load_backbone_weights(model, weights, head)
+    else:
+        try:
+            import timm
+        except ImportError as exc:
+            raise AODInputError(f"encoder {encoder!r} needs timm (pip install timm)") from exc
+        model = timm.create_model(name, pretrained=False, num_classes=0)
+        dim = model.num_features
+        if weights:
+            classifier = model.default_cfg.get("classifier", "fc")
+            load_backbone_weights(model, weights, (f"{classifier}.",))
+    if freeze:
+        model = Frozen(model)
+    return model, dim
+
+
+class Frozen(nn.Module):
+    """A backbone whose weights never change: no gradients, and batch-norm statistics stay those of its
+    weights (the module stays in eval mode when the policy around it trains)."""
+
+    def __init__(self, module: nn.Module) -> None:
+        super().__init__()
+        self.module = module
+        for p in module.parameters():
+            p.requires_grad_(False)
+        module.eval()
+
+    def train(self, mode: bool = True) -> Frozen:
+        super().train(mode)
+        self.module.eval()
+        return self
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.module(x)
