@@ -87,6 +87,14 @@ def _cmd_scenes_show(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train(args: argparse.Namespace) -> int:
+    from aod_lerobot.rl.train import main as train_main
+
+    last = train_main(args.algorithm, args.flags)
+    print(f"last checkpoint: {last}")
+    return 0
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     from aod_lerobot.demo import DemoConfig, run_demo
 
@@ -273,6 +281,11 @@ def build_parser() -> argparse.ArgumentParser:
     _gfe_flags(ev)
     ev.add_argument("--memory-dir", type=Path, default=None, help="load and save each scan's CMG here (survives restarts)")
     ev.set_defaults(func=_cmd_eval)
+
+    tr = sub.add_parser("train", help="train a policy with torchrl (lerobot-style flags: aod train gail --help)", add_help=False)
+    tr.add_argument("algorithm", choices=["gail"], help="gail: GAIL-AOD's adversarial phase")
+    tr.add_argument("flags", nargs=argparse.REMAINDER, help="--policy.type/--policy.path, --dataset.*, --env.*, --steps, --output_dir, ...")
+    tr.set_defaults(func=_cmd_train)
 
     demo = sub.add_parser("demo", help="the main job on the embedded default (synthetic split)")
     demo.add_argument("--out", type=Path, default=Path("runs/demo"))

@@ -47,6 +47,21 @@ def bc_dataset(synth_root: Path, tmp_path_factory: pytest.TempPathFactory) -> Pa
 
 
 @pytest.fixture(scope="session")
+def gail_dataset(synth_root: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Optimal-expert data of home 1 scan 1 with the CMG feature (repo id local/gail_test), 80x45."""
+    from aod_lerobot.datasets import export_dataset
+    from aod_lerobot.expert import generate, write_trajectories
+    from aod_lerobot.expert.generate import write_trajectory_meta
+
+    tmp = tmp_path_factory.mktemp("gailds")
+    report = generate([synth_root / "Home_001_1"], "optimal", max_tasks=60, seed=1, progress=False)
+    traj = tmp / "opt.jsonl"
+    write_trajectories(traj, report.trajectories)
+    write_trajectory_meta(traj, [synth_root / "Home_001_1"], report, 1.0)
+    return Path(export_dataset(traj, "local/gail_test", tmp / "ds", resolution=(80, 45), cmg_feature=True, progress=False)["root"])
+
+
+@pytest.fixture(scope="session")
 def bc_checkpoint(bc_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """`aod_bc` trained for a few steps by stock lerobot-train; returns its pretrained_model folder."""
     import subprocess

@@ -184,6 +184,13 @@ class Scene:
             raise AVDBFormatError(self.rgb_path(image), "cannot decode RGB image", image=image)
         return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
+    def rgb_resized(self, image: str, resolution: tuple[int, int]) -> np.ndarray:
+        """HxWx3 uint8 RGB resized (area interpolation) to `resolution` = (W, H): what every policy,
+        dataset and feature cache of a scan sees at that resolution."""
+        import cv2
+
+        return cv2.resize(self.rgb(image), tuple(resolution), interpolation=cv2.INTER_AREA)
+
     def depth(self, image: str) -> np.ndarray:
         """HxW uint16 depth in millimetres, 0 where there is no reading."""
         import cv2

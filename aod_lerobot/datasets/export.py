@@ -8,7 +8,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 from tqdm.auto import tqdm
 
@@ -110,7 +109,7 @@ def export_dataset(
                     raise TrajectoryFileError(f"{traj_file}, trajectory {lineno}: field 'images' has {name!r}, not an image of {t.scene}")
                 key = (t.scene, name)
                 if key not in pixels:  # decoded and resized once per image, however many episodes use it
-                    pixels[key] = cv2.resize(scene.rgb(name), resolution, interpolation=cv2.INTER_AREA)
+                    pixels[key] = scene.rgb_resized(name, resolution)
                 frame = {
                     "observation.image": pixels[key],
                     "observation.state": state_vector(scene, scene.index[name], t.target_id),

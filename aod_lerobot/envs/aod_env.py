@@ -5,6 +5,10 @@
 - `done` succeeds iff the target is in view within the goal distance; either way it ends the episode.
 - `max_steps` moves without `done`: truncated.
 
+With `image_features` (scan name -> an (images, D) array, e.g. a frozen encoder's per-image features
+from `aod_lerobot.policies.image_features`), the observation also holds the current image's row as
+`image_features`, so a policy that reads features needs no encoder during rollouts.
+
 Each step also reports what the robot's odometry measures (`info["odometry"]`, and the `odometry`
 property): the move's (forward, left, turn) in the robot's frame, from the scan's measured camera
 poses of the two images; zeros for `done` and for a collision (the robot did not move).
@@ -12,10 +16,10 @@ poses of the two images; zeros for `done` and for a collision (the robot did not
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import cv2
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
@@ -25,7 +29,7 @@ from aod_lerobot.avdb.poses import relative_motion
 from aod_lerobot.avdb.scene import ACTIONS, DONE, Scene, find_scans, load_scene
 from aod_lerobot.avdb.state import STATE_DIM, state_vector
 from aod_lerobot.avdb.tasks import DEFAULT_GOAL_DISTANCE, SceneTasks, Task
-from aod_lerobot.errors import UnknownNameError
+from aod_lerobot.errors import AODInputError, UnknownNameError
 
 
 class _Scan:
@@ -45,7 +49,7 @@ class _Scan:
             w, h = self.resolution
             out = np.empty((len(self.scene), h, w, 3), dtype=np.uint8)
             for i, name in enumerate(self.scene.image_names):
-                out[i] = cv2.resize(self.scene.rgb(name), (w, h), interpolation=cv2.INTER_AREA)
+                out[i] = self.scene.rgb_resized(name, self.resolution)
             self._pixels = out
         return self._pixels
 
@@ -64,6 +68,7 @@ class AODEnv(gym.Env):
     def __init__(
         self, scene_dirs: list[str | Path] | str | Path, *, resolution: tuple[int, int] = (160, 90), max_steps: int = 100,
         goal_distance: float = DEFAULT_GOAL_DISTANCE, keep_in_view: bool = True, render_mode: str | None = None,
+        image_features: Mapping[str, np.ndarray] | None = None,
     ) -> None:  # fmt: skip
         self.scan_paths = find_scans(scene_dirs)
         self.resolution = tuple(resolution)
@@ -74,10 +79,20 @@ class AODEnv(gym.Env):
         self.render_mode = render_mode
         self._scans: dict[str, _Scan] = {}
         w, h = self.resolution
-        self.observation_space = spaces.Dict({
+        obs_spaces = {
             "pixels": spaces.Box(0, 255, (h, w, 3), dtype=np.uint8),
             "agent_pos": spaces.Box(-np.inf, np.inf, (STATE_DIM,), dtype=np.float32),
-        })  # fmt: skip
+        }  # fmt: skip
+        self.image_features = dict(image_features) if image_features is not None else None
+        if self.image_features is not None:
+            missing = [p.name for p in self.scan_paths if p.name not in self.image_features]
+            if missing:
+                raise AODInputError(f"image_features: no per-image features for scan(s) {', '.join(missing)}")
+            dims = {v.shape[1] for v in self.image_features.values()}
+            if len(dims) != 1:
+                raise AODInputError(f"image_features: scans have features of different sizes {sorted(dims)}")
+            obs_spaces["image_features"] = spaces.Box(-np.inf, np.inf, (dims.pop(),), dtype=np.float32)
+        self.observation_space = spaces.Dict(obs_spaces)
         self.action_space = spaces.Discrete(len(ACTIONS))
         self._scan: _Scan | None = None
         self._cur = -1
@@ -133,7 +148,13 @@ class AODEnv(gym.Env):
 
     def _observation(self) -> dict[str, np.ndarray]:
         # A copy: gymnasium requires fresh observation data per call (users keep what they get).
-        return {"pixels": self._scan.pixels[self._cur].copy(), "agent_pos": state_vector(self._scan.scene, self._cur, self._target)}
+        obs = {"pixels": self._scan.pixels[self._cur].copy(), "agent_pos": state_vector(self._scan.scene, self._cur, self._target)}
+        if self.image_features is not None:
+            table = self.image_features[self._scan.scene.name]
+            if len(table) != len(self._scan.scene):
+                raise AODInputError(f"image_features of {self._scan.scene.name}: {len(table)} rows for {len(self._scan.scene)} images")
+            obs["image_features"] = np.asarray(table[self._cur], dtype=np.float32)
+        return obs
 
     def _info(self, success: bool = False, failure: str | None = None) -> dict[str, Any]:
         t = self._scan.tasks.targets.get(self._target)

@@ -103,12 +103,22 @@ class LeRobotAgent:
         cfg = PreTrainedConfig.from_pretrained(path)
         cfg.pretrained_path = path
         cfg.device = device
-        self.policy = get_policy_class(cfg.type).from_pretrained(path, config=cfg)
+        policy = get_policy_class(cfg.type).from_pretrained(path, config=cfg)
+        pre, post = make_pre_post_processors(cfg, pretrained_path=str(path), preprocessor_overrides={"device_processor": {"device": device}})
+        self._setup(policy, pre, post, f"{cfg.type}:{path}")
+
+    @classmethod
+    def from_policy(cls, policy: object, preprocessor: object, postprocessor: object, name: str | None = None) -> LeRobotAgent:
+        """An agent over a policy in memory (e.g. validation during training)."""
+        agent = cls.__new__(cls)
+        agent._setup(policy, preprocessor, postprocessor, name or policy.config.type)
+        return agent
+
+    def _setup(self, policy: object, pre: object, post: object, name: str) -> None:
+        cfg = policy.config
+        self.policy, self.pre, self.post, self.name = policy, pre, post, name
         self.policy.eval()
-        self.pre, self.post = make_pre_post_processors(cfg, pretrained_path=str(path), preprocessor_overrides={"device_processor": {"device": device}})
-        self.name = f"{cfg.type}:{path}"
-        image = next(iter(cfg.image_features.values()))
-        self.resolution = (int(image.shape[2]), int(image.shape[1]))  # (W, H) from (C, H, W)
+        self.resolution = policy_resolution(cfg)
         # BC-G and its kin take the CMG's graph feature: the CMG wrapper puts it in obs["cmg"], computed
         # with the settings the policy was trained with.
         self.uses_cmg_feature = "observation.cmg" in cfg.input_features
@@ -133,6 +143,19 @@ class LeRobotAgent:
         with torch.inference_mode():
             action = self.post(self.policy.select_action(self.pre(batch)))
         return int(action.reshape(-1)[0])
+
+
+def policy_resolution(policy_config: object) -> tuple[int, int]:
+    """(W, H) of the images a policy was trained on: its image input, or the resolution its per-image
+    features were computed at (recorded by the export in the dataset, read at training)."""
+    images = getattr(policy_config, "image_features", {})
+    if images:
+        image = next(iter(images.values()))
+        return int(image.shape[2]), int(image.shape[1])  # (W, H) from (C, H, W)
+    res = getattr(policy_config, "image_resolution", None)
+    if res:
+        return int(res[0]), int(res[1])
+    raise AODInputError(f"{policy_config.type}: cannot tell the image resolution the policy was trained on")
 
 
 def gfe_config_of(policy_config: object) -> GFEConfig:

@@ -3,14 +3,20 @@ offline), `torchvision:<name>` and `timm:<name>` (e.g. `timm:seresnet50`, the pa
 optionally with the user's own weights and frozen.
 
 Weights are never downloaded by this module: `pretrained_backbone_weights` is a local file (.pt,
-.pth, .bin, .safetensors), or for torchvision a weights enum name (`DEFAULT`, `IMAGENET1K_V1`) that
-torchvision resolves from the user's torch hub cache. A weights file must fit the backbone exactly
-(the classification head aside, which the encoder drops): a missing or unexpected key is an error,
-never a silently random backbone.
+.pth, .bin, .safetensors), a saved lerobot policy folder of this project (its encoder is taken: "a
+policy's own encoder", e.g. an `aod_bc` checkpoint), or for torchvision a weights enum name
+(`DEFAULT`, `IMAGENET1K_V1`) that torchvision resolves from the user's torch hub cache. Weights must
+fit the backbone exactly (the classification head aside, which the encoder drops): a missing or
+unexpected key is an error, never a silently random backbone.
+
+`ImageEncoder` puts the ImageNet normalisation inside the module, so that every path (lerobot's
+processors, torchrl rollouts, per-image feature caches) feeds the backbone the same numbers.
+`fingerprint` names an encoder's weights and input resolution, the key of per-image feature caches.
 """
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 import torch
@@ -20,6 +26,10 @@ from aod_lerobot.errors import AODInputError
 
 ENCODER_KINDS = ("cnn", "torchvision", "timm")
 WEIGHT_SUFFIXES = (".pt", ".pth", ".safetensors", ".bin")
+# Where this project's policies keep their image encoder in their state dicts.
+POLICY_ENCODER_PREFIXES = ("backbone.module.", "backbone.", "encoder.backbone.module.", "encoder.backbone.")
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
 def check_encoder_name(encoder: str) -> None:
@@ -47,6 +57,8 @@ class SmallCNN(nn.Module):
 
 
 def _read_state_dict(path: str) -> dict[str, Tensor]:
+    if Path(path).is_dir():
+        return _policy_encoder_state(Path(path))
     if not Path(path).is_file():
         raise AODInputError(f"backbone weights file {path} does not exist")
     if path.endswith(".safetensors"):
@@ -61,10 +73,28 @@ def _read_state_dict(path: str) -> dict[str, Tensor]:
     return state
 
 
+def _policy_encoder_state(folder: Path) -> dict[str, Tensor]:
+    """The image encoder's weights inside a saved policy folder (`pretrained_model/`)."""
+    from safetensors.torch import load_file
+
+    model_file = folder / "model.safetensors"
+    if not model_file.is_file():
+        raise AODInputError(f"backbone weights {folder}: a folder must be a saved policy (no model.safetensors in it)")
+    state = load_file(str(model_file))
+    for prefix in POLICY_ENCODER_PREFIXES:
+        picked = {k[len(prefix) :]: v for k, v in state.items() if k.startswith(prefix)}
+        if picked:
+            return picked
+    raise AODInputError(f"backbone weights {model_file}: no image encoder in it (no keys under {', '.join(POLICY_ENCODER_PREFIXES)})")
+
+
 def load_backbone_weights(model: nn.Module, path: str, head_prefixes: tuple[str, ...] = ()) -> None:
     """Load `path` into `model` strictly; keys of the dropped classification head are ignored."""
     state = {k: v for k, v in _read_state_dict(path).items() if not k.startswith(head_prefixes)}
-    result = model.load_state_dict(state, strict=False)
+    try:
+        result = model.load_state_dict(state, strict=False)
+    except RuntimeError as exc:  # shapes that do not fit
+        raise AODInputError(f"backbone weights {path} do not fit {type(model).__name__}: {exc}") from exc
     problems = []
     if result.missing_keys:
         problems.append(f"missing keys {result.missing_keys[:5]}{' ...' if len(result.missing_keys) > 5 else ''} ({len(result.missing_keys)})")
@@ -78,6 +108,14 @@ def load_backbone_weights(model: nn.Module, path: str, head_prefixes: tuple[str,
 def build_encoder(encoder: str, out_dim: int, weights: str | None = None, freeze: bool = False) -> tuple[nn.Module, int]:
     """(module mapping (B, 3, H, W) in [0, 1] to (B, D), D)."""
     check_encoder_name(encoder)
+    if weights and (Path(weights) / "config.json").is_file():
+        # A saved policy: its encoder's own settings decide the architecture the weights fit.
+        import json
+
+        saved = json.loads((Path(weights) / "config.json").read_text())
+        if saved.get("encoder", encoder) != encoder:
+            raise AODInputError(f"backbone weights {weights}: that policy's encoder is {saved['encoder']!r}, not {encoder!r}")
+        out_dim = int(saved.get("image_feature_dim", out_dim))
     kind, _, name = encoder.partition(":")
     if kind == "cnn":
         model: nn.Module = SmallCNN(out_dim)
@@ -87,7 +125,7 @@ def build_encoder(encoder: str, out_dim: int, weights: str | None = None, freeze
     elif kind == "torchvision":
         import torchvision
 
-        is_file = weights is not None and weights.endswith(WEIGHT_SUFFIXES)
+        is_file = weights is not None and (weights.endswith(WEIGHT_SUFFIXES) or Path(weights).is_dir())
         model = torchvision.models.get_model(name, weights=None if (weights is None or is_file) else weights)
         if hasattr(model, "fc"):
             dim, head = model.fc.in_features, ("fc.",)
@@ -130,3 +168,28 @@ class Frozen(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         return self.module(x)
+
+
+class ImageEncoder(nn.Module):
+    """(..., 3, H, W) images in [0, 1] -> (..., D) features: ImageNet normalisation, then the backbone."""
+
+    def __init__(self, backbone: nn.Module, dim: int) -> None:
+        super().__init__()
+        self.backbone = backbone
+        self.dim = dim
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(3, 1, 1), persistent=False)
+
+    def forward(self, image: Tensor) -> Tensor:
+        lead = image.shape[:-3]
+        x = ((image - self.mean) / self.std).reshape(-1, *image.shape[-3:])
+        return self.backbone(x).reshape(*lead, -1)
+
+
+def fingerprint(module: nn.Module, resolution: tuple[int, int]) -> str:
+    """A short stable name of an encoder's weights and input resolution (W, H)."""
+    h = hashlib.sha256(f"{type(module).__name__}:{resolution[0]}x{resolution[1]}".encode())
+    for key, value in sorted(module.state_dict().items()):
+        h.update(key.encode())
+        h.update(value.detach().to("cpu", torch.float32).contiguous().numpy().tobytes())
+    return h.hexdigest()[:16]

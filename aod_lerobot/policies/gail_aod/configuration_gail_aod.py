@@ -1,0 +1,130 @@
+"""Configuration of the `gail_aod` policy (GAIL-AOD, Section III-C and Fig. 4 of the seed paper)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lerobot.configs import NormalizationMode, PreTrainedConfig
+from lerobot.optim import AdamConfig
+
+from aod_lerobot.avdb.scene import ACTIONS
+from aod_lerobot.cmg.features import GFEConfig
+from aod_lerobot.errors import AODInputError
+from aod_lerobot.policies.encoders import check_encoder_name
+
+ACTION_SELECTIONS = ("argmax", "sample")
+DISCRIMINATOR_INPUTS = ("state", "state+image")
+OBS_IMAGE = "observation.image"
+OBS_IMAGE_FEATURES = "observation.image_features"
+OBS_STATE = "observation.state"
+OBS_CMG = "observation.cmg"
+
+
+@PreTrainedConfig.register_subclass("gail_aod")
+@dataclass
+class GAILAODConfig(PreTrainedConfig):
+    """GAIL-AOD: a generator (observation stream -> LSTM -> N1, CMG stream -> N2, N = [N1, N2] -> actor
+    and critic heads, eq. 4) and an MLP discriminator over (state features, one-hot action).
+
+    The parameters a user most likely changes:
+
+    - `lstm_hidden_size` (1024, the paper's N1 size): smaller trains faster on a CPU.
+    - `encoder` (`cnn`, `torchvision:<name>`, `timm:seresnet50` for the paper's SE-ResNet50), with
+      `pretrained_backbone_weights` (a weights file, or a saved lerobot policy folder whose encoder
+      is taken, e.g. an `aod_bc` checkpoint) and `freeze_backbone`.
+    - `window` (8): frames of history the LSTM is unrolled over in behaviour-cloning pretraining
+      under `lerobot-train` (asked for through lerobot's delta indices; padding is masked).
+    - `action_selection` (`argmax` or `sample`): how `select_action` picks an action at evaluation.
+      Argmax evaluates better here (see the README): sampling adds the exploration noise that the
+      adversarial phase needs, but at test time every sampled mistake can end a task.
+    - `use_cmg_feature` (True): take `observation.cmg` (the GFE, eqs. 2-3) as the N2 stream when the
+      dataset has it; `gfe_*` are its settings (they must match the dataset's).
+    - `discriminator_input` (`state`): what the discriminator sees besides the one-hot action:
+      `state` = the target box and the feasible-action mask (cheap, independent of the generator's
+      encoder, the default); `state+image` adds the frozen image features (needs a frozen encoder).
+    - `use_pose` (False): also feed the scan-frame pose of `observation.state`.
+
+    Optimisation of the adversarial phase (`aod train gail`) uses Adam at `optimizer_lr` (3e-4, the
+    paper's) for generator and discriminator; the rest of its hyper-parameters live in the training
+    config (`aod_lerobot.rl.configs`).
+    """
+
+    n_obs_steps: int = 1
+    n_actions: int = len(ACTIONS)
+    lstm_hidden_size: int = 1024
+    window: int = 8
+    action_selection: str = "argmax"
+    use_cmg_feature: bool = True
+    use_pose: bool = False
+    encoder: str = "cnn"
+    pretrained_backbone_weights: str | None = None
+    freeze_backbone: bool = False
+    image_feature_dim: int = 128
+    # Set when the policy trains on per-image features (`observation.image_features`): the fingerprint
+    # of the frozen encoder and resolution they were computed with; any other features are refused.
+    image_features_fingerprint: str | None = None
+    image_resolution: list[int] | None = None  # (W, H) the features were computed at
+    state_embed_dim: int = 64
+    head_hidden_dim: int = 256
+    discriminator_input: str = "state"
+    discriminator_hidden_dim: int = 256
+    mask_infeasible_actions: bool = False
+    gfe_n_step: int = 3
+    gfe_time_unit: str = "task"
+    gfe_tau: float = 50.0
+    optimizer_lr: float = 3e-4
+    optimizer_weight_decay: float = 0.0
+    # Images are normalised inside the model (ImageNet statistics), so that lerobot's processors and
+    # torchrl's rollouts feed the networks the same numbers; nothing else needs rescaling.
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {"VISUAL": NormalizationMode.IDENTITY, "STATE": NormalizationMode.IDENTITY, "ACTION": NormalizationMode.IDENTITY}
+    )
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_encoder_name(self.encoder)
+        GFEConfig(self.gfe_n_step, self.gfe_time_unit, self.gfe_tau)
+        if self.action_selection not in ACTION_SELECTIONS:
+            raise AODInputError(f"gail_aod: action_selection must be one of {', '.join(ACTION_SELECTIONS)}, got {self.action_selection!r}")
+        if self.discriminator_input not in DISCRIMINATOR_INPUTS:
+            raise AODInputError(f"gail_aod: discriminator_input must be one of {', '.join(DISCRIMINATOR_INPUTS)}, got {self.discriminator_input!r}")
+        if self.window < 1:
+            raise AODInputError(f"gail_aod: window must be >= 1, got {self.window}")
+
+    def get_optimizer_preset(self) -> AdamConfig:
+        return AdamConfig(lr=self.optimizer_lr, weight_decay=self.optimizer_weight_decay)
+
+    def get_scheduler_preset(self) -> None:
+        return None
+
+    @property
+    def image_key(self) -> str:
+        """`observation.image_features` when the policy trains on per-image features, else the image."""
+        return OBS_IMAGE_FEATURES if OBS_IMAGE_FEATURES in self.input_features else OBS_IMAGE
+
+    @property
+    def uses_cmg(self) -> bool:
+        return self.use_cmg_feature and OBS_CMG in self.input_features
+
+    def validate_features(self) -> None:
+        if OBS_IMAGE not in self.input_features and OBS_IMAGE_FEATURES not in self.input_features:
+            raise AODInputError("gail_aod needs observation.image or observation.image_features in the dataset")
+        if OBS_STATE not in self.input_features:
+            raise AODInputError("gail_aod needs observation.state (target box, feasible moves, pose) in the dataset")
+        if self.discriminator_input == "state+image" and not (self.freeze_backbone or OBS_IMAGE_FEATURES in self.input_features):
+            raise AODInputError("gail_aod: discriminator_input='state+image' needs a frozen encoder (freeze_backbone=true or observation.image_features)")
+
+    @property
+    def observation_delta_indices(self) -> list[int]:
+        return list(range(1 - self.window, 1))
+
+    @property
+    def action_delta_indices(self) -> list[int]:
+        return list(range(1 - self.window, 1))
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None
+
+    def gfe_config(self) -> GFEConfig:
+        return GFEConfig(self.gfe_n_step, self.gfe_time_unit, self.gfe_tau)

@@ -1,0 +1,246 @@
+"""The `gail_aod` policy: GAIL-AOD's generator and discriminator (Fig. 4 of the seed paper).
+
+Generator: the observation stream (image features, the target box and the feasible-action mask,
+concatenated) runs through an LSTM to N1; the CMG stream is the GFE vector N2 (eqs. 2-3); N =
+concat(N1, N2) (eq. 4) feeds an actor head (7 logits) and a critic head (a value). The discriminator
+is an MLP over (state features, one-hot action) giving the probability that the pair is the expert's.
+
+The pieces are separate `nn.Module`s so that torchrl's modules (`aod_lerobot.rl.modules`) wrap these
+very instances: what `aod train gail` optimises is what `save_pretrained` writes.
+
+Under stock `lerobot-train`, `forward` is behaviour-cloning pretraining of the actor: each sample is
+a window of `window` past frames (lerobot's delta indices), the LSTM starts from zero at the first
+real frame of the window (padding before an episode's start is skipped), and every real frame's
+action is a cross-entropy target.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F  # noqa: N812
+from lerobot.policies.pretrained import PreTrainedPolicy
+from torch import Tensor, nn
+
+from aod_lerobot.avdb.state import FEASIBLE, PAPER_STATE_DIM, STATE_DIM
+from aod_lerobot.cmg.features import GFE_DIM
+from aod_lerobot.errors import AODInputError
+from aod_lerobot.policies.encoders import ImageEncoder, build_encoder, fingerprint
+from aod_lerobot.policies.gail_aod.configuration_gail_aod import OBS_CMG, OBS_IMAGE, OBS_IMAGE_FEATURES, OBS_STATE, GAILAODConfig
+
+ACTION = "action"
+AOD_META_FILE = "meta/aod_lerobot.json"
+
+
+class StepInput(nn.Module):
+    """The LSTM's input at one step: the image features and an embedding of the state."""
+
+    def __init__(self, state_dim: int, embed_dim: int) -> None:
+        super().__init__()
+        self.state_dim = state_dim
+        self.embed = nn.Sequential(nn.Linear(state_dim, embed_dim), nn.ReLU())
+
+    def forward(self, image_features: Tensor, state: Tensor) -> Tensor:
+        return torch.cat([image_features, self.embed(state[..., : self.state_dim])], dim=-1)
+
+
+class Fusion(nn.Module):
+    """N = concat(N1, N2) (eq. 4); N2 is the GFE, layer-normalised (its scale grows with the sub-CMG)."""
+
+    def __init__(self, cmg_dim: int) -> None:
+        super().__init__()
+        self.norm = nn.LayerNorm(cmg_dim) if cmg_dim else None
+
+    def forward(self, n1: Tensor, cmg: Tensor | None = None) -> Tensor:
+        if self.norm is None:
+            return n1
+        return torch.cat([n1, self.norm(cmg)], dim=-1)
+
+
+def _mlp(n_in: int, hidden: int, n_out: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, n_out))
+
+
+class ActorHead(nn.Module):
+    """Logits over the 7 actions; optionally moves the feasible-action mask forbids are never chosen."""
+
+    def __init__(self, n_in: int, hidden: int, n_actions: int, mask_infeasible: bool) -> None:
+        super().__init__()
+        self.net = _mlp(n_in, hidden, n_actions)
+        self.mask_infeasible = mask_infeasible
+
+    def forward(self, features: Tensor, state: Tensor) -> Tensor:
+        logits = self.net(features)
+        if self.mask_infeasible:
+            blocked = state[..., FEASIBLE] < 0.5
+            blocked = torch.cat([blocked, torch.zeros_like(blocked[..., :1])], dim=-1)  # done is always possible
+            logits = logits.masked_fill(blocked, -1e9)
+        return logits
+
+
+class CriticHead(nn.Module):
+    def __init__(self, n_in: int, hidden: int) -> None:
+        super().__init__()
+        self.net = _mlp(n_in, hidden, 1)
+
+    def forward(self, features: Tensor) -> Tensor:
+        return self.net(features)
+
+
+class Discriminator(nn.Module):
+    """D(s, a): the probability that (state features, one-hot action) comes from the expert."""
+
+    def __init__(self, obs_dim: int, n_actions: int, hidden: int) -> None:
+        super().__init__()
+        self.n_actions = n_actions
+        self.net = _mlp(obs_dim + n_actions, hidden, 1)
+
+    def forward(self, observation: Tensor, action: Tensor) -> Tensor:
+        return torch.sigmoid(self.logit(observation, action))
+
+    def logit(self, observation: Tensor, action: Tensor) -> Tensor:
+        return self.net(torch.cat([observation, action.to(observation.dtype)], dim=-1))
+
+
+class GAILAODPolicy(PreTrainedPolicy):
+    config_class = GAILAODConfig
+    name = "gail_aod"
+
+    def __init__(self, config: GAILAODConfig, dataset_meta: object | None = None, **kwargs: object) -> None:
+        super().__init__(config)
+        config.validate_features()
+        self.config = config
+        on_features = config.image_key == OBS_IMAGE_FEATURES
+        # Trained on per-image features, the policy still carries the (frozen) encoder they came from,
+        # so that it runs on raw pixels at evaluation (aod eval, lerobot-eval).
+        backbone, img_dim = build_encoder(
+            config.encoder, config.image_feature_dim, config.pretrained_backbone_weights, freeze=config.freeze_backbone or on_features
+        )
+        self.encoder = ImageEncoder(backbone, img_dim)
+        self.state_dim = STATE_DIM if config.use_pose else PAPER_STATE_DIM
+        self.step_input = StepInput(self.state_dim, config.state_embed_dim)
+        self.lstm = nn.LSTM(img_dim + config.state_embed_dim, config.lstm_hidden_size, batch_first=True)
+        cmg_dim = GFE_DIM if config.uses_cmg else 0
+        self.fusion = Fusion(cmg_dim)
+        n = config.lstm_hidden_size + cmg_dim
+        self.actor = ActorHead(n, config.head_hidden_dim, config.n_actions, config.mask_infeasible_actions)
+        self.critic = CriticHead(n, config.head_hidden_dim)
+        d_obs = self.state_dim + (img_dim if config.discriminator_input == "state+image" else 0)
+        self.discriminator = Discriminator(d_obs, config.n_actions, config.discriminator_hidden_dim)
+        if dataset_meta is not None:
+            self._check_dataset(dataset_meta)
+        self.reset()
+
+    # -- lerobot API ------------------------------------------------------------------------------
+    @classmethod
+    def _load_as_safetensor(cls, model: GAILAODPolicy, model_file: str, map_location: str, strict: bool) -> GAILAODPolicy:
+        # A checkpoint that does not fit the architecture is an error, never a half-random policy.
+        return super()._load_as_safetensor(model, model_file, map_location, True)
+
+    def get_optim_params(self) -> list[nn.Parameter]:
+        """The generator's trainable parameters (the discriminator has its own optimiser)."""
+        skip = {id(p) for p in self.discriminator.parameters()}
+        return [p for p in self.parameters() if p.requires_grad and id(p) not in skip]
+
+    def reset(self) -> None:
+        """A new task: the LSTM starts from zero."""
+        self._hidden: tuple[Tensor, Tensor] | None = None
+
+    def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
+        """Behaviour cloning over windows: cross-entropy on every real (non-padded) frame."""
+        state = batch[OBS_STATE]
+        if state.ndim == 2:  # no time axis (window 1 without delta indices): one frame per sample
+            batch = {k: (v.unsqueeze(1) if isinstance(v, Tensor) else v) for k, v in batch.items()}
+            state = batch[OBS_STATE]
+        b, w = state.shape[:2]
+        pad = batch.get(f"{OBS_STATE}_is_pad")
+        pad = torch.zeros(b, w, dtype=torch.bool, device=state.device) if pad is None else pad.bool()
+        # The padding is a prefix (frames before the episode's start): shift each row so that its real
+        # frames come first, run the LSTM once from zero, and score only the real positions.
+        n_pad = pad.sum(1)
+        idx = (torch.arange(w, device=state.device)[None] + n_pad[:, None]).clamp(max=w - 1)
+        real = torch.arange(w, device=state.device)[None] < (w - n_pad)[:, None]
+
+        def shifted(x: Tensor) -> Tensor:
+            return x.gather(1, idx.view(b, w, *([1] * (x.ndim - 2))).expand(b, w, *x.shape[2:]))
+
+        feats = self.image_features(batch)
+        n1, _ = self.lstm(self.step_input(shifted(feats), shifted(state)))
+        cmg = shifted(batch[OBS_CMG]) if self.config.uses_cmg else None
+        logits = self.actor(self.fusion(n1, cmg), shifted(state))
+        target = shifted(batch[ACTION].long().reshape(b, w, -1))[..., 0]
+        ce = F.cross_entropy(logits[real], target[real], reduction="none")
+        loss = ce.mean() if reduction == "mean" else ce
+        acc = (logits[real].argmax(-1) == target[real]).float().mean().item()
+        last = (logits[:, -1] if n_pad.max() == 0 else logits[torch.arange(b), w - 1 - n_pad]).argmax(-1)
+        acc_last = (last == target[torch.arange(b), w - 1 - n_pad]).float().mean().item()
+        return loss, {"accuracy": acc, "accuracy_last_frame": acc_last}
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs: object) -> Tensor:
+        return self.select_action(batch).unsqueeze(1)
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], **kwargs: object) -> Tensor:
+        """(B, 1) int64 actions; the LSTM state carries over to the next call until `reset()`."""
+        logits = self.step(batch)
+        if self.config.action_selection == "sample":
+            return torch.distributions.Categorical(logits=logits).sample().unsqueeze(-1)
+        return logits.argmax(-1, keepdim=True)
+
+    # -- the networks, one step ----------------------------------------------------------------------
+    def image_features(self, batch: dict[str, Tensor]) -> Tensor:
+        """Per-image features from the batch when it has them, else the encoder's on its images."""
+        if OBS_IMAGE_FEATURES in batch:
+            return batch[OBS_IMAGE_FEATURES]
+        if OBS_IMAGE not in batch:
+            raise AODInputError(f"{self.name}: the batch has neither {OBS_IMAGE} nor {OBS_IMAGE_FEATURES}")
+        return self.encoder(batch[OBS_IMAGE])
+
+    def step(self, batch: dict[str, Tensor]) -> Tensor:
+        """One step of the generator for a batch of single frames: the actor's logits."""
+        state = batch[OBS_STATE]
+        n1, self._hidden = self.lstm(self.step_input(self.image_features(batch), state)[:, None], self._hidden)
+        cmg = batch.get(OBS_CMG) if self.config.uses_cmg else None
+        if self.config.uses_cmg and cmg is None:
+            raise AODInputError(f"{self.name} takes the CMG feature ({OBS_CMG}): run it wrapped in the CMG (aod eval --cmg)")
+        return self.actor(self.fusion(n1[:, 0], cmg), state)
+
+    def discriminator_observation(self, state: Tensor, image_features: Tensor | None = None) -> Tensor:
+        """What the discriminator sees besides the action (`discriminator_input`)."""
+        obs = state[..., : self.state_dim]
+        if self.config.discriminator_input == "state+image":
+            obs = torch.cat([obs, image_features.detach()], dim=-1)
+        return obs
+
+    # -- checks against the dataset ------------------------------------------------------------------
+    def _check_dataset(self, meta: object) -> None:
+        features = getattr(meta, "features", {})
+        root = getattr(meta, "root", None)
+        missing = [k for k in self.config.input_features if k not in features]
+        if missing:
+            raise AODInputError(f"{self.name}: the dataset at {root} lacks the input feature(s) {', '.join(missing)} this policy was trained with")
+        aod = json.loads((Path(root) / AOD_META_FILE).read_text()) if root is not None and (Path(root) / AOD_META_FILE).is_file() else {}
+        if self.config.image_key == OBS_IMAGE_FEATURES:
+            expected = (aod.get("image_features") or {}).get("fingerprint")
+            actual = fingerprint(self.encoder, tuple(aod.get("resolution", (0, 0))))
+            if expected != actual:
+                raise AODInputError(
+                    f"{self.name}: {OBS_IMAGE_FEATURES} of the dataset at {root} were computed by encoder {expected!r}, but this policy's "
+                    f"encoder (pretrained_backbone_weights={self.config.pretrained_backbone_weights!r}) is {actual!r}"
+                )
+            self.config.image_features_fingerprint = actual
+            self.config.image_resolution = list(aod["resolution"])
+        own = self.config.gfe_config().to_json()
+        if self.config.uses_cmg and aod.get("gfe") and aod["gfe"] != own:
+            raise AODInputError(f"{self.name}: the dataset's {OBS_CMG} was built with GFE settings {aod['gfe']}, the policy's are {own} (set --policy.gfe_*)")
+
+
+def onehot(action: Tensor, n: int) -> Tensor:
+    """(..., 1) or (...) action indices -> (..., n) float one-hot."""
+    a = action.long()
+    if a.ndim and a.shape[-1] == 1:
+        a = a[..., 0]
+    return F.one_hot(a, n).float()

@@ -1,0 +1,62 @@
+"""Checkpoints in lerobot's layout, written atomically:
+
+    OUTPUT/checkpoints/<step>/pretrained_model/   policy (save_pretrained), processors, train_config.json
+    OUTPUT/checkpoints/<step>/training_state/     optimisers, step, RNG states (lerobot's own writers)
+    OUTPUT/checkpoints/last -> <step>
+
+A checkpoint is built in a hidden temporary folder and renamed into place, then `last` is switched
+to it with one rename, so an interrupted save never leaves a half checkpoint behind `last`.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+from lerobot.common.train_utils import get_step_checkpoint_dir, load_training_state, save_training_state
+from lerobot.configs.train import TrainPipelineConfig
+from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.utils.constants import LAST_CHECKPOINT_LINK, PRETRAINED_MODEL_DIR
+from torch.optim import Optimizer
+
+
+def save_checkpoint(
+    cfg: TrainPipelineConfig, step: int, policy: PreTrainedPolicy, optimizers: dict[str, Optimizer], preprocessor: object = None,
+    postprocessor: object = None,
+) -> Path:  # fmt: skip
+    final = get_step_checkpoint_dir(Path(cfg.output_dir), cfg.steps, step)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = final.with_name(f".{final.name}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        model_dir = tmp / PRETRAINED_MODEL_DIR
+        policy.save_pretrained(model_dir)
+        cfg.save_pretrained(model_dir)
+        for proc in (preprocessor, postprocessor):
+            if proc is not None:
+                proc.save_pretrained(model_dir)
+        save_training_state(tmp, step, optimizer=optimizers)
+        if final.exists():  # the same step written again (a resumed run): replace it whole
+            shutil.rmtree(final)
+        tmp.rename(final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    link = final.parent / LAST_CHECKPOINT_LINK
+    tmp_link = final.parent / f".{LAST_CHECKPOINT_LINK}.tmp"
+    tmp_link.unlink(missing_ok=True)
+    tmp_link.symlink_to(final.name)
+    os.replace(tmp_link, link)
+    return final
+
+
+def load_checkpoint(checkpoint_dir: Path, optimizers: dict[str, Optimizer]) -> int:
+    """Restore optimisers and RNG states of `checkpoint_dir` (its policy is loaded by `--policy.path`
+    / resume); returns the step it was written at."""
+    step, _, _ = load_training_state(Path(checkpoint_dir), optimizers, None)
+    return step
+
+
+def last_checkpoint(output_dir: Path) -> Path:
+    return Path(output_dir) / "checkpoints" / LAST_CHECKPOINT_LINK

@@ -1,0 +1,121 @@
+"""Pieces every `aod train` loop shares: the run's scans and resolution, per-image features, the
+env, the collector and the per-iteration seeding that makes a resumed run take the same next step.
+
+Each iteration starts its rollouts from fresh resets (`reset_at_each_iter`) seeded from (seed, step),
+and the torch generator is reseeded the same way, so an iteration depends only on the weights,
+optimisers and the step: a run resumed from its checkpoint at step k computes exactly the step
+k + 1 an uninterrupted run computes (single-process collector; with `--collector.num_workers > 1`
+the workers' own streams are seeded once at the start). Episodes longer than a batch are cut there
+and bootstrapped by the critic. The CMG of a policy that takes the CMG feature lives in the env
+processes and is rebuilt after a resume.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from aod_lerobot.avdb.scene import load_scene
+from aod_lerobot.cmg.memory import CMGConfig
+from aod_lerobot.errors import AODInputError
+from aod_lerobot.eval.agents import policy_resolution
+from aod_lerobot.policies.image_features import DEFAULT_CACHE, scan_features
+from aod_lerobot.rl.configs import RLTrainConfig
+from aod_lerobot.rl.envs import env_scans, make_env
+
+
+@dataclass
+class Run:
+    scans: list[Path]
+    resolution: tuple[int, int]
+
+
+def setup_run(cfg: RLTrainConfig, policy: object | None = None) -> Run:
+    """The train scans, and the resolution: a warm-started policy's own (the env is set to it)."""
+    logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)
+    if policy is not None and getattr(policy.config, "pretrained_path", None):
+        w, h = policy_resolution(policy.config)
+        if (w, h) != (cfg.env.observation_width, cfg.env.observation_height):
+            logging.info("env resolution set to the policy's %dx%d", w, h)
+            cfg.env.observation_width, cfg.env.observation_height = w, h
+    scans = env_scans(cfg.env)
+    if not scans:
+        raise AODInputError("no training scans: set --env.split or --env.scene_dirs")
+    return Run(scans, (cfg.env.observation_width, cfg.env.observation_height))
+
+
+def policy_image_features(policy: object, scans: list[Path], resolution: tuple[int, int], cache_dir: Path | None) -> dict[str, np.ndarray]:
+    """Per scan, the policy's (frozen) encoder's features of every image, through the cache."""
+    encoder = policy.encoder
+    was = encoder.training
+    encoder.eval()
+    try:
+        return {p.name: scan_features(load_scene(p), encoder, resolution, cache_dir or DEFAULT_CACHE) for p in scans}
+    finally:
+        encoder.train(was)
+
+
+def cmg_config_of(policy: object) -> CMGConfig | None:
+    cfg = policy.config
+    if not getattr(cfg, "uses_cmg", False) and "observation.cmg" not in cfg.input_features:
+        return None
+    return CMGConfig(gfe=cfg.gfe_config())
+
+
+def env_factory(cfg: RLTrainConfig, policy: object, features: dict | None, *, pixels: bool, wrap: object = None, lstm_hidden: int | None = None):  # noqa: ANN201
+    """A picklable function building the full transformed env (for collector worker processes too)."""
+    return partial(
+        _full_env, cfg.env, cfg.collector.num_envs, cfg.collector.parallel, cfg.collector.max_steps, pixels, cmg_config_of(policy), features, wrap,
+        lstm_hidden,
+    )  # fmt: skip
+
+
+def _full_env(env_cfg, num_envs, parallel, max_steps, pixels, cmg, features, wrap, lstm_hidden):  # noqa: ANN001, ANN202
+    env = make_env(env_cfg, num_envs=num_envs, parallel=parallel, max_steps=max_steps, pixels=pixels, cmg=cmg, image_features=features, wrap=wrap)
+    if lstm_hidden:
+        from torchrl.modules import LSTMModule
+
+        primer_of = LSTMModule(input_size=1, hidden_size=lstm_hidden, in_keys=["x", "recurrent_state_h", "recurrent_state_c"],
+                               out_keys=["y", ("next", "recurrent_state_h"), ("next", "recurrent_state_c")])  # fmt: skip
+        env.append_transform(primer_of.make_tensordict_primer())
+    return env
+
+
+def build_env(cfg: RLTrainConfig, policy: object, features: dict | None, *, pixels: bool, wrap: object = None):  # noqa: ANN201
+    """The env of a single-process collector (the LSTM primer is added by the caller)."""
+    return env_factory(cfg, policy, features, pixels=pixels, wrap=wrap)()
+
+
+def collector_for(cfg: RLTrainConfig, env: object, policy_module: object, env_fn: object = None):  # noqa: ANN201
+    """torchrl's Collector; MultiSyncCollector with `--collector.num_workers > 1`; RayCollector with
+    `--collector.distributed=ray`. One batch per iteration, from fresh resets."""
+    from torchrl.collectors import Collector, MultiSyncCollector
+
+    c = cfg.collector
+    total = (cfg.steps + 1) * c.frames_per_batch
+    if c.distributed == "ray":
+        try:
+            from torchrl.collectors.distributed import RayCollector
+        except ImportError as exc:  # pragma: no cover - depends on the optional extra
+            raise AODInputError("--collector.distributed=ray needs ray (pip install 'aod_lerobot[ray]')") from exc
+        return RayCollector([env_fn] * c.num_workers, policy_module, frames_per_batch=c.frames_per_batch, total_frames=total,
+                            num_collectors=c.num_workers, collector_kwargs={"reset_at_each_iter": True})  # fmt: skip
+    if c.num_workers > 1:
+        if env_fn is None:
+            raise AODInputError("--collector.num_workers > 1 needs an env factory")
+        return MultiSyncCollector([env_fn] * c.num_workers, policy_module, frames_per_batch=c.frames_per_batch, total_frames=total, reset_at_each_iter=True)
+    return Collector(env, policy_module, frames_per_batch=c.frames_per_batch, total_frames=total, reset_at_each_iter=True)
+
+
+def iteration_seed(seed: int, step: int, collector: object) -> None:
+    """Seed this iteration's env resets and action sampling from (seed, step)."""
+    s = int(np.random.SeedSequence([seed, step]).generate_state(1)[0] % (2**31))
+    torch.manual_seed(s)
+    env = getattr(collector, "env", None)
+    if env is not None:
+        env.set_seed(s)

@@ -1,0 +1,79 @@
+"""What a training run writes besides checkpoints: JSON-lines metrics (one line per iteration, and a
+line per validation), and the learning curves drawn from them (the paper's Fig. 7 shape: validation
+SR against iterations), next to the log."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+METRICS_FILE = "metrics.jsonl"
+
+
+class MetricsLog:
+    def __init__(self, output_dir: Path, resume: bool = False) -> None:
+        self.path = Path(output_dir) / METRICS_FILE
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if not resume and self.path.exists():
+            self.path.unlink()
+
+    def write(self, record: dict) -> None:
+        with self.path.open("a") as fh:
+            fh.write(json.dumps({k: _plain(v) for k, v in record.items()}) + "\n")
+            fh.flush()
+
+
+def _plain(v: object) -> object:
+    if hasattr(v, "item"):
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def read_metrics(output_dir: Path) -> list[dict]:
+    path = Path(output_dir) / METRICS_FILE
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.is_file() else []
+
+
+def plot_learning_curves(output_dir: Path, title: str = "") -> list[Path]:
+    """`train_metrics.png` (every logged training metric against the iteration) and `val_sr.png`."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = read_metrics(output_dir)
+    train = [r for r in rows if r.get("kind") == "train"]
+    val = [r for r in rows if r.get("kind") == "val"]
+    out = []
+    keys = [k for k in (train[0] if train else {}) if k not in ("kind", "step", "frames", "seconds") and isinstance(train[0][k], (int, float))]
+    if keys:
+        cols = min(3, len(keys))
+        n_rows = math.ceil(len(keys) / cols)
+        fig, axes = plt.subplots(n_rows, cols, figsize=(4 * cols, 2.6 * n_rows), squeeze=False)
+        for ax, k in zip(axes.flat, keys, strict=False):
+            xs = [r["step"] for r in train if r.get(k) is not None]
+            ax.plot(xs, [r[k] for r in train if r.get(k) is not None], lw=1)
+            ax.set_title(k, fontsize=9)
+            ax.set_xlabel("iteration", fontsize=8)
+        for ax in list(axes.flat)[len(keys) :]:
+            ax.axis("off")
+        fig.suptitle(title, fontsize=10)
+        fig.tight_layout()
+        out.append(Path(output_dir) / "train_metrics.png")
+        fig.savefig(out[-1], dpi=100)
+        plt.close(fig)
+    if val:
+        fig, ax = plt.subplots(figsize=(5.5, 3.4))
+        ax.plot([r["step"] for r in val], [r["sr"] for r in val], "-o", ms=3)
+        ax.set_xlabel("iteration")
+        ax.set_ylabel("validation SR (train scans)")
+        ax.set_ylim(0, 1)
+        ax.set_title(title or "validation SR")
+        fig.tight_layout()
+        out.append(Path(output_dir) / "val_sr.png")
+        fig.savefig(out[-1], dpi=110)
+        plt.close(fig)
+    return out

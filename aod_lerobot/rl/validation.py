@@ -1,0 +1,30 @@
+"""Validation during training: the long-term harness on tasks of the train scans (never the test
+scans), with the policy in memory run exactly as `aod eval` runs a saved one."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from aod_lerobot.eval.agents import LeRobotAgent
+from aod_lerobot.eval.harness import run_long_term
+
+VALIDATION_SEED_OFFSET = 10_000  # validation task sequences differ from the test evaluation's (seed 0)
+
+
+def validate(policy: object, preprocessor: object, postprocessor: object, scans: list[Path], tasks_per_scene: int, seed: int) -> dict:
+    """SR, APL, ... of `policy` on `tasks_per_scene` seeded tasks of each scan (its CMG feature, if it
+    takes one, from the live memory; memory decisions off: this is the policy's own SR)."""
+    agent = LeRobotAgent.from_policy(policy, preprocessor, postprocessor)
+    was_training = policy.training
+    try:
+        runner = agent
+        if agent.uses_cmg_feature:
+            from aod_lerobot.cmg import CMGAgent
+
+            runner = CMGAgent(agent, use_memory=False)
+        summary, _ = run_long_term(runner, scans, tasks_per_scene=tasks_per_scene, seed=seed + VALIDATION_SEED_OFFSET, resolution=agent.resolution,
+                                   progress=False)  # fmt: skip
+    finally:
+        policy.train(was_training)
+        policy.reset()
+    return summary

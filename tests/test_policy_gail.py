@@ -1,0 +1,267 @@
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from aod_lerobot.policies.gail_aod.configuration_gail_aod import GAILAODConfig
+
+SMALL = ["--policy.lstm_hidden_size=32", "--policy.head_hidden_dim=32", "--policy.discriminator_hidden_dim=32", "--policy.image_feature_dim=32"]
+
+
+def _meta(root: Path):  # noqa: ANN202
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    return LeRobotDatasetMetadata("local/gail_test", root=root)
+
+
+def _policy(root: Path, **kw: object):  # noqa: ANN202
+    from lerobot.policies.factory import make_policy
+
+    cfg = GAILAODConfig(device="cpu", lstm_hidden_size=32, head_hidden_dim=32, discriminator_hidden_dim=32, image_feature_dim=32, **kw)
+    return make_policy(cfg, ds_meta=_meta(root))
+
+
+def _train(args: list[str], out: Path) -> Path:
+    """`aod train gail` in this process, on home 1 scan 1 of the test split."""
+    from aod_lerobot.cli import main
+
+    assert main(["train", "gail", *args, f"--output_dir={out}"]) == 0
+    return out / "checkpoints" / "last" / "pretrained_model"
+
+
+def _gail_args(gail_dataset: Path, synth_root: Path, cache: Path, steps: int = 3) -> list[str]:
+    return [
+        "--dataset.repo_id=local/gail_test", f"--dataset.root={gail_dataset}", f'--env.scene_dirs=["{synth_root / "Home_001_1"}"]',
+        "--env.observation_width=80", "--env.observation_height=45", f"--steps={steps}", "--collector.num_envs=2", "--collector.parallel=false",
+        "--collector.frames_per_batch=32", "--gail.discriminator_batch_size=32", "--env_eval_freq=0", f"--feature_cache_dir={cache}",
+    ]  # fmt: skip
+
+
+def test_registered_with_lerobot_and_config_errors() -> None:
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.policies.factory import get_policy_class
+
+    from aod_lerobot.errors import AODInputError
+
+    assert "gail_aod" in PreTrainedConfig.get_known_choices()
+    assert get_policy_class("gail_aod").__name__ == "GAILAODPolicy"
+    cfg = GAILAODConfig()
+    assert cfg.lstm_hidden_size == 1024 and cfg.observation_delta_indices == list(range(-7, 1)) and cfg.optimizer_lr == 3e-4
+    for bad in ({"action_selection": "greedy"}, {"discriminator_input": "image"}, {"encoder": "vit"}, {"window": 0}):
+        with pytest.raises(AODInputError):
+            GAILAODConfig(**bad)
+
+
+def test_bc_forward_masks_the_padding(gail_dataset: Path) -> None:
+    policy = _policy(gail_dataset)
+    b, w = 4, policy.config.window
+    batch = {
+        "observation.image": torch.rand(b, w, 3, 45, 80), "observation.state": torch.rand(b, w, 14), "observation.cmg": torch.rand(b, w, 150),
+        "action": torch.randint(0, 7, (b, w, 1)), "observation.state_is_pad": torch.zeros(b, w, dtype=torch.bool),
+    }  # fmt: skip
+    batch["observation.state_is_pad"][0, :5] = True  # the first sample's episode starts at frame 5 of its window
+    loss, info = policy.forward(batch)
+    assert torch.isfinite(loss) and 0 <= info["accuracy"] <= 1
+    # Whatever the padded frames hold, the loss does not change: they are never read.
+    changed = {**batch, "observation.image": batch["observation.image"].clone(), "observation.state": batch["observation.state"].clone()}
+    changed["observation.image"][0, :5] = 0.0
+    changed["observation.state"][0, :5] = 7.0
+    torch.testing.assert_close(policy.forward(changed)[0], loss)
+    # The first real frame is scored from a zero LSTM state: as the window's only frame would be.
+    one = {k: (v[:1, 5:] if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
+    per_frame = policy.forward(batch, reduction="none")[0][: w - 5]
+    torch.testing.assert_close(per_frame, policy.forward(one, reduction="none")[0])
+
+
+def test_lstm_state_is_kept_within_a_task_and_cleared_at_its_start(gail_dataset: Path, synth_root: Path) -> None:
+    # The lerobot path (select_action with reset() at a task start) and the torchrl path (LSTMModule with
+    # is_init, single steps and recurrent mode) give the same logits on the same sequence.
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+    from torchrl.modules import set_recurrent_mode
+
+    from aod_lerobot.cmg.memory import CMGConfig
+    from aod_lerobot.envs.configuration_avdb import AVDBEnvConfig
+    from aod_lerobot.rl.envs import make_env
+    from aod_lerobot.rl.modules import actor_critic
+
+    policy = _policy(gail_dataset)
+    policy.eval()
+    env_cfg = AVDBEnvConfig(scene_dirs=[str(synth_root / "Home_001_1")], observation_width=80, observation_height=45, keep_in_view=False)
+    env = make_env(env_cfg, num_envs=1, parallel=False, max_steps=40, cmg=CMGConfig(gfe=policy.config.gfe_config()))
+    actor, _, lstm = actor_critic(policy, env.action_spec, from_features=False)
+    env.append_transform(lstm.make_tensordict_primer())
+    env.set_seed(0)
+    with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():
+        td = env.rollout(30, actor, break_when_any_done=False)[0]
+    starts = td["is_init"].squeeze(-1)
+    assert starts[0] and starts.sum() >= 2 and (~starts).sum() >= 5  # several tasks, some longer than a step
+    logits = []
+    with torch.no_grad():
+        for t in range(len(td)):
+            if starts[t]:
+                policy.reset()
+            logits.append(policy.step({k: td[t][k][None] for k in ("observation.image", "observation.state", "observation.cmg")})[0])
+    torch.testing.assert_close(td["logits"], torch.stack(logits), atol=1e-5, rtol=1e-5)
+    with set_recurrent_mode(True), torch.no_grad():
+        again = actor(td[None].clone().exclude("logits"))["logits"][0]
+    torch.testing.assert_close(again, td["logits"], atol=1e-5, rtol=1e-5)
+    # Without the reset the state would carry over: the second task's first logits would differ.
+    k = int(torch.nonzero(starts)[1])
+    policy.reset()
+    with torch.no_grad():
+        for t in range(k + 1):
+            carried = policy.step({key: td[t][key][None] for key in ("observation.image", "observation.state", "observation.cmg")})[0]
+    assert not torch.allclose(carried, td["logits"][k])
+
+
+def test_discriminator_separates_expert_from_random_frames(gail_dataset: Path) -> None:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from aod_lerobot.policies.gail_aod.modeling_gail_aod import onehot
+    from aod_lerobot.rl.configs import GAILConfig
+    from aod_lerobot.rl.gail import ExpertFrames, discriminator_step
+    from aod_lerobot.rl.modules import discriminator_module
+    from torchrl.objectives import GAILLoss
+
+    torch.manual_seed(0)
+    policy = _policy(gail_dataset)
+    expert = ExpertFrames(LeRobotDataset("local/gail_test", root=gail_dataset), policy)
+    loss = GAILLoss(discriminator_module(policy))
+    opt = torch.optim.Adam(policy.discriminator.parameters(), lr=3e-3)
+    e = expert.sample(256)
+    rnd_obs = e["observation"][torch.randperm(256)]  # expert states with random actions
+    rnd_act = onehot(torch.randint(0, 7, (256,)), 7)
+    for _ in range(150):
+        discriminator_step(loss, opt, expert, rnd_obs, rnd_act, GAILConfig(discriminator_batch_size=128))
+    with torch.no_grad():
+        d_expert = policy.discriminator(e["observation"], e["action"]).mean()
+        d_random = policy.discriminator(rnd_obs, rnd_act).mean()
+    assert d_expert > 0.7 and d_random < 0.3
+
+
+def test_gail_reward_sign_and_scale() -> None:
+    from aod_lerobot.rl.gail import gail_reward
+
+    d = torch.tensor([0.01, 0.5, 0.99])
+    r = gail_reward(d, "gail")
+    assert torch.all(r > 0) and torch.all(r[1:] > r[:-1])  # always positive, more for expert-like pairs
+    assert r[1].item() == pytest.approx(math.log(2))
+    airl = gail_reward(d, "airl")
+    assert airl[0] < 0 < airl[2] and airl[1].item() == pytest.approx(0.0, abs=1e-6)
+    assert torch.all(gail_reward(d, "log_d") <= 0)
+
+
+def test_save_load_gives_identical_actions(gail_dataset: Path, tmp_path: Path) -> None:
+    from aod_lerobot.policies.gail_aod.modeling_gail_aod import GAILAODPolicy
+
+    policy = _policy(gail_dataset)
+    policy.eval()
+    policy.save_pretrained(tmp_path / "p")
+    again = GAILAODPolicy.from_pretrained(tmp_path / "p")
+    again.eval()
+    steps = [{"observation.image": torch.rand(3, 3, 45, 80), "observation.state": torch.rand(3, 14), "observation.cmg": torch.rand(3, 150)} for _ in range(4)]
+    a = [policy.select_action(s) for s in steps]
+    b = [again.select_action(s) for s in steps]
+    assert all(torch.equal(x, y) for x, y in zip(a, b, strict=True))
+    assert a[0].shape == (3, 1) and a[0].dtype == torch.int64
+
+
+def test_train_gail_end_to_end_then_eval(gail_dataset: Path, synth_root: Path, tmp_path: Path) -> None:
+    from aod_lerobot.cli import main
+
+    ckpt = _train([*_gail_args(gail_dataset, synth_root, tmp_path / "cache"), "--policy.type=gail_aod", "--policy.push_to_hub=false", *SMALL,
+                   "--env_eval_freq=3", "--eval_tasks_per_scene=2", "--save_freq=2"], tmp_path / "run")  # fmt: skip
+    run = tmp_path / "run"
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["000002", "000003", "last"]
+    assert (ckpt / "model.safetensors").is_file() and (ckpt / "train_config.json").is_file()
+    assert (run / "checkpoints" / "last" / "training_state" / "discriminator").is_dir()
+    lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    train = [x for x in lines if x["kind"] == "train"]
+    assert [x["step"] for x in train] == [1, 2, 3] and all({"d_loss", "d_expert", "d_policy", "entropy", "loss_critic"} <= set(x) for x in train)
+    assert [x["step"] for x in lines if x["kind"] == "val"] == [3]
+    assert (run / "val_sr.png").is_file() and (run / "train_metrics.png").is_file()
+    assert not list((run / "checkpoints").glob(".*"))  # no temporary folder left
+    out = tmp_path / "eval"
+    assert main(["eval", "--policy", str(ckpt), "--scenes", str(synth_root / "Home_002_1"), "--tasks-per-scene", "3", "--cmg", "--out", str(out)]) == 0
+    saved = json.loads((out / "results.json").read_text())
+    assert saved["tasks"] == 3 and saved["policy"].startswith("gail_aod") and {"spl", "branch_share"} <= set(saved)
+
+
+def test_resume_takes_the_same_next_step(gail_dataset: Path, synth_root: Path, tmp_path: Path) -> None:
+    import shutil
+
+    from safetensors.torch import load_file
+
+    args = [*_gail_args(gail_dataset, synth_root, tmp_path / "cache", steps=2), "--policy.type=gail_aod", "--policy.push_to_hub=false", *SMALL,
+            "--policy.use_cmg_feature=false", "--save_freq=1"]  # fmt: skip
+    _train(args, tmp_path / "a")
+    shutil.copytree(tmp_path / "a", tmp_path / "b", symlinks=True)
+    shutil.rmtree(tmp_path / "b" / "checkpoints" / "000002")
+    (tmp_path / "b" / "checkpoints" / "last").unlink()
+    (tmp_path / "b" / "checkpoints" / "last").symlink_to("000001")
+    from aod_lerobot.cli import main
+
+    config = tmp_path / "b" / "checkpoints" / "000001" / "pretrained_model" / "train_config.json"
+    assert main(["train", "gail", f"--config_path={config}", "--resume=true", f"--output_dir={tmp_path / 'b'}"]) == 0
+    w_a = load_file(tmp_path / "a" / "checkpoints" / "000002" / "pretrained_model" / "model.safetensors")
+    w_b = load_file(tmp_path / "b" / "checkpoints" / "000002" / "pretrained_model" / "model.safetensors")
+    assert w_a.keys() == w_b.keys()
+    w1 = load_file(tmp_path / "a" / "checkpoints" / "000001" / "pretrained_model" / "model.safetensors")
+    assert any(not torch.equal(w_a[k], w1[k]) for k in w_a)  # step 2 did change the weights
+    for k in w_a:
+        torch.testing.assert_close(w_a[k], w_b[k], msg=k)
+
+
+def test_warm_start_by_stock_lerobot_train(gail_dataset: Path, synth_root: Path, tmp_path: Path) -> None:
+    exe = Path(sys.executable).with_name("lerobot-train")
+    cmd = [
+        str(exe), "--policy.type=gail_aod", "--policy.discover_packages_path=aod_lerobot", "--dataset.repo_id=local/gail_test",
+        f"--dataset.root={gail_dataset}", "--steps=4", "--batch_size=4", f"--output_dir={tmp_path / 'bc'}", "--policy.push_to_hub=false",
+        "--policy.device=cpu", "--save_freq=4", "--num_workers=0", "--wandb.enable=false", "--policy.window=4", *SMALL,
+    ]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    warm = tmp_path / "bc" / "checkpoints" / "last" / "pretrained_model"
+    assert json.loads((warm / "config.json").read_text())["window"] == 4
+    ckpt = _train([*_gail_args(gail_dataset, synth_root, tmp_path / "cache", steps=1), f"--policy.path={warm}"], tmp_path / "gail")
+    assert (ckpt / "model.safetensors").is_file()
+
+
+def test_bad_input_fails_before_training(gail_dataset: Path, bc_dataset: Path, synth_root: Path, tmp_path: Path) -> None:
+    from aod_lerobot.avdb.errors import AVDBFormatError
+    from aod_lerobot.errors import AODInputError
+    from aod_lerobot.rl.train import main as train
+
+    base = [*_gail_args(gail_dataset, synth_root, tmp_path / "cache", steps=1), "--policy.type=gail_aod", "--policy.push_to_hub=false", *SMALL]
+    # A policy that takes the CMG feature, on a dataset without it.
+    p = _policy(gail_dataset)
+    p.save_pretrained(tmp_path / "with_cmg")
+    with pytest.raises(AODInputError, match="lacks the input feature.*observation.cmg"):
+        train("gail", [*_gail_args(bc_dataset, synth_root, tmp_path / "cache", steps=1), "--dataset.repo_id=local/aod_bc_test",
+                       f"--policy.path={tmp_path / 'with_cmg'}", f"--output_dir={tmp_path / 'x1'}"])  # fmt: skip
+    with pytest.raises(AVDBFormatError, match="does not exist"):
+        train("gail", [*base, f'--env.scene_dirs=["{tmp_path / "nowhere"}"]', f"--output_dir={tmp_path / 'x2'}"])
+    with pytest.raises(SystemExit):
+        train("gail", [*base, "--collector.no_such_flag=1", f"--output_dir={tmp_path / 'x3'}"])
+    with pytest.raises(AODInputError, match="frames_per_batch"):
+        train("gail", [*base, "--collector.frames_per_batch=3", f"--output_dir={tmp_path / 'x4'}"])
+    assert not any((tmp_path / f"x{i}" / "checkpoints").exists() for i in range(1, 5))
+
+
+@pytest.mark.skipif(__import__("importlib").util.find_spec("ray") is None, reason="ray is an optional extra (pip install ray)")
+def test_ray_collector(gail_dataset: Path, synth_root: Path, tmp_path: Path) -> None:
+    import ray
+
+    ray.init(num_cpus=2, include_dashboard=False, ignore_reinit_error=True)
+    try:
+        ckpt = _train([*_gail_args(gail_dataset, synth_root, tmp_path / "cache", steps=2), "--policy.type=gail_aod", "--policy.push_to_hub=false", *SMALL,
+                       "--collector.distributed=ray", "--collector.num_workers=1"], tmp_path / "ray")  # fmt: skip
+        assert (ckpt / "model.safetensors").is_file()
+    finally:
+        ray.shutdown()
