@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 from aod_lerobot.cmg.odometry import ODOMETRY_MODELS
+from aod_lerobot.demo import DemoConfig
 from aod_lerobot.errors import AODInputError
 
 
@@ -96,10 +97,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from aod_lerobot.demo import DemoConfig, run_demo
+    from aod_lerobot.demo import run_demo
 
-    run_demo(DemoConfig(out=args.out, split=args.split, workers=args.workers, dataset_episodes=args.dataset_episodes,
-                        train_steps=args.train_steps, tasks_per_scene=args.tasks_per_scene, seed=args.seed))  # fmt: skip
+    run_demo(DemoConfig(out=args.out, split=args.split, workers=args.workers, dataset_episodes=args.dataset_episodes, resolution=args.resolution,
+                        train_steps=args.train_steps, gail_warm_steps=args.gail_warm_steps, gail_steps=args.gail_steps, gail_lstm=args.gail_lstm,
+                        tasks_per_scene=args.tasks_per_scene, seed=args.seed))  # fmt: skip
     return 0
 
 
@@ -133,7 +135,9 @@ def _cmd_dataset_export(args: argparse.Namespace) -> int:
     from aod_lerobot.datasets import export_dataset
 
     r = export_dataset(args.trajectories, args.repo_id, args.root, scenes=args.scenes, resolution=args.resolution, overwrite=args.overwrite,
-                       cmg_feature=args.cmg_feature, gfe=_gfe(args), cmg_sequence_length=args.cmg_sequence_length, seed=args.seed)  # fmt: skip
+                       cmg_feature=args.cmg_feature, gfe=_gfe(args), cmg_sequence_length=args.cmg_sequence_length, seed=args.seed,
+                       image_features=args.image_features, encoder=args.encoder, images=not args.no_images, feature_cache_dir=args.feature_cache_dir,
+                       writer=args.writer)  # fmt: skip
     print(
         f"dataset {args.repo_id} at {r['root']}: {r['episodes']} episodes, {r['frames']} frames in {r['seconds']:.1f} s "
         f"({r['frames'] / r['seconds']:.0f} frames/s), {r['bytes'] / 1e6:.1f} MB on disk"
@@ -249,6 +253,13 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--cmg-feature", action="store_true", help="add observation.cmg, the CMG graph feature (for BC-G)")
     ex.add_argument("--cmg-sequence-length", type=int, default=50, help="tasks per long-term sequence the feature is built over (eval's tasks per scan)")
     ex.add_argument("--seed", type=int, default=0, help="order of the long-term sequences")
+    ex.add_argument("--image-features", default=None, metavar="SOURCE",
+                    help="add observation.view_features: a saved policy folder whose encoder is taken (e.g. an aod_bc checkpoint), a weights file, "
+                         "or 'none' for a freshly initialised --encoder")  # fmt: skip
+    ex.add_argument("--encoder", default="cnn", help="encoder of --image-features (cnn, torchvision:<name>, timm:<name>)")
+    ex.add_argument("--no-images", action="store_true", help="leave observation.image out (with --image-features)")
+    ex.add_argument("--feature-cache-dir", type=Path, default=None, help="per-image feature cache (default ~/.cache/aod_lerobot/image_features)")
+    ex.add_argument("--writer", choices=["fast", "lerobot"], default="fast", help="fast: one pass (default); lerobot: lerobot's own writer, slower")
     _gfe_flags(ex)
     ex.set_defaults(func=_cmd_dataset_export)
     push = dataset.add_parser("push", help="upload a dataset folder to the Hugging Face Hub")
@@ -292,7 +303,11 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--split", default="synthetic")
     demo.add_argument("--workers", type=int, default=None)
     demo.add_argument("--dataset-episodes", type=int, default=2000, help="episodes of the demo LeRobot dataset")
-    demo.add_argument("--train-steps", type=int, default=2000, help="lerobot-train steps of the BC baseline")
+    demo.add_argument("--resolution", type=_resolution, default=DemoConfig.resolution, help="WxH the policies see")
+    demo.add_argument("--train-steps", type=int, default=DemoConfig.train_steps, help="lerobot-train steps of the BC baseline")
+    demo.add_argument("--gail-warm-steps", type=int, default=DemoConfig.gail_warm_steps, help="lerobot-train steps of GAIL-AOD's warm start")
+    demo.add_argument("--gail-steps", type=int, default=DemoConfig.gail_steps, help="aod train gail iterations")
+    demo.add_argument("--gail-lstm", type=int, default=DemoConfig.gail_lstm, help="GAIL-AOD's LSTM hidden size")
     demo.add_argument("--tasks-per-scene", type=int, default=50)
     demo.add_argument("--seed", type=int, default=0)
     demo.set_defaults(func=_cmd_demo)

@@ -1,7 +1,10 @@
 """The main job on the embedded default, end to end:
 
-synthetic split -> optimal expert data -> LeRobot dataset -> stock `lerobot-train` of `aod_bc` ->
-`aod eval` of Random, Forward, Expert and BC on KE and UE -> the results table.
+synthetic split -> optimal expert data -> LeRobot dataset (images + the CMG feature) -> stock
+`lerobot-train` of `aod_bc` -> the same data with the BC encoder's per-image features -> stock
+`lerobot-train` of `gail_aod` (behaviour-cloning warm start) -> `aod train gail` (the adversarial
+phase) -> `aod eval` of Random, Forward, Expert, BC, GAIL-AOD and Ours (GAIL-AOD + CMG) on KE and UE
+-> the results table, with the time of every stage.
 """
 
 from __future__ import annotations
@@ -25,8 +28,12 @@ class DemoConfig:
     split: str = "synthetic"
     workers: int | None = None
     dataset_episodes: int = 2000
-    train_steps: int = 2000
+    resolution: tuple[int, int] = (160, 90)
+    train_steps: int = 2000  # lerobot-train steps of aod_bc
     batch_size: int = 64
+    gail_warm_steps: int = 1000  # lerobot-train steps of gail_aod (behaviour-cloning warm start on the BC encoder's features)
+    gail_steps: int = 60  # aod train gail iterations
+    gail_lstm: int = 1024
     tasks_per_scene: int = 50
     seed: int = 0
 
@@ -81,7 +88,7 @@ def _expert_dataset(cfg: DemoConfig, train: list[Path]) -> Path:
     step = max(1, len(report.trajectories) // cfg.dataset_episodes)
     write_trajectories(sample, report.trajectories[::step][: cfg.dataset_episodes])
     write_trajectory_meta(sample, train, report, 1.0)
-    r = export_dataset(sample, "local/aod_optimal_demo", root, overwrite=True)
+    r = export_dataset(sample, "local/aod_optimal_demo", root, resolution=cfg.resolution, overwrite=True)
     write_recipe(root, recipe)
     print(f"LeRobot dataset: {r['episodes']} episodes, {r['frames']} frames at {r['root']} ({r['bytes'] / 1e6:.1f} MB)")
     return root
@@ -89,11 +96,16 @@ def _expert_dataset(cfg: DemoConfig, train: list[Path]) -> Path:
 
 def dataset_recipe(cfg: DemoConfig, report: object) -> dict:
     """What the demo dataset is made of: reused only when all of it matches."""
-    return {"split": str(cfg.split), "episodes": cfg.dataset_episodes, "trajectories": len(report.trajectories), "strategy": report.strategy}
+    return {"split": str(cfg.split), "episodes": cfg.dataset_episodes, "trajectories": len(report.trajectories), "strategy": report.strategy,
+            "resolution": list(cfg.resolution)}  # fmt: skip
 
 
 def _recipe_path(artefact: Path) -> Path:
     return artefact.with_name(artefact.name + ".recipe.json")
+
+
+def _read_recipe(artefact: Path) -> dict:
+    return json.loads(_recipe_path(artefact).read_text())
 
 
 def recipe_matches(artefact: Path, recipe: dict) -> bool:
@@ -107,49 +119,102 @@ def write_recipe(artefact: Path, recipe: dict) -> None:
     tmp.replace(_recipe_path(artefact))
 
 
-def lerobot_train_command(dataset_root: Path, output_dir: Path, steps: int, batch_size: int, seed: int) -> list[str]:
+def lerobot_train_command(
+    policy_type: str, dataset_root: Path, repo_id: str, output_dir: Path, steps: int, batch_size: int, seed: int, extra: list[str] | None = None,
+) -> list[str]:  # fmt: skip
     """Stock lerobot-train with this project's policy type discovered as a plugin."""
     exe = Path(sys.executable).with_name("lerobot-train")
     return [
-        str(exe), "--policy.type=aod_bc", "--policy.discover_packages_path=aod_lerobot", "--dataset.repo_id=local/aod_optimal_demo",
+        str(exe), f"--policy.type={policy_type}", "--policy.discover_packages_path=aod_lerobot", f"--dataset.repo_id={repo_id}",
         f"--dataset.root={dataset_root}", f"--steps={steps}", f"--batch_size={batch_size}", f"--output_dir={output_dir}",
         "--policy.push_to_hub=false", "--policy.device=cpu", f"--save_freq={steps}", "--log_freq=100", "--num_workers=2",
-        "--wandb.enable=false", f"--seed={seed}",
+        "--wandb.enable=false", f"--seed={seed}", *(extra or []),
     ]  # fmt: skip
 
 
-def _train_bc(cfg: DemoConfig, dataset_root: Path) -> Path:
-    run = cfg.out / "bc"
-    ckpt = run / "checkpoints" / "last" / "pretrained_model"
-    recipe = {"dataset": json.loads(_recipe_path(dataset_root).read_text()), "steps": cfg.train_steps, "batch_size": cfg.batch_size, "seed": cfg.seed}
-    if (ckpt / "model.safetensors").is_file() and recipe_matches(run, recipe):
-        print(f"BC checkpoint already at {ckpt} (same recipe)")
-        return ckpt
-    if run.exists():
-        shutil.rmtree(run)  # lerobot-train refuses an existing output folder unless resuming
-    cmd = lerobot_train_command(dataset_root, run, cfg.train_steps, cfg.batch_size, cfg.seed)
-    print("training BC:", " ".join(cmd))
-    log = cfg.out / "bc_train.log"
+def _run_logged(cmd: list[str], log: Path, what: str) -> None:
+    print(f"{what}:", " ".join(cmd))
     with log.open("w") as fh:
         proc = subprocess.run(cmd, stdout=fh, stderr=subprocess.STDOUT)
     if proc.returncode != 0:
-        raise RuntimeError(f"lerobot-train failed (exit {proc.returncode}); see {log}")
+        raise RuntimeError(f"{what} failed (exit {proc.returncode}); see {log}")
+
+
+def _trained(run: Path, recipe: dict, cmd: list[str], log: Path, what: str) -> Path:
+    """`run`'s last checkpoint, trained by `cmd` unless one made by the same recipe is there."""
+    ckpt = run / "checkpoints" / "last" / "pretrained_model"
+    if (ckpt / "model.safetensors").is_file() and recipe_matches(run, recipe):
+        print(f"{what}: checkpoint already at {ckpt} (same recipe)")
+        return ckpt
+    if run.exists():
+        shutil.rmtree(run)  # the trainers refuse an existing output folder unless resuming
+    _run_logged(cmd, log, what)
     write_recipe(run, recipe)
     return ckpt
 
 
-def _evaluate(cfg: DemoConfig, parts: dict[str, list[Path]], bc: Path) -> list[dict]:
+def _train_bc(cfg: DemoConfig, dataset_root: Path) -> Path:
+    recipe = {"dataset": _read_recipe(dataset_root), "steps": cfg.train_steps, "batch_size": cfg.batch_size, "seed": cfg.seed}
+    cmd = lerobot_train_command("aod_bc", dataset_root, "local/aod_optimal_demo", cfg.out / "bc", cfg.train_steps, cfg.batch_size, cfg.seed,
+                                ["--policy.use_cmg_feature=false"])  # fmt: skip
+    return _trained(cfg.out / "bc", recipe, cmd, cfg.out / "bc_train.log", "training BC (stock lerobot-train)")
+
+
+def _feature_dataset(cfg: DemoConfig, bc: Path) -> Path:
+    """The expert sample again, with the BC encoder's per-image features in place of the images."""
+    from aod_lerobot.datasets import export_dataset
+
+    root = cfg.out / "lerobot" / "aod_optimal_demo_features"
+    sample = cfg.out / "expert" / "optimal_train_sample.jsonl"
+    recipe = {"dataset": _read_recipe(cfg.out / "lerobot" / "aod_optimal_demo"), "bc": _read_recipe(cfg.out / "bc"), "resolution": list(cfg.resolution)}
+    if (root / "meta" / "info.json").is_file() and recipe_matches(root, recipe):
+        print(f"feature dataset already at {root} (same recipe)")
+        return root
+    r = export_dataset(sample, "local/aod_optimal_demo_features", root, resolution=cfg.resolution, overwrite=True, cmg_feature=True, image_features=str(bc),
+                       images=False, feature_cache_dir=cfg.out / "feature_cache")  # fmt: skip
+    write_recipe(root, recipe)
+    print(f"LeRobot dataset with the BC encoder's features and observation.cmg: {r['frames']} frames in {r['seconds']:.1f} s at {r['root']}")
+    return root
+
+
+def _train_gail(cfg: DemoConfig, features: Path, bc: Path) -> Path:
+    recipe = {"features": _read_recipe(features), "warm_steps": cfg.gail_warm_steps, "lstm": cfg.gail_lstm, "seed": cfg.seed}
+    cmd = lerobot_train_command("gail_aod", features, "local/aod_optimal_demo_features", cfg.out / "gail_warm", cfg.gail_warm_steps, cfg.batch_size, cfg.seed,
+                                [f"--policy.pretrained_backbone_weights={bc}", f"--policy.lstm_hidden_size={cfg.gail_lstm}"])  # fmt: skip
+    warm = _trained(cfg.out / "gail_warm", recipe, cmd, cfg.out / "gail_warm.log", "GAIL-AOD warm start (stock lerobot-train, behaviour cloning)")
+    recipe = {**recipe, "gail_steps": cfg.gail_steps}
+    from aod_lerobot.avdb.synth.generate import load_split
+
+    split = load_split(cfg.split)
+    scans = json.dumps([str(cfg.out / "scenes" / s) for s in split["train"]])
+    cmd = [
+        str(Path(sys.executable).with_name("aod")), "train", "gail", f"--policy.path={warm}", "--dataset.repo_id=local/aod_optimal_demo_features",
+        f"--dataset.root={features}", f"--env.scene_dirs={scans}", f"--steps={cfg.gail_steps}", f"--save_freq={cfg.gail_steps}",
+        f"--env_eval_freq={max(1, cfg.gail_steps // 4)}", f"--output_dir={cfg.out / 'gail'}", f"--seed={cfg.seed}",
+        f"--feature_cache_dir={cfg.out / 'feature_cache'}",
+    ]  # fmt: skip
+    return _trained(cfg.out / "gail", recipe, cmd, cfg.out / "gail_train.log", "GAIL-AOD adversarial phase (aod train gail)")
+
+
+def _evaluate(cfg: DemoConfig, parts: dict[str, list[Path]], bc: Path, gail: Path) -> list[dict]:
+    from aod_lerobot.cmg import CMGAgent
     from aod_lerobot.eval import make_agent, run_long_term, write_results
 
     rows = []
-    for label, spec in (("Random", "random"), ("Forward", "forward"), ("Expert", "expert"), ("BC", str(bc))):
-        agent = make_agent(spec, seed=cfg.seed)
-        resolution = getattr(agent, "resolution", (160, 90))
+    methods = (("Random", "random", "random", False), ("Forward", "forward", "forward", False), ("Expert", "expert", "expert", False),
+               ("BC", str(bc), "bc", False), ("GAIL-AOD", str(gail), "gail_aod", False), ("Ours (GAIL-AOD + CMG)", str(gail), "ours", True))  # fmt: skip
+    for label, spec, name, cmg in methods:
         row = {"method": label}
         for part, key in (("KE", "ke_test"), ("UE", "ue_test")):
+            agent = make_agent(spec, seed=cfg.seed)
+            resolution = getattr(agent, "resolution", cfg.resolution)
+            if cmg or getattr(agent, "uses_cmg_feature", False):
+                # GAIL-AOD takes the CMG feature as an input (memory decisions off); Ours adds Algorithm 1.
+                agent = CMGAgent(agent, use_memory=cmg)
             summary, results = run_long_term(agent, parts[key], tasks_per_scene=cfg.tasks_per_scene, seed=cfg.seed, resolution=resolution)
-            write_results(cfg.out / "eval" / f"{spec if spec in ('random', 'forward', 'expert') else 'bc'}_{part.lower()}", summary, results)
-            row.update({f"{part} SR": round(summary["sr"], 3), f"{part} APL": _r(summary["apl"]), f"{part} ADT": _r(summary["adt"], 5)})
+            write_results(cfg.out / "eval" / f"{name}_{part.lower()}", summary, results)
+            row.update({f"{part} SR": round(summary["sr"], 3), f"{part} SPL": _r(summary["spl"]), f"{part} APL": _r(summary["apl"]),
+                        f"{part} ADT": _r(summary["adt"], 5)})  # fmt: skip
         rows.append(row)
     return rows
 
@@ -167,13 +232,25 @@ def results_markdown(rows: list[dict]) -> str:
 
 def run_demo(cfg: DemoConfig) -> list[dict]:
     cfg.out.mkdir(parents=True, exist_ok=True)
-    parts = _scenes(cfg)
-    dataset = _expert_dataset(cfg, parts["train"])
-    bc = _train_bc(cfg, dataset)
-    rows = _evaluate(cfg, parts, bc)
+    stages: dict[str, float] = {}
+
+    def timed(name: str, fn, *args):  # noqa: ANN001, ANN002, ANN202
+        t0 = time.perf_counter()
+        out = fn(*args)
+        stages[name] = time.perf_counter() - t0
+        return out
+
+    parts = timed("scenes", _scenes, cfg)
+    dataset = timed("expert data + LeRobot dataset", _expert_dataset, cfg, parts["train"])
+    bc = timed("BC (lerobot-train)", _train_bc, cfg, dataset)
+    features = timed("feature dataset (BC encoder)", _feature_dataset, cfg, bc)
+    gail = timed("GAIL-AOD (warm start + adversarial)", _train_gail, cfg, features, bc)
+    rows = timed("evaluation", _evaluate, cfg, parts, bc, gail)
     table = results_markdown(rows)
     (cfg.out / "results.md").write_text(table)
     (cfg.out / "results.json").write_text(json.dumps(rows, indent=2))
+    (cfg.out / "stage_times.json").write_text(json.dumps(stages, indent=2))
     print("\n" + table)
+    print("stage times: " + ", ".join(f"{k} {v:.0f} s" for k, v in stages.items()) + f"; total {sum(stages.values()):.0f} s")
     print(f"results: {cfg.out / 'results.md'}; per-run details under {cfg.out / 'eval'}; pictures under {cfg.out / 'pictures'}")
     return rows

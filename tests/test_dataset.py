@@ -89,3 +89,24 @@ def test_a_killed_exports_leftovers_are_removed(exported: tuple[Path, Path, list
     other.mkdir()
     export_dataset(traj, "local/again", tmp_path / "again", resolution=(80, 45), progress=False)
     assert not stale.exists() and other.exists() and (tmp_path / "again" / "meta" / "info.json").is_file()
+
+
+def test_fast_writer_gives_the_dataset_lerobots_writer_gives(exported: tuple[Path, Path, list], tmp_path: Path) -> None:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    traj, fast_root, _ = exported  # the fixture uses the default (fast) writer
+    slow_root = tmp_path / "slow"
+    export_dataset(traj, "local/slow", slow_root, resolution=(80, 45), progress=False, writer="lerobot")
+    fast, slow = LeRobotDataset("local/aod_opt", root=fast_root), LeRobotDataset("local/slow", root=slow_root)
+    assert fast.meta.info.features == slow.meta.info.features
+    assert (fast.num_episodes, fast.num_frames, fast.meta.total_tasks) == (slow.num_episodes, slow.num_frames, slow.meta.total_tasks)
+    for i in range(len(slow)):
+        a, b = fast[i], slow[i]
+        assert a.keys() == b.keys()
+        for k in a:
+            assert torch.equal(a[k], b[k]) if isinstance(a[k], torch.Tensor) else a[k] == b[k], (i, k)
+    for key, stats in slow.meta.stats.items():
+        for stat in ("min", "max", "mean", "count"):
+            np.testing.assert_allclose(fast.meta.stats[key][stat], stats[stat], rtol=1e-6, atol=1e-6, err_msg=f"{key} {stat}")
+        np.testing.assert_allclose(fast.meta.stats[key]["std"], stats["std"], rtol=1e-3, atol=1e-3, err_msg=f"{key} std")
+    assert list(fast.meta.episodes["length"]) == list(slow.meta.episodes["length"])

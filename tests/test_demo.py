@@ -12,19 +12,26 @@ def test_main_job_end_to_end_on_a_tiny_split(tmp_path: Path) -> None:
         "name": "tiny", "generator": {"seed": 2, "size": [3.6, 3.0], "rotations": 8, "resolution": [96, 54], "n_objects": 8},
         "train": ["Home_001_1"], "ke_test": ["Home_001_2"], "ue_test": ["Home_002_1"],
     }))  # fmt: skip
-    cfg = DemoConfig(out=tmp_path / "demo", split=str(split), workers=1, dataset_episodes=40, train_steps=20, batch_size=16, tasks_per_scene=6)
+    cfg = DemoConfig(out=tmp_path / "demo", split=str(split), workers=1, dataset_episodes=40, resolution=(64, 36), train_steps=20, batch_size=16,
+                     gail_warm_steps=10, gail_steps=4, gail_lstm=32, tasks_per_scene=6)  # fmt: skip
     rows = run_demo(cfg)
     by = {r["method"]: r for r in rows}
-    assert set(by) == {"Random", "Forward", "Expert", "BC"}
+    assert set(by) == {"Random", "Forward", "Expert", "BC", "GAIL-AOD", "Ours (GAIL-AOD + CMG)"}
     assert by["Expert"]["KE SR"] == 1.0 and by["Expert"]["UE SR"] == 1.0
     out = cfg.out
     assert (out / "results.md").read_text().startswith("| method | KE SR |")
-    for name in ("random_ke", "forward_ue", "expert_ke", "bc_ue"):
+    for name in ("random_ke", "forward_ue", "expert_ke", "bc_ue", "gail_aod_ke", "ours_ue"):
         assert (out / "eval" / name / "results.json").is_file() and (out / "eval" / name / "path_lengths.png").is_file()
-    assert (out / "bc" / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
+    assert json.loads((out / "eval" / "ours_ke" / "results.json").read_text())["policy"].endswith("+cmg")
+    for run in ("bc", "gail_warm", "gail"):
+        assert (out / run / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
+    assert (out / "gail" / "val_sr.png").is_file()
+    meta = json.loads((out / "lerobot" / "aod_optimal_demo_features" / "meta" / "aod_lerobot.json").read_text())
+    assert meta["image_features"]["weights"] == str(out / "bc" / "checkpoints" / "last" / "pretrained_model") and meta["cmg_feature"]
+    assert set(json.loads((out / "stage_times.json").read_text())) >= {"scenes", "BC (lerobot-train)", "evaluation"}
     assert (out / "pictures" / "expert_longest_path.png").is_file()
-    # A second run reuses only what matches: the dataset stays, a changed training length retrains.
+    # A second run reuses only what matches: the datasets stay, a changed training length retrains.
     dataset_mtime = (out / "lerobot" / "aod_optimal_demo" / "meta" / "info.json").stat().st_mtime
-    run_demo(DemoConfig(**{**cfg.__dict__, "train_steps": 10}))
+    run_demo(DemoConfig(**{**cfg.__dict__, "gail_steps": 2}))
     assert (out / "lerobot" / "aod_optimal_demo" / "meta" / "info.json").stat().st_mtime == dataset_mtime
-    assert json.loads((out / "bc.recipe.json").read_text())["steps"] == 10
+    assert json.loads((out / "gail.recipe.json").read_text())["gail_steps"] == 2

@@ -1,4 +1,4 @@
-"""Building a LeRobotDataset (v3) from an expert trajectory file, through lerobot's own writer."""
+"""Building a LeRobotDataset (v3) from an expert trajectory file."""
 
 from __future__ import annotations
 
@@ -17,19 +17,24 @@ from aod_lerobot.avdb.scene import ACTION_INDEX, ACTIONS, Scene, find_scans, loa
 from aod_lerobot.avdb.state import STATE_DIM, STATE_NAMES, state_vector
 from aod_lerobot.cmg.features import GFE_DIM, GFEConfig
 from aod_lerobot.cmg.memory import CMGConfig
+from aod_lerobot.datasets.fast_writer import EpisodeColumns, ImageColumn, write_lerobot_dataset
+from aod_lerobot.errors import AODInputError
 from aod_lerobot.expert.trajectory import Trajectory, TrajectoryFileError, read_trajectories, trajectory_meta_path
 
 AOD_META_FILE = "meta/aod_lerobot.json"
 FPS = 10  # nominal: one frame per decision; AOD steps are discrete, not timed
 
 
-def features(resolution: tuple[int, int], cmg_feature: bool = False) -> dict:
+def features(resolution: tuple[int, int], cmg_feature: bool = False, image_feature_dim: int | None = None, images: bool = True) -> dict:
     w, h = resolution
     extra = {}
     if cmg_feature:
         extra["observation.cmg"] = {"dtype": "float32", "shape": (GFE_DIM,), "names": None}
+    if image_feature_dim is not None:
+        extra["observation.view_features"] = {"dtype": "float32", "shape": (image_feature_dim,), "names": None}
+    if images:
+        extra["observation.image"] = {"dtype": "image", "shape": (h, w, 3), "names": ["height", "width", "channels"]}
     return extra | {
-        "observation.image": {"dtype": "image", "shape": (h, w, 3), "names": ["height", "width", "channels"]},
         "observation.state": {"dtype": "float32", "shape": (STATE_DIM,), "names": STATE_NAMES},
         "action": {"dtype": "int64", "shape": (1,), "names": ["action_index"]},
         "scene": {"dtype": "string", "shape": (1,), "names": None},
@@ -64,7 +69,8 @@ def _scan_paths(traj_file: Path, scenes: list[str | Path] | None) -> tuple[dict[
 def export_dataset(
     trajectories: str | Path, repo_id: str, root: str | Path, *, scenes: list[str | Path] | None = None,
     resolution: tuple[int, int] = (160, 90), overwrite: bool = False, progress: bool = True, cmg_feature: bool = False,
-    gfe: GFEConfig | None = None, cmg_sequence_length: int = 50, seed: int = 0,
+    gfe: GFEConfig | None = None, cmg_sequence_length: int = 50, seed: int = 0, image_features: str | None = None, encoder: str = "cnn",
+    images: bool = True, feature_cache_dir: str | Path | None = None, writer: str = "fast",
 ) -> dict:  # fmt: skip
     """Write one episode per trajectory; the folder appears at `root` only once it is complete.
 
@@ -72,12 +78,17 @@ def export_dataset(
     by then, drawn the way evaluation draws it. Per scan the trajectories are put in a seeded order
     and cut into long-term sequences of `cmg_sequence_length` tasks (evaluation's tasks per scan),
     each replayed through the environment with one fresh CMG (`envs.wrappers.CMGObservation`, the same
-    memory code as `CMGAgent`), the memory written after every successful one."""
-    import datasets
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    from lerobot.datasets.utils import create_lerobot_dataset_card
+    memory code as `CMGAgent`), the memory written after every successful one.
 
-    datasets.disable_progress_bars()  # one bar per episode drowns our own progress bar
+    With `image_features` (a saved policy folder whose encoder is taken, or a weights file for
+    `encoder`), each frame also gets `observation.view_features`: that frozen encoder's features of
+    the frame's image, computed once per distinct image (`policies.image_features`, cached);
+    `images=False` leaves `observation.image` out. `writer`: `fast` (one pass, `fast_writer`) or
+    `lerobot` (lerobot's own `add_frame` / `save_episode`, about 10x slower; same dataset)."""
+    if writer not in WRITERS:
+        raise AODInputError(f"writer must be one of {', '.join(WRITERS)}, got {writer!r}")
+    if not images and image_features is None:
+        raise AODInputError("a dataset without images needs image_features")
     traj_file = Path(trajectories)
     root = Path(root)
     if root.exists() and not overwrite:
@@ -89,74 +100,135 @@ def export_dataset(
     trajs = list(read_trajectories(traj_file))
     if not trajs:
         raise TrajectoryFileError(f"{traj_file}: no trajectories")
+    t0 = time.perf_counter()
     gfe = gfe or GFEConfig()
-    cmg = _replay_cmg_features(traj_file, trajs, scans, resolution, gfe, cmg_sequence_length, seed, progress) if cmg_feature else None
-    loaded: dict[str, Scene] = {}
-    pixels: dict[tuple[str, str], np.ndarray] = {}
+    frames = _frames(traj_file, trajs, scans, resolution, progress)
+    if cmg_feature:
+        cmg = _replay_cmg_features(traj_file, trajs, scans, resolution, gfe, cmg_sequence_length, seed, progress)
+        frames.values["observation.cmg"] = np.concatenate([np.stack(c) for c in cmg]).astype(np.float32)
+    feature_info = None
+    if image_features is not None:
+        feature_info, table = _image_feature_table(frames, scans, resolution, image_features, encoder, feature_cache_dir)
+        frames.values["observation.view_features"] = table
+    if not images:
+        frames.images.clear()
+    feats = features(resolution, cmg_feature, feature_info["dim"] if feature_info else None, images)
     root.parent.mkdir(parents=True, exist_ok=True)
     tmp_parent = Path(tempfile.mkdtemp(prefix=f".{root.name}.", suffix=".tmp", dir=root.parent))
-    t0 = time.perf_counter()
-    frames = 0
-    ds = None
     try:
-        ds = LeRobotDataset.create(repo_id, FPS, features(resolution, cmg_feature), root=tmp_parent / "dataset", use_videos=False, image_writer_threads=4)
-        for lineno, t in enumerate(tqdm(trajs, desc="export", unit="episode", disable=not progress), start=1):
-            if t.scene not in scans:
-                raise TrajectoryFileError(f"{traj_file}, trajectory {lineno}: field 'scene' names {t.scene!r}, not among the scans {sorted(scans)}")
-            scene = loaded.get(t.scene) or loaded.setdefault(t.scene, load_scene(scans[t.scene]))
-            for k, (name, action) in enumerate(zip(t.images, t.actions, strict=True)):
-                if name not in scene.index:
-                    raise TrajectoryFileError(f"{traj_file}, trajectory {lineno}: field 'images' has {name!r}, not an image of {t.scene}")
-                key = (t.scene, name)
-                if key not in pixels:  # decoded and resized once per image, however many episodes use it
-                    pixels[key] = scene.rgb_resized(name, resolution)
-                frame = {
-                    "observation.image": pixels[key],
-                    "observation.state": state_vector(scene, scene.index[name], t.target_id),
-                    "action": np.array([ACTION_INDEX[action]], dtype=np.int64),
-                    "scene": t.scene,
-                    "image_name": name,
-                    "task": t.target,
-                }
-                if cmg is not None:
-                    frame["observation.cmg"] = cmg[lineno - 1][k]
-                ds.add_frame(frame)
-                frames += 1
-            ds.save_episode()
-        ds.finalize()
-        # The writer's staging folder for PNGs is empty once frames are embedded in the parquet files.
-        shutil.rmtree(tmp_parent / "dataset" / "images", ignore_errors=True)
+        out = tmp_parent / "dataset"
+        (write_lerobot_dataset if writer == "fast" else _write_with_lerobot)(out, repo_id, FPS, feats, frames)
         meta = {
             "aod_lerobot_version": __version__, "actions": list(ACTIONS), "state_names": STATE_NAMES,
             "strategy": side.get("strategy", "unknown"), "generator": side.get("generator"), "generator_seed": side.get("generator_seed"),
-            "goal_distance": side.get("goal_distance"), "scans": sorted(loaded), "resolution": list(resolution),
-            "episodes": len(trajs), "frames": frames, "cmg_feature": cmg_feature,
+            "goal_distance": side.get("goal_distance"), "scans": sorted({t.scene for t in trajs}), "resolution": list(resolution),
+            "episodes": len(trajs), "frames": frames.num_frames, "cmg_feature": cmg_feature,
             "gfe": gfe.to_json() if cmg_feature else None, "cmg_sequence_length": cmg_sequence_length if cmg_feature else None,
+            "image_features": feature_info, "images": images, "writer": writer,
         }  # fmt: skip
-        (tmp_parent / "dataset" / AOD_META_FILE).write_text(json.dumps(meta, indent=2))
-        card = create_lerobot_dataset_card(
-            tags=["aod", "avdb", "active-object-detection"],
-            dataset_info=ds.meta.info,
-            license="apache-2.0",
-            repo_id=repo_id,
-            dataset_description=card_text(meta),
-        )
-        card.save(str(tmp_parent / "dataset" / "README.md"))
+        (out / AOD_META_FILE).write_text(json.dumps(meta, indent=2))
+        _write_card(out, repo_id, meta)
         if root.exists():
             shutil.rmtree(root)
-        (tmp_parent / "dataset").rename(root)
-    except BaseException:
-        if ds is not None:
-            # Flush lerobot's writer threads and buffered metadata into the temporary folder now;
-            # left to garbage collection they would recreate it after it is removed.
-            ds.clear_episode_buffer()
-            ds.finalize()
-        raise
+        out.rename(root)
     finally:
         shutil.rmtree(tmp_parent, ignore_errors=True)
     seconds = time.perf_counter() - t0
     size = sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
-    return {"episodes": len(trajs), "frames": frames, "seconds": seconds, "bytes": size, "root": str(root)}
+    return {"episodes": len(trajs), "frames": frames.num_frames, "seconds": seconds, "bytes": size, "root": str(root)}
+
+
+WRITERS = ("fast", "lerobot")
+
+
+def _frames(traj_file: Path, trajs: list[Trajectory], scans: dict[str, Path], resolution: tuple[int, int], progress: bool) -> EpisodeColumns:
+    """The dataset's columns: every frame's state, action, scan and image name, and its image as an
+    index into the distinct images (each decoded and resized once, however many episodes use it)."""
+    loaded: dict[str, Scene] = {}
+    image_ids: dict[tuple[str, str], int] = {}
+    distinct: list[np.ndarray] = []
+    states, actions, scene_col, name_col, index = [], [], [], [], []
+    for lineno, t in enumerate(tqdm(trajs, desc="export", unit="episode", disable=not progress), start=1):
+        if t.scene not in scans:
+            raise TrajectoryFileError(f"{traj_file}, trajectory {lineno}: field 'scene' names {t.scene!r}, not among the scans {sorted(scans)}")
+        scene = loaded.get(t.scene) or loaded.setdefault(t.scene, load_scene(scans[t.scene]))
+        for name, action in zip(t.images, t.actions, strict=True):
+            if name not in scene.index:
+                raise TrajectoryFileError(f"{traj_file}, trajectory {lineno}: field 'images' has {name!r}, not an image of {t.scene}")
+            key = (t.scene, name)
+            if key not in image_ids:
+                image_ids[key] = len(distinct)
+                distinct.append(scene.rgb_resized(name, resolution))
+            index.append(image_ids[key])
+            states.append(state_vector(scene, scene.index[name], t.target_id))
+            actions.append(ACTION_INDEX[action])
+            scene_col.append(t.scene)
+            name_col.append(name)
+    return EpisodeColumns(
+        lengths=np.array([len(t) for t in trajs]), tasks=[t.target for t in trajs],
+        values={"observation.state": np.stack(states), "action": np.array(actions, dtype=np.int64)[:, None], "scene": scene_col, "image_name": name_col},
+        images={"observation.image": ImageColumn(np.stack(distinct), np.array(index))},
+    )  # fmt: skip
+
+
+def _image_feature_table(
+    frames: EpisodeColumns, scans: dict[str, Path], resolution: tuple[int, int], source: str, encoder: str, cache_dir: str | Path | None,
+) -> tuple[dict, np.ndarray]:  # fmt: skip
+    """Per frame, the frozen encoder's features of its image (through the per-scan cache)."""
+    from aod_lerobot.policies.encoders import fingerprint
+    from aod_lerobot.policies.image_features import DEFAULT_CACHE, frozen_encoder, scan_features
+
+    weights = source if source not in ("", "none") else None
+    enc = frozen_encoder(encoder, weights)
+    tables = {}
+    for name in dict.fromkeys(frames.values["scene"]):
+        tables[name] = scan_features(load_scene(scans[name]), enc, resolution, cache_dir or DEFAULT_CACHE)
+    rows = np.empty((frames.num_frames, enc.dim), dtype=np.float32)
+    scene_index = {name: load_scene(scans[name]).index for name in tables}
+    for i, (scene, image) in enumerate(zip(frames.values["scene"], frames.values["image_name"], strict=True)):
+        rows[i] = tables[scene][scene_index[scene][image]]
+    info = {"fingerprint": fingerprint(enc, resolution), "encoder": encoder, "weights": weights, "dim": enc.dim}
+    return info, rows
+
+
+def _write_with_lerobot(root: Path, repo_id: str, fps: int, feats: dict, frames: EpisodeColumns) -> None:
+    """The same dataset through lerobot's own writer (the reference of the fast path)."""
+    import datasets
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    datasets.disable_progress_bars()  # one bar per episode drowns our own progress bar
+    ds = LeRobotDataset.create(repo_id, fps, feats, root=root, use_videos=False, image_writer_threads=4)
+    try:
+        i = 0
+        for length, task in zip(frames.lengths, frames.tasks, strict=True):
+            for _ in range(length):
+                frame = {"task": task}
+                for key, col in frames.images.items():
+                    frame[key] = col.images[col.index[i]]
+                for key, v in frames.values.items():
+                    frame[key] = v[i]
+                ds.add_frame(frame)
+                i += 1
+            ds.save_episode()
+    except BaseException:
+        # Flush lerobot's writer threads and buffered metadata into the temporary folder now; left to
+        # garbage collection they would recreate it after it is removed.
+        ds.clear_episode_buffer()
+        raise
+    finally:
+        ds.finalize()
+    # The writer's staging folder for PNGs is empty once frames are embedded in the parquet files.
+    shutil.rmtree(root / "images", ignore_errors=True)
+
+
+def _write_card(root: Path, repo_id: str, meta: dict) -> None:
+    from lerobot.datasets.io_utils import load_info
+    from lerobot.datasets.utils import create_lerobot_dataset_card
+
+    info = load_info(root)
+    card = create_lerobot_dataset_card(tags=["aod", "avdb", "active-object-detection"], dataset_info=info, license="apache-2.0", repo_id=repo_id,
+                                       dataset_description=card_text(meta))  # fmt: skip
+    card.save(str(root / "README.md"))
 
 
 def _replay_cmg_features(

@@ -7,7 +7,7 @@
 
 With `image_features` (scan name -> an (images, D) array, e.g. a frozen encoder's per-image features
 from `aod_lerobot.policies.image_features`), the observation also holds the current image's row as
-`image_features`, so a policy that reads features needs no encoder during rollouts.
+`view_features`, so a policy that reads features needs no encoder during rollouts.
 
 Each step also reports what the robot's odometry measures (`info["odometry"]`, and the `odometry`
 property): the move's (forward, left, turn) in the robot's frame, from the scan's measured camera
@@ -91,7 +91,7 @@ class AODEnv(gym.Env):
             dims = {v.shape[1] for v in self.image_features.values()}
             if len(dims) != 1:
                 raise AODInputError(f"image_features: scans have features of different sizes {sorted(dims)}")
-            obs_spaces["image_features"] = spaces.Box(-np.inf, np.inf, (dims.pop(),), dtype=np.float32)
+            obs_spaces["view_features"] = spaces.Box(-np.inf, np.inf, (dims.pop(),), dtype=np.float32)
         self.observation_space = spaces.Dict(obs_spaces)
         self.action_space = spaces.Discrete(len(ACTIONS))
         self._scan: _Scan | None = None
@@ -153,7 +153,7 @@ class AODEnv(gym.Env):
             table = self.image_features[self._scan.scene.name]
             if len(table) != len(self._scan.scene):
                 raise AODInputError(f"image_features of {self._scan.scene.name}: {len(table)} rows for {len(self._scan.scene)} images")
-            obs["image_features"] = np.asarray(table[self._cur], dtype=np.float32)
+            obs["view_features"] = np.asarray(table[self._cur], dtype=np.float32)
         return obs
 
     def _info(self, success: bool = False, failure: str | None = None) -> dict[str, Any]:

@@ -27,7 +27,9 @@ from aod_lerobot.errors import AODInputError
 ENCODER_KINDS = ("cnn", "torchvision", "timm")
 WEIGHT_SUFFIXES = (".pt", ".pth", ".safetensors", ".bin")
 # Where this project's policies keep their image encoder in their state dicts.
-POLICY_ENCODER_PREFIXES = ("backbone.module.", "backbone.", "encoder.backbone.module.", "encoder.backbone.")
+POLICY_ENCODER_PREFIXES = (
+    "backbone.backbone.module.", "backbone.backbone.", "backbone.module.", "backbone.", "encoder.backbone.module.", "encoder.backbone.",
+)  # fmt: skip
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 

@@ -6,7 +6,7 @@
 Env i runs the train scans i, i + num_envs, ... (one scan per env when there are as many envs as
 scans), so a CMG, which lives per scan across episodes, stays in one process. Observations carry
 lerobot's names (`observation.image`, `observation.state`, `observation.cmg`,
-`observation.image_features`), the keys the policies' modules read.
+`observation.view_features`), the keys the policies' modules read.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from aod_lerobot.envs.aod_env import AODEnv
 from aod_lerobot.envs.configuration_avdb import AVDBEnvConfig
 from aod_lerobot.errors import AODInputError
 
-RENAMES = {"agent_pos": "observation.state", "cmg": "observation.cmg", "image_features": "observation.image_features"}
+RENAMES = {"agent_pos": "observation.state", "cmg": "observation.cmg", "view_features": "observation.view_features"}
 
 
 def env_scans(env_cfg: AVDBEnvConfig) -> list[Path]:
@@ -109,7 +109,7 @@ def make_env(
     factories = [partial(_torchrl_env, g, env_cfg, kwargs) for g in groups]
     batched = ParallelEnv(num_envs, factories, mp_start_method="fork") if parallel and num_envs > 1 else SerialEnv(num_envs, factories)
     keys = [k for k in RENAMES if k != "cmg" or cmg is not None]
-    keys = [k for k in keys if k != "image_features" or image_features is not None]
+    keys = [k for k in keys if k != "view_features" or image_features is not None]
     transforms = [RenameTransform(keys, [RENAMES[k] for k in keys], create_copy=False)]
     if pixels:
         transforms.append(ToTensorImage(in_keys=["pixels"], out_keys=["observation.image"]))

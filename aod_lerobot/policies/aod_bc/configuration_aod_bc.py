@@ -24,6 +24,10 @@ class AODBCConfig(PreTrainedConfig):
     enum name (`DEFAULT`, `IMAGENET1K_V1`) that torchvision can load from its cache; nothing is
     downloaded unless the user's torch hub cache lacks it and a network is there.
 
+    With `observation.view_features` in the dataset (a frozen encoder's per-image features, see
+    `aod dataset export --image-features`), the policy reads them instead of running its encoder; it
+    keeps that encoder (frozen, from `pretrained_backbone_weights`) to run on pixels at evaluation.
+
     Inputs are the paper's: the image, the target box and the feasible-action mask of
     `observation.state`, plus `observation.cmg` (BC-G) when the dataset has it. `use_pose=True` also
     feeds the scan-frame pose (`observation.state[10:14]`), which means nothing in an unseen home.
@@ -34,12 +38,16 @@ class AODBCConfig(PreTrainedConfig):
     n_obs_steps: int = 1
     n_actions: int = len(ACTIONS)
     use_pose: bool = False
+    use_cmg_feature: bool = True  # take observation.cmg (BC-G) when the dataset has it
     gfe_n_step: int = 3
     gfe_time_unit: str = "task"
     gfe_tau: float = 50.0
     encoder: str = "cnn"
     pretrained_backbone_weights: str | None = None
     freeze_backbone: bool = False
+    # Set when the policy trains on per-image features (`observation.view_features`, see gail_aod).
+    image_features_fingerprint: str | None = None
+    image_resolution: list[int] | None = None
     image_feature_dim: int = 128
     state_feature_dim: int = 64
     hidden_dim: int = 256
@@ -60,15 +68,25 @@ class AODBCConfig(PreTrainedConfig):
         check_encoder_name(self.encoder)
         GFEConfig(self.gfe_n_step, self.gfe_time_unit, self.gfe_tau)  # fails early on a bad setting
 
+    def gfe_config(self) -> GFEConfig:
+        return GFEConfig(self.gfe_n_step, self.gfe_time_unit, self.gfe_tau)
+
     def get_optimizer_preset(self) -> AdamWConfig:
         return AdamWConfig(lr=self.optimizer_lr, weight_decay=self.optimizer_weight_decay)
 
     def get_scheduler_preset(self) -> None:
         return None
 
+    @property
+    def uses_cmg(self) -> bool:
+        return "observation.cmg" in self.input_features
+
     def validate_features(self) -> None:
-        if not self.image_features:
-            raise AODInputError("aod_bc needs an image input (observation.image)")
+        if not self.use_cmg_feature:
+            # Left out altogether: processors, evaluation and the dataset checks then ignore it too.
+            self.input_features.pop("observation.cmg", None)
+        if not self.image_features and "observation.view_features" not in self.input_features:
+            raise AODInputError("aod_bc needs observation.image or observation.view_features in the dataset")
         if self.robot_state_feature is None:
             raise AODInputError("aod_bc needs observation.state (target box, feasible moves, pose)")
 

@@ -9,11 +9,13 @@ from torch import Tensor, nn
 
 from aod_lerobot.avdb.state import PAPER_STATE_DIM
 from aod_lerobot.policies.aod_bc.configuration_aod_bc import AODBCConfig
-from aod_lerobot.policies.encoders import build_encoder
+from aod_lerobot.policies.checks import check_dataset
+from aod_lerobot.policies.encoders import ImageEncoder, build_encoder
 
 OBS_IMAGE = "observation.image"
 OBS_STATE = "observation.state"
 OBS_CMG = "observation.cmg"  # the CMG's graph feature (GFE), present for BC-G
+OBS_IMAGE_FEATURES = "observation.view_features"
 ACTION = "action"
 
 
@@ -26,16 +28,24 @@ class AODBCPolicy(PreTrainedPolicy):
     config_class = AODBCConfig
     name = "aod_bc"
 
-    def __init__(self, config: AODBCConfig, **kwargs: object) -> None:
+    def __init__(self, config: AODBCConfig, dataset_meta: object | None = None, **kwargs: object) -> None:
         super().__init__(config)
         config.validate_features()
         self.config = config
-        self.backbone, img_dim = build_encoder(config.encoder, config.image_feature_dim, config.pretrained_backbone_weights, config.freeze_backbone)
+        self.on_features = OBS_IMAGE_FEATURES in config.input_features
+        backbone, img_dim = build_encoder(config.encoder, config.image_feature_dim, config.pretrained_backbone_weights,
+                                          config.freeze_backbone or self.on_features)  # fmt: skip
+        # Trained on per-image features, the encoder they came from (ImageNet normalisation inside, as
+        # the cache computes them) runs on pixels at evaluation; trained on images, lerobot's
+        # normaliser feeds the backbone directly.
+        self.backbone = ImageEncoder(backbone, img_dim) if self.on_features else backbone
         self.state_dim = config.robot_state_feature.shape[0] if config.use_pose else PAPER_STATE_DIM
         self.state_mlp = nn.Sequential(nn.Linear(self.state_dim, config.state_feature_dim), nn.ReLU())
         cmg = config.input_features.get(OBS_CMG)
         self.cmg_mlp = nn.Sequential(nn.Linear(cmg.shape[0], config.state_feature_dim), nn.ReLU()) if cmg is not None else None
         fused = img_dim + config.state_feature_dim * (2 if cmg is not None else 1)
+        if dataset_meta is not None:
+            check_dataset(self, dataset_meta)
         self.head = nn.Sequential(
             nn.Linear(fused, config.hidden_dim), nn.ReLU(), nn.Dropout(config.dropout),
             nn.Linear(config.hidden_dim, config.hidden_dim), nn.ReLU(),
@@ -48,10 +58,22 @@ class AODBCPolicy(PreTrainedPolicy):
     def reset(self) -> None:
         """No memory between steps: nothing to clear."""
 
+    @property
+    def encoder(self) -> nn.Module:
+        return self.backbone
+
+    @classmethod
+    def _load_as_safetensor(cls, model: AODBCPolicy, model_file: str, map_location: str, strict: bool) -> AODBCPolicy:
+        # A checkpoint that does not fit the architecture is an error, never a half-random policy.
+        return super()._load_as_safetensor(model, model_file, map_location, True)
+
     def logits(self, batch: dict[str, Tensor]) -> Tensor:
-        image = last_frame(batch[OBS_IMAGE], 4)
         state = last_frame(batch[OBS_STATE], 2)[..., : self.state_dim]
-        parts = [self.backbone(image), self.state_mlp(state)]
+        if OBS_IMAGE_FEATURES in batch:
+            image_features = last_frame(batch[OBS_IMAGE_FEATURES], 2)
+        else:
+            image_features = self.backbone(last_frame(batch[OBS_IMAGE], 4))
+        parts = [image_features, self.state_mlp(state)]
         if self.cmg_mlp is not None:
             parts.append(self.cmg_mlp(last_frame(batch[OBS_CMG], 2)))
         return self.head(torch.cat(parts, dim=-1))

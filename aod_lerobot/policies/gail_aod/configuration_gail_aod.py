@@ -15,7 +15,8 @@ from aod_lerobot.policies.encoders import check_encoder_name
 ACTION_SELECTIONS = ("argmax", "sample")
 DISCRIMINATOR_INPUTS = ("state", "state+image")
 OBS_IMAGE = "observation.image"
-OBS_IMAGE_FEATURES = "observation.image_features"
+# Not "observation.image_features": lerobot's statistics treat every key containing "image" as an image.
+OBS_IMAGE_FEATURES = "observation.view_features"
 OBS_STATE = "observation.state"
 OBS_CMG = "observation.cmg"
 
@@ -60,7 +61,7 @@ class GAILAODConfig(PreTrainedConfig):
     pretrained_backbone_weights: str | None = None
     freeze_backbone: bool = False
     image_feature_dim: int = 128
-    # Set when the policy trains on per-image features (`observation.image_features`): the fingerprint
+    # Set when the policy trains on per-image features (`observation.view_features`): the fingerprint
     # of the frozen encoder and resolution they were computed with; any other features are refused.
     image_features_fingerprint: str | None = None
     image_resolution: list[int] | None = None  # (W, H) the features were computed at
@@ -99,20 +100,23 @@ class GAILAODConfig(PreTrainedConfig):
 
     @property
     def image_key(self) -> str:
-        """`observation.image_features` when the policy trains on per-image features, else the image."""
+        """`observation.view_features` when the policy trains on per-image features, else the image."""
         return OBS_IMAGE_FEATURES if OBS_IMAGE_FEATURES in self.input_features else OBS_IMAGE
 
     @property
     def uses_cmg(self) -> bool:
-        return self.use_cmg_feature and OBS_CMG in self.input_features
+        return OBS_CMG in self.input_features
 
     def validate_features(self) -> None:
+        if not self.use_cmg_feature:
+            # Left out altogether: processors, evaluation and the dataset checks then ignore it too.
+            self.input_features.pop(OBS_CMG, None)
         if OBS_IMAGE not in self.input_features and OBS_IMAGE_FEATURES not in self.input_features:
-            raise AODInputError("gail_aod needs observation.image or observation.image_features in the dataset")
+            raise AODInputError("gail_aod needs observation.image or observation.view_features in the dataset")
         if OBS_STATE not in self.input_features:
             raise AODInputError("gail_aod needs observation.state (target box, feasible moves, pose) in the dataset")
         if self.discriminator_input == "state+image" and not (self.freeze_backbone or OBS_IMAGE_FEATURES in self.input_features):
-            raise AODInputError("gail_aod: discriminator_input='state+image' needs a frozen encoder (freeze_backbone=true or observation.image_features)")
+            raise AODInputError("gail_aod: discriminator_input='state+image' needs a frozen encoder (freeze_backbone=true or observation.view_features)")
 
     @property
     def observation_delta_indices(self) -> list[int]:

@@ -16,9 +16,6 @@ action is a cross-entropy target.
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
 import torch
 import torch.nn.functional as F  # noqa: N812
 from lerobot.policies.pretrained import PreTrainedPolicy
@@ -27,11 +24,11 @@ from torch import Tensor, nn
 from aod_lerobot.avdb.state import FEASIBLE, PAPER_STATE_DIM, STATE_DIM
 from aod_lerobot.cmg.features import GFE_DIM
 from aod_lerobot.errors import AODInputError
-from aod_lerobot.policies.encoders import ImageEncoder, build_encoder, fingerprint
+from aod_lerobot.policies.checks import check_dataset
+from aod_lerobot.policies.encoders import ImageEncoder, build_encoder
 from aod_lerobot.policies.gail_aod.configuration_gail_aod import OBS_CMG, OBS_IMAGE, OBS_IMAGE_FEATURES, OBS_STATE, GAILAODConfig
 
 ACTION = "action"
-AOD_META_FILE = "meta/aod_lerobot.json"
 
 
 class StepInput(nn.Module):
@@ -130,7 +127,7 @@ class GAILAODPolicy(PreTrainedPolicy):
         d_obs = self.state_dim + (img_dim if config.discriminator_input == "state+image" else 0)
         self.discriminator = Discriminator(d_obs, config.n_actions, config.discriminator_hidden_dim)
         if dataset_meta is not None:
-            self._check_dataset(dataset_meta)
+            check_dataset(self, dataset_meta)
         self.reset()
 
     # -- lerobot API ------------------------------------------------------------------------------
@@ -214,28 +211,6 @@ class GAILAODPolicy(PreTrainedPolicy):
         if self.config.discriminator_input == "state+image":
             obs = torch.cat([obs, image_features.detach()], dim=-1)
         return obs
-
-    # -- checks against the dataset ------------------------------------------------------------------
-    def _check_dataset(self, meta: object) -> None:
-        features = getattr(meta, "features", {})
-        root = getattr(meta, "root", None)
-        missing = [k for k in self.config.input_features if k not in features]
-        if missing:
-            raise AODInputError(f"{self.name}: the dataset at {root} lacks the input feature(s) {', '.join(missing)} this policy was trained with")
-        aod = json.loads((Path(root) / AOD_META_FILE).read_text()) if root is not None and (Path(root) / AOD_META_FILE).is_file() else {}
-        if self.config.image_key == OBS_IMAGE_FEATURES:
-            expected = (aod.get("image_features") or {}).get("fingerprint")
-            actual = fingerprint(self.encoder, tuple(aod.get("resolution", (0, 0))))
-            if expected != actual:
-                raise AODInputError(
-                    f"{self.name}: {OBS_IMAGE_FEATURES} of the dataset at {root} were computed by encoder {expected!r}, but this policy's "
-                    f"encoder (pretrained_backbone_weights={self.config.pretrained_backbone_weights!r}) is {actual!r}"
-                )
-            self.config.image_features_fingerprint = actual
-            self.config.image_resolution = list(aod["resolution"])
-        own = self.config.gfe_config().to_json()
-        if self.config.uses_cmg and aod.get("gfe") and aod["gfe"] != own:
-            raise AODInputError(f"{self.name}: the dataset's {OBS_CMG} was built with GFE settings {aod['gfe']}, the policy's are {own} (set --policy.gfe_*)")
 
 
 def onehot(action: Tensor, n: int) -> Tensor:

@@ -1,0 +1,44 @@
+"""Checks a policy makes of the dataset it is built on (lerobot hands `dataset_meta` to a policy's
+constructor): every input the policy takes is there, per-image features come from the policy's own
+encoder, and the CMG feature was built with the policy's settings. Each failure names the feature."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from aod_lerobot.errors import AODInputError
+from aod_lerobot.policies.encoders import fingerprint
+
+AOD_META_FILE = "meta/aod_lerobot.json"
+OBS_IMAGE_FEATURES = "observation.view_features"
+OBS_CMG = "observation.cmg"
+
+
+def check_dataset(policy: object, meta: object) -> None:
+    """Raise `AODInputError` when `meta` (a LeRobotDatasetMetadata) cannot feed `policy`; on success,
+    record the per-image features' fingerprint and resolution in the policy's config."""
+    config = policy.config
+    features = getattr(meta, "features", {})
+    root = getattr(meta, "root", None)
+    missing = [k for k in config.input_features if k not in features]
+    if missing:
+        raise AODInputError(f"{policy.name}: the dataset at {root} lacks the input feature(s) {', '.join(missing)} this policy was trained with")
+    path = Path(root) / AOD_META_FILE if root is not None else None
+    aod = json.loads(path.read_text()) if path is not None and path.is_file() else {}
+    if OBS_IMAGE_FEATURES in config.input_features:
+        expected = (aod.get("image_features") or {}).get("fingerprint")
+        actual = fingerprint(policy.encoder, tuple(aod.get("resolution", (0, 0))))
+        if expected != actual:
+            raise AODInputError(
+                f"{policy.name}: {OBS_IMAGE_FEATURES} of the dataset at {root} were computed by encoder {expected!r}, but this policy's "
+                f"encoder (pretrained_backbone_weights={config.pretrained_backbone_weights!r}) is {actual!r}: build the policy with the "
+                f"weights the dataset names ({(aod.get('image_features') or {}).get('weights')!r})"
+            )
+        config.image_features_fingerprint = actual
+        config.image_resolution = list(aod["resolution"])
+    gfe = getattr(config, "gfe_config", None)
+    if OBS_CMG in config.input_features and aod.get("gfe") and gfe is not None:
+        own = gfe().to_json()
+        if aod["gfe"] != own:
+            raise AODInputError(f"{policy.name}: the dataset's {OBS_CMG} was built with GFE settings {aod['gfe']}, the policy's are {own} (set --policy.gfe_*)")
