@@ -122,12 +122,12 @@ def test_lstm_state_is_kept_within_a_task_and_cleared_at_its_start(gail_dataset:
 
 def test_discriminator_separates_expert_from_random_frames(gail_dataset: Path) -> None:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from torchrl.objectives import GAILLoss
 
     from aod_lerobot.policies.gail_aod.modeling_gail_aod import onehot
     from aod_lerobot.rl.configs import GAILConfig
     from aod_lerobot.rl.gail import ExpertFrames, discriminator_step
     from aod_lerobot.rl.modules import discriminator_module
-    from torchrl.objectives import GAILLoss
 
     torch.manual_seed(0)
     policy = _policy(gail_dataset)
