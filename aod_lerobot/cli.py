@@ -92,7 +92,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from aod_lerobot.rl.train import main as train_main
 
     last = train_main(args.algorithm, args.flags)
-    print(f"last checkpoint: {last}")
+    print(f"written: {last}")
     return 0
 
 
@@ -294,7 +294,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.set_defaults(func=_cmd_eval)
 
     tr = sub.add_parser("train", help="train a policy with torchrl (lerobot-style flags: aod train gail --help)", add_help=False)
-    tr.add_argument("algorithm", choices=["gail"], help="gail: GAIL-AOD's adversarial phase")
+    tr.add_argument("algorithm", choices=["gail", "dqn", "reinforce", "classifier"],
+                    help="gail: GAIL-AOD's adversarial phase; dqn: DQN / D3QN (-C); reinforce: REINFORCE; classifier: the -C rewards' classifier")  # fmt: skip
     tr.add_argument("flags", nargs=argparse.REMAINDER, help="--policy.type/--policy.path, --dataset.*, --env.*, --steps, --output_dir, ...")
     tr.set_defaults(func=_cmd_train)
 

@@ -28,12 +28,14 @@ class DemoConfig:
     split: str = "synthetic"
     workers: int | None = None
     dataset_episodes: int = 2000
-    resolution: tuple[int, int] = (160, 90)
+    # The main job is short training on purpose (it must finish within 10 minutes on 2 CPU cores);
+    # BENCHMARKS.md has what longer runs and the paper's LSTM of 1024 give.
+    resolution: tuple[int, int] = (80, 45)  # chosen by the resolution study in BENCHMARKS.md
     train_steps: int = 2000  # lerobot-train steps of aod_bc
     batch_size: int = 64
-    gail_warm_steps: int = 1000  # lerobot-train steps of gail_aod (behaviour-cloning warm start on the BC encoder's features)
-    gail_steps: int = 60  # aod train gail iterations
-    gail_lstm: int = 1024
+    gail_warm_steps: int = 400  # lerobot-train steps of gail_aod (behaviour-cloning warm start on the BC encoder's features)
+    gail_steps: int = 40  # aod train gail iterations
+    gail_lstm: int = 256
     tasks_per_scene: int = 50
     seed: int = 0
 

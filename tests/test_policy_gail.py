@@ -184,7 +184,7 @@ def test_train_gail_end_to_end_then_eval(gail_dataset: Path, synth_root: Path, t
     lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     train = [x for x in lines if x["kind"] == "train"]
     assert [x["step"] for x in train] == [1, 2, 3] and all({"d_loss", "d_expert", "d_policy", "entropy", "loss_critic"} <= set(x) for x in train)
-    assert [x["step"] for x in lines if x["kind"] == "val"] == [3]
+    assert [x["step"] for x in lines if x["kind"] == "val"] == [0, 3]
     assert (run / "val_sr.png").is_file() and (run / "train_metrics.png").is_file()
     assert not list((run / "checkpoints").glob(".*"))  # no temporary folder left
     out = tmp_path / "eval"

@@ -195,3 +195,22 @@ def fingerprint(module: nn.Module, resolution: tuple[int, int]) -> str:
         h.update(key.encode())
         h.update(value.detach().to("cpu", torch.float32).contiguous().numpy().tobytes())
     return h.hexdigest()[:16]
+
+
+class ObservationFusion(nn.Module):
+    """Image features and an embedding of the state (the target box and the feasible-action mask; the
+    pose too when `state_dim` covers it) concatenated: the observation stream every policy builds on
+    (gail_aod feeds it to its LSTM, the deep-RL baselines to their heads)."""
+
+    def __init__(self, state_dim: int, embed_dim: int) -> None:
+        super().__init__()
+        self.state_dim = state_dim
+        self.embed = nn.Sequential(nn.Linear(state_dim, embed_dim), nn.ReLU())
+
+    def forward(self, image_features: Tensor, state: Tensor) -> Tensor:
+        return torch.cat([image_features, self.embed(state[..., : self.state_dim])], dim=-1)
+
+
+def mlp(n_in: int, hidden: int, n_out: int) -> nn.Sequential:
+    """Two hidden ReLU layers: the heads of the policies."""
+    return nn.Sequential(nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, n_out))

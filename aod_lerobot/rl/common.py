@@ -67,7 +67,7 @@ def cmg_config_of(policy: object) -> CMGConfig | None:
     return CMGConfig(gfe=cfg.gfe_config())
 
 
-def env_factory(cfg: RLTrainConfig, policy: object, features: dict | None, *, pixels: bool, wrap: object = None, lstm_hidden: int | None = None):  # noqa: ANN201
+def env_factory(cfg: RLTrainConfig, policy: object, features: dict | None, *, pixels: bool | str, wrap: object = None, lstm_hidden: int | None = None):  # noqa: ANN201
     """A picklable function building the full transformed env (for collector worker processes too)."""
     return partial(
         _full_env, cfg.env, cfg.collector.num_envs, cfg.collector.parallel, cfg.collector.max_steps, pixels, cmg_config_of(policy), features, wrap,
@@ -84,11 +84,6 @@ def _full_env(env_cfg, num_envs, parallel, max_steps, pixels, cmg, features, wra
                                out_keys=["y", ("next", "recurrent_state_h"), ("next", "recurrent_state_c")])  # fmt: skip
         env.append_transform(primer_of.make_tensordict_primer())
     return env
-
-
-def build_env(cfg: RLTrainConfig, policy: object, features: dict | None, *, pixels: bool, wrap: object = None):  # noqa: ANN201
-    """The env of a single-process collector (the LSTM primer is added by the caller)."""
-    return env_factory(cfg, policy, features, pixels=pixels, wrap=wrap)()
 
 
 def collector_for(cfg: RLTrainConfig, env: object, policy_module: object, env_fn: object = None):  # noqa: ANN201
@@ -119,3 +114,16 @@ def iteration_seed(seed: int, step: int, collector: object) -> None:
     env = getattr(collector, "env", None)
     if env is not None:
         env.set_seed(s)
+
+
+def episode_metrics(data: object) -> dict:
+    """What the episodes that ended in a collected batch did: how many, success share, mean length and return."""
+    done = data["next", "done"].squeeze(-1)
+    n = int(done.sum())
+    if not n:
+        return {"episodes": 0, "rollout_success": float("nan"), "episode_length": float("nan"), "episode_reward": float("nan")}
+    success = data["next", "is_success"].squeeze(-1)[done].float() if ("next", "is_success") in data.keys(True) else torch.zeros(n)
+    return {
+        "episodes": n, "rollout_success": success.mean().item(), "episode_length": data["next", "step_count"].squeeze(-1)[done].float().mean().item(),
+        "episode_reward": data["next", "episode_reward"].squeeze(-1)[done].float().mean().item(),
+    }  # fmt: skip

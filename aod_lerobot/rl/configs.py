@@ -16,9 +16,10 @@ from lerobot.configs.default import DatasetConfig
 from lerobot.configs.train import TrainPipelineConfig
 
 from aod_lerobot.envs.configuration_avdb import AVDBEnvConfig
+from aod_lerobot.envs.rewards import RewardConfig
 from aod_lerobot.errors import AODInputError
 
-GAIL_REWARDS = ("gail", "airl", "log_d")
+GAIL_REWARDS = ("gail", "airl", "log_d", "env")
 
 
 @dataclass
@@ -52,15 +53,28 @@ class A2CConfig:
     critic_coeff: float = 0.5
     loss_critic_type: str = "smooth_l1"
     max_grad_norm: float = 1.0
+    # The first iterations train the critic only: a random critic's advantages would undo a warm start.
+    critic_warmup: int = 10
+    # True: the critic learns on top of the actor's features (the shared LSTM trains on the policy loss only).
+    separate_losses: bool = True
 
 
 @dataclass
 class GAILConfig:
     """The adversarial part (torchrl `GAILLoss`) and the reward it gives the generator."""
 
-    # gail: r = -log(1 - D(s, a)) (the paper's, always positive); airl: log D - log(1 - D); log_d: log D.
+    # gail: r = -log(1 - D(s, a)) (the paper's, always positive); airl: log D - log(1 - D); log_d: log D;
+    # env: no discriminator, the env's sparse success reward alone (DRL-style training, for comparison).
     reward: str = "gail"
     success_reward_weight: float = 0.0  # mix in the env's success reward; 0 = pure imitation
+    # Behaviour cloning kept alongside the adversarial objective (cross-entropy on expert windows of the
+    # dataset, weighted so), which keeps the generator near the expert while the critic and D settle.
+    bc_weight: float = 1.0
+    bc_batch_size: int = 16
+    # The generator's Adam learning rate. None: 3e-5 when fine-tuning a warm start (--policy.path; the
+    # paper's 3e-4 undoes a behaviour-cloning warm start within 30 iterations, see BENCHMARKS.md), the
+    # policy's own optimizer_lr (3e-4, the paper's) from scratch.
+    generator_lr: float | None = None
     discriminator_lr: float = 3e-4
     discriminator_batch_size: int = 128  # expert frames (and as many collected ones) per update
     discriminator_updates: int = 1
@@ -134,3 +148,44 @@ class GAILTrainConfig(RLTrainConfig):
     @property
     def needs_dataset(self) -> bool:
         return True
+
+
+@dataclass
+class DQNConfig:
+    """Q-learning (torchrl `DQNLoss` over a prioritized replay buffer, a delayed target network)."""
+
+    buffer_size: int = 20_000
+    batch_size: int = 64
+    updates_per_iteration: int = 4
+    init_random_frames: int = 512  # random actions before the first update
+    eps_start: float = 1.0
+    eps_end: float = 0.05
+    annealing_frames: int = 10_000
+    gamma: float = 0.95
+    target_update_interval: int = 200  # updates between hard copies to the target network
+    prioritized_alpha: float = 0.6
+    prioritized_beta: float = 0.4
+    max_grad_norm: float = 10.0
+
+
+@dataclass
+class DQNTrainConfig(RLTrainConfig):
+    """`aod train dqn --policy.variant={dqn,dqn_c,d3qn,d3qn_c}`: the Q-learning baselines of Table III."""
+
+    dqn: DQNConfig = field(default_factory=DQNConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)  # kind follows the variant (box, or classification for "-C")
+
+
+@dataclass
+class ReinforceConfig:
+    gamma: float = 0.95
+    critic_coeff: float = 1.0
+    max_grad_norm: float = 1.0
+
+
+@dataclass
+class ReinforceTrainConfig(RLTrainConfig):
+    """`aod train reinforce`: REINFORCE with a learned baseline (torchrl `ReinforceLoss`), classification reward."""
+
+    reinforce: ReinforceConfig = field(default_factory=ReinforceConfig)
+    reward: RewardConfig = field(default_factory=lambda: RewardConfig(kind="classification"))

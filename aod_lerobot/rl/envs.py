@@ -82,12 +82,14 @@ def make_env(
     parallel: bool,
     max_steps: int,
     scans: list[Path] | None = None,
-    pixels: bool = True,
+    pixels: bool | str = True,
     cmg: CMGConfig | None = None,
     image_features: Mapping[str, np.ndarray] | None = None,
     wrap: Callable[[gym.Env], gym.Env] | None = None,
 ):  # noqa: ANN201 - a torchrl TransformedEnv
-    """The batched, transformed torchrl env of a training loop (see the module docstring)."""
+    """The batched, transformed torchrl env of a training loop (see the module docstring). `pixels`:
+    True -> float `observation.image`; "uint8" -> the raw `pixels` (replay buffers keep them so);
+    False -> none (the policy reads per-image features)."""
     from torchrl.envs import (
         Compose,
         ExcludeTransform,
@@ -111,8 +113,9 @@ def make_env(
     keys = [k for k in RENAMES if k != "cmg" or cmg is not None]
     keys = [k for k in keys if k != "view_features" or image_features is not None]
     transforms = [RenameTransform(keys, [RENAMES[k] for k in keys], create_copy=False)]
-    if pixels:
+    if pixels is True:
         transforms.append(ToTensorImage(in_keys=["pixels"], out_keys=["observation.image"]))
-    transforms.append(ExcludeTransform("pixels"))
+    if pixels != "uint8":
+        transforms.append(ExcludeTransform("pixels"))
     transforms += [StepCounter(), InitTracker(), RewardSum()]
     return TransformedEnv(batched, Compose(*transforms))

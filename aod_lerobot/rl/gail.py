@@ -11,7 +11,6 @@ The generator starts from a warm start (`--policy.path`, e.g. behaviour cloning 
 
 from __future__ import annotations
 
-import logging
 import time
 from pathlib import Path
 
@@ -31,11 +30,11 @@ from aod_lerobot.errors import AODInputError
 from aod_lerobot.policies.gail_aod.configuration_gail_aod import OBS_IMAGE, OBS_IMAGE_FEATURES, OBS_STATE
 from aod_lerobot.policies.gail_aod.modeling_gail_aod import GAILAODPolicy, onehot
 from aod_lerobot.rl.checkpoint import load_checkpoint, save_checkpoint
-from aod_lerobot.rl.common import collector_for, env_factory, iteration_seed, policy_image_features, setup_run
+from aod_lerobot.rl.common import collector_for, env_factory, episode_metrics, iteration_seed, policy_image_features, setup_run
 from aod_lerobot.rl.configs import GAILConfig, GAILTrainConfig
 from aod_lerobot.rl.logging import MetricsLog, plot_learning_curves
 from aod_lerobot.rl.modules import actor_critic, discriminator_module
-from aod_lerobot.rl.validation import validate
+from aod_lerobot.rl.validation import validation_point
 
 EPS = 1e-8
 
@@ -50,6 +49,15 @@ def gail_reward(d: torch.Tensor, kind: str) -> torch.Tensor:
     if kind == "log_d":
         return torch.log(d)
     raise AODInputError(f"unknown GAIL reward {kind!r}")
+
+
+FINE_TUNE_LR = 3e-5
+
+
+def generator_lr(cfg: GAILTrainConfig) -> float:
+    if cfg.gail.generator_lr is not None:
+        return cfg.gail.generator_lr
+    return FINE_TUNE_LR if cfg.policy.pretrained_path else cfg.optimizer.lr
 
 
 class ExpertFrames:
@@ -127,34 +135,36 @@ def train_gail(cfg: GAILTrainConfig) -> Path:
     expert = ExpertFrames(dataset, policy)
     d_loss_module = GAILLoss(discriminator_module(policy), use_grad_penalty=cfg.gail.use_grad_penalty, gp_lambda=cfg.gail.gp_lambda)
     adv = GAE(gamma=cfg.a2c.gamma, lmbda=cfg.a2c.gae_lambda, value_network=critic, average_gae=True, shifted=True, deactivate_vmap=True)
-    a2c = A2CLoss(actor, critic, entropy_coeff=cfg.a2c.entropy_coeff, critic_coeff=cfg.a2c.critic_coeff, loss_critic_type=cfg.a2c.loss_critic_type)
+    a2c = A2CLoss(actor, critic, entropy_coeff=cfg.a2c.entropy_coeff, critic_coeff=cfg.a2c.critic_coeff, loss_critic_type=cfg.a2c.loss_critic_type,
+                  separate_losses=cfg.a2c.separate_losses)  # fmt: skip
+    bc_batches = ExpertWindows(cfg, policy, preprocessor) if cfg.gail.bc_weight > 0 else None
     optimizers = {
-        "policy": torch.optim.Adam(policy.get_optim_params(), lr=cfg.optimizer.lr),
+        "policy": torch.optim.Adam(policy.get_optim_params(), lr=generator_lr(cfg)),
         "discriminator": torch.optim.Adam(policy.discriminator.parameters(), lr=cfg.gail.discriminator_lr),
     }
     start = load_checkpoint(cfg.checkpoint_path, optimizers) if cfg.resume else 0
 
     collector = collector_for(cfg, env, actor, env_fn)
+    collector.update_policy_weights_()  # remote collectors start from these weights too
     log = MetricsLog(cfg.output_dir, resume=cfg.resume)
     last = None
     it = iter(collector)
+    if cfg.env_eval_freq > 0 and start == 0:  # the curve starts where the warm start (or a random policy) stands
+        validation_point(log, policy, preprocessor, postprocessor, run.scans, cfg, 0, 0.0)
     bar = tqdm(range(start + 1, cfg.steps + 1), desc=f"gail {cfg.job_name}", unit="it", initial=start, total=cfg.steps)
     t0 = time.perf_counter()
     try:
         for step in bar:
             iteration_seed(cfg.seed, step, collector)
             data = next(it)
-            metrics = update(policy, data, expert, d_loss_module, adv, a2c, optimizers, cfg)
+            metrics = update(policy, data, expert, d_loss_module, adv, a2c, optimizers, cfg, step, bc_batches)
             collector.update_policy_weights_()
             metrics.update(kind="train", step=step, frames=step * cfg.collector.frames_per_batch, seconds=time.perf_counter() - t0)
             if step % cfg.log_freq == 0 or step == cfg.steps:
                 log.write(metrics)
             bar.set_postfix(d=f"{metrics['d_expert']:.2f}/{metrics['d_policy']:.2f}", succ=f"{metrics['rollout_success']:.2f}")
             if cfg.env_eval_freq > 0 and (step % cfg.env_eval_freq == 0 or step == cfg.steps):
-                v = validate(policy, preprocessor, postprocessor, run.scans, cfg.eval_tasks_per_scene, cfg.seed)
-                log.write({"kind": "val", "step": step, "frames": metrics["frames"], "seconds": metrics["seconds"], "sr": v["sr"], "spl": v["spl"],
-                           "apl": v["apl"], "failures": v["failures"]})  # fmt: skip
-                logging.info("step %d: validation SR %.3f", step, v["sr"])
+                validation_point(log, policy, preprocessor, postprocessor, run.scans, cfg, step, metrics["seconds"])
             if cfg.save_checkpoint and (step % cfg.save_freq == 0 or step == cfg.steps):
                 last = save_checkpoint(cfg, step, policy, optimizers, preprocessor, postprocessor)
     finally:
@@ -163,38 +173,65 @@ def train_gail(cfg: GAILTrainConfig) -> Path:
     return last
 
 
+class ExpertWindows:
+    """Endless shuffled batches of expert windows (the policy's own delta indices), for the BC term."""
+
+    def __init__(self, cfg: GAILTrainConfig, policy: GAILAODPolicy, preprocessor: object) -> None:
+        from lerobot.datasets.factory import resolve_delta_timestamps
+
+        meta = LeRobotDataset(cfg.dataset.repo_id, root=cfg.dataset.root).meta
+        ds = LeRobotDataset(cfg.dataset.repo_id, root=cfg.dataset.root, delta_timestamps=resolve_delta_timestamps(policy.config, meta))
+        self.loader = torch.utils.data.DataLoader(ds, batch_size=cfg.gail.bc_batch_size, shuffle=True, drop_last=True,
+                                                  generator=torch.Generator().manual_seed(cfg.seed))  # fmt: skip
+        self.preprocessor = preprocessor
+        self._it = iter(self.loader)
+
+    def next(self) -> dict:
+        try:
+            batch = next(self._it)
+        except StopIteration:
+            self._it = iter(self.loader)
+            batch = next(self._it)
+        return self.preprocessor(batch)
+
+
 def update(
     policy: GAILAODPolicy, data: TensorDict, expert: ExpertFrames, d_loss: GAILLoss, adv: GAE, a2c: A2CLoss, optimizers: dict, cfg: GAILTrainConfig,
+    step: int = 1, bc_batches: ExpertWindows | None = None,
 ) -> dict:  # fmt: skip
     """One iteration's updates from one collected batch [envs, time]."""
     flat = data.reshape(-1)
     d_obs = policy.discriminator_observation(flat[OBS_STATE], flat.get(OBS_IMAGE_FEATURES, None))
     d_act = onehot(flat["action"], policy.config.n_actions)
     out = {}
-    for _ in range(cfg.gail.discriminator_updates):
+    imitation = cfg.gail.reward != "env"
+    for _ in range(cfg.gail.discriminator_updates if imitation else 0):
         out.update(discriminator_step(d_loss, optimizers["discriminator"], expert, d_obs, d_act, cfg.gail))
     with torch.no_grad():
         d_policy = policy.discriminator(d_obs, d_act).reshape(data.shape + (1,))
         e = expert.sample(min(len(flat), expert.size))
         d_expert = policy.discriminator(e["observation"], e["action"]).mean()
         env_reward = data["next", "reward"].float()
-        data["next", "reward"] = gail_reward(d_policy, cfg.gail.reward) + cfg.gail.success_reward_weight * env_reward
+        if imitation:
+            data["next", "reward"] = gail_reward(d_policy, cfg.gail.reward) + cfg.gail.success_reward_weight * env_reward
         with set_recurrent_mode(True):
             data = adv(data)
     with set_recurrent_mode(True):
         loss = a2c(data)
-    total = loss["loss_objective"] + loss["loss_critic"] + loss["loss_entropy"]
+    warming = step <= cfg.a2c.critic_warmup
+    total = loss["loss_critic"] + (0.0 if warming else loss["loss_objective"] + loss["loss_entropy"])
+    bc = {}
+    if bc_batches is not None:
+        bc_loss, info = policy.forward(bc_batches.next())
+        total = total + cfg.gail.bc_weight * bc_loss
+        bc = {"bc_loss": bc_loss.item(), "bc_accuracy": info["accuracy"]}
     opt = optimizers["policy"]
     opt.zero_grad(set_to_none=True)
     total.backward()
     grad_norm = torch.nn.utils.clip_grad_norm_(policy.get_optim_params(), cfg.a2c.max_grad_norm)
     opt.step()
-    done = data["next", "done"].squeeze(-1)
-    success = data["next", "is_success"].squeeze(-1)[done] if ("next", "is_success") in data.keys(True) else torch.zeros(0)
-    lengths = data["next", "step_count"].squeeze(-1)[done].float()
     return {
-        **out, "d_expert": d_expert.item(), "d_policy": d_policy.mean().item(), "reward": data["next", "reward"].mean().item(),
+        **out, **bc, "d_expert": d_expert.item(), "d_policy": d_policy.mean().item(), "reward": data["next", "reward"].mean().item(),
         "loss_objective": loss["loss_objective"].item(), "loss_critic": loss["loss_critic"].item(), "entropy": loss["entropy"].item(),
-        "grad_norm": float(grad_norm), "episodes": int(done.sum()), "rollout_success": success.float().mean().item() if success.numel() else float("nan"),
-        "episode_length": lengths.mean().item() if lengths.numel() else float("nan"),
+        "grad_norm": float(grad_norm), **episode_metrics(data),
     }  # fmt: skip

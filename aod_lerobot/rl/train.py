@@ -10,7 +10,8 @@ from pathlib import Path
 
 from lerobot.configs import parser
 
-from aod_lerobot.rl.configs import GAILTrainConfig
+from aod_lerobot.rl.classifier import ClassifierTrainConfig
+from aod_lerobot.rl.configs import DQNTrainConfig, GAILTrainConfig, ReinforceTrainConfig
 
 
 @parser.wrap()
@@ -20,7 +21,28 @@ def gail(cfg: GAILTrainConfig) -> Path:
     return train_gail(cfg)
 
 
-ALGORITHMS = {"gail": gail}
+@parser.wrap()
+def dqn(cfg: DQNTrainConfig) -> Path:
+    from aod_lerobot.rl.dqn import train_dqn
+
+    return train_dqn(cfg)
+
+
+@parser.wrap()
+def reinforce(cfg: ReinforceTrainConfig) -> Path:
+    from aod_lerobot.rl.reinforce import train_reinforce
+
+    return train_reinforce(cfg)
+
+
+@parser.wrap()
+def classifier(cfg: ClassifierTrainConfig) -> Path:
+    from aod_lerobot.rl.classifier import train_classifier
+
+    return train_classifier(cfg)
+
+
+ALGORITHMS = {"gail": gail, "dqn": dqn, "reinforce": reinforce, "classifier": classifier}
 
 
 def main(algorithm: str, argv: list[str]) -> Path:

@@ -28,3 +28,14 @@ def validate(policy: object, preprocessor: object, postprocessor: object, scans:
         policy.train(was_training)
         policy.reset()
     return summary
+
+
+def validation_point(log: object, policy: object, pre: object, post: object, scans: list[Path], cfg: object, step: int, seconds: float) -> dict:
+    """Validate and write the point of the learning curve (a "val" line of the run's metrics)."""
+    import logging
+
+    v = validate(policy, pre, post, scans, cfg.eval_tasks_per_scene, cfg.seed)
+    log.write({"kind": "val", "step": step, "frames": step * cfg.collector.frames_per_batch, "seconds": seconds, "sr": v["sr"], "spl": v["spl"],
+               "apl": v["apl"], "failures": v["failures"]})  # fmt: skip
+    logging.info("step %d: validation SR %.3f", step, v["sr"])
+    return v

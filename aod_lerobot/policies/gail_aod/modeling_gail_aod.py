@@ -25,22 +25,10 @@ from aod_lerobot.avdb.state import FEASIBLE, PAPER_STATE_DIM, STATE_DIM
 from aod_lerobot.cmg.features import GFE_DIM
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.policies.checks import check_dataset
-from aod_lerobot.policies.encoders import ImageEncoder, build_encoder
+from aod_lerobot.policies.encoders import ImageEncoder, ObservationFusion, build_encoder, mlp
 from aod_lerobot.policies.gail_aod.configuration_gail_aod import OBS_CMG, OBS_IMAGE, OBS_IMAGE_FEATURES, OBS_STATE, GAILAODConfig
 
 ACTION = "action"
-
-
-class StepInput(nn.Module):
-    """The LSTM's input at one step: the image features and an embedding of the state."""
-
-    def __init__(self, state_dim: int, embed_dim: int) -> None:
-        super().__init__()
-        self.state_dim = state_dim
-        self.embed = nn.Sequential(nn.Linear(state_dim, embed_dim), nn.ReLU())
-
-    def forward(self, image_features: Tensor, state: Tensor) -> Tensor:
-        return torch.cat([image_features, self.embed(state[..., : self.state_dim])], dim=-1)
 
 
 class Fusion(nn.Module):
@@ -56,16 +44,12 @@ class Fusion(nn.Module):
         return torch.cat([n1, self.norm(cmg)], dim=-1)
 
 
-def _mlp(n_in: int, hidden: int, n_out: int) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, n_out))
-
-
 class ActorHead(nn.Module):
     """Logits over the 7 actions; optionally moves the feasible-action mask forbids are never chosen."""
 
     def __init__(self, n_in: int, hidden: int, n_actions: int, mask_infeasible: bool) -> None:
         super().__init__()
-        self.net = _mlp(n_in, hidden, n_actions)
+        self.net = mlp(n_in, hidden, n_actions)
         self.mask_infeasible = mask_infeasible
 
     def forward(self, features: Tensor, state: Tensor) -> Tensor:
@@ -80,7 +64,7 @@ class ActorHead(nn.Module):
 class CriticHead(nn.Module):
     def __init__(self, n_in: int, hidden: int) -> None:
         super().__init__()
-        self.net = _mlp(n_in, hidden, 1)
+        self.net = mlp(n_in, hidden, 1)
 
     def forward(self, features: Tensor) -> Tensor:
         return self.net(features)
@@ -92,7 +76,7 @@ class Discriminator(nn.Module):
     def __init__(self, obs_dim: int, n_actions: int, hidden: int) -> None:
         super().__init__()
         self.n_actions = n_actions
-        self.net = _mlp(obs_dim + n_actions, hidden, 1)
+        self.net = mlp(obs_dim + n_actions, hidden, 1)
 
     def forward(self, observation: Tensor, action: Tensor) -> Tensor:
         return torch.sigmoid(self.logit(observation, action))
@@ -117,7 +101,7 @@ class GAILAODPolicy(PreTrainedPolicy):
         )
         self.encoder = ImageEncoder(backbone, img_dim)
         self.state_dim = STATE_DIM if config.use_pose else PAPER_STATE_DIM
-        self.step_input = StepInput(self.state_dim, config.state_embed_dim)
+        self.step_input = ObservationFusion(self.state_dim, config.state_embed_dim)
         self.lstm = nn.LSTM(img_dim + config.state_embed_dim, config.lstm_hidden_size, batch_first=True)
         cmg_dim = GFE_DIM if config.uses_cmg else 0
         self.fusion = Fusion(cmg_dim)

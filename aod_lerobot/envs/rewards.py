@@ -1,0 +1,126 @@
+"""The rewards of the deep-RL baselines of Table III, as gymnasium wrappers over `AODEnv`.
+
+Both add the same terminal terms to a dense term:
+
+    r_t = dense_t + success_bonus        if the step is a correct `done`
+                  - wrong_done_penalty   if it is a `done` that fails (too far, target not in view)
+                  - collision_penalty    if the move collides
+                  - lost_penalty         if the target leaves the view
+
+- **Box reward** (Liu et al. [9]; DQN, D3QN): with `s = sqrt(box area / image area)` (the box's size,
+  which grows as the robot approaches) and `c = |box centre - image centre| / (image width / 2)`,
+  `dense_t = size_weight * (s_{t+1} - s_t) + centre_weight * (c_t - c_{t+1})`.
+- **Classification reward** ([6], [10]; the "-C" variants and REINFORCE): with `p` an instance
+  classifier's confidence that the target is in view (its probability of the target's class on the crop
+  of the target's box; 0 when there is no box), `dense_t = confidence_weight * (p_{t+1} - p_t)`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from aod_lerobot.avdb.scene import DONE
+from aod_lerobot.avdb.state import BOX
+from aod_lerobot.errors import AODInputError
+
+
+@dataclass
+class RewardConfig:
+    kind: str = "box"  # box | classification
+    size_weight: float = 5.0
+    centre_weight: float = 1.0
+    confidence_weight: float = 1.0
+    success_bonus: float = 1.0
+    wrong_done_penalty: float = 1.0
+    collision_penalty: float = 1.0
+    lost_penalty: float = 1.0
+    classifier_path: str | None = None  # the "-C" rewards' instance classifier (aod train classifier)
+
+
+def box_size_and_offset(agent_pos: np.ndarray) -> tuple[float, float]:
+    """(sqrt of the box's share of the image, centre offset / half width); (0, 1) without a box."""
+    x1, y1, x2, y2 = (float(v) for v in agent_pos[BOX])
+    if x2 <= x1 or y2 <= y1:
+        return 0.0, 1.0
+    return math.sqrt((x2 - x1) * (y2 - y1)), abs((x1 + x2) / 2 - 0.5) / 0.5
+
+
+class _TerminalTerms(gym.Wrapper):
+    """The terminal terms shared by every reward; subclasses give the dense term."""
+
+    def __init__(self, env: gym.Env, cfg: RewardConfig) -> None:
+        super().__init__(env)
+        self.cfg = cfg
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict, dict]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._before = self.measure(obs)
+        return obs, info
+
+    def step(self, action: Any) -> tuple[dict, float, bool, bool, dict]:
+        obs, _, terminated, truncated, info = self.env.step(action)
+        a = int(np.asarray(action).reshape(-1)[0])
+        after = self.measure(obs)
+        reward = self.dense(self._before, after)
+        self._before = after
+        c = self.cfg
+        if a == DONE:
+            reward += c.success_bonus if info["is_success"] else -c.wrong_done_penalty
+        elif info["failure"] == "collision":
+            reward -= c.collision_penalty
+        elif info["failure"] == "target_lost":
+            reward -= c.lost_penalty
+        return obs, float(reward), terminated, truncated, info
+
+    def measure(self, obs: dict) -> object:
+        raise NotImplementedError
+
+    def dense(self, before: object, after: object) -> float:
+        raise NotImplementedError
+
+
+class BoxReward(_TerminalTerms):
+    """Liu et al.'s box reward: the box grows and its centre approaches the image centre."""
+
+    def measure(self, obs: dict) -> tuple[float, float]:
+        return box_size_and_offset(obs["agent_pos"])
+
+    def dense(self, before: tuple[float, float], after: tuple[float, float]) -> float:
+        return self.cfg.size_weight * (after[0] - before[0]) + self.cfg.centre_weight * (before[1] - after[1])
+
+
+class ClassificationReward(_TerminalTerms):
+    """The change of an instance classifier's confidence that the target is in view."""
+
+    def __init__(self, env: gym.Env, cfg: RewardConfig, classifier: object) -> None:
+        super().__init__(env, cfg)
+        self.classifier = classifier
+        self._tables: dict[str, np.ndarray] = {}
+
+    def measure(self, obs: dict) -> float:
+        base = self.env.unwrapped
+        scene = base.scene
+        if scene.name not in self._tables:  # every (image, instance) confidence of the scan, once
+            self._tables[scene.name] = self.classifier.confidence_table(scene)
+        return float(self._tables[scene.name][base.current_image, base.target_id])
+
+    def dense(self, before: float, after: float) -> float:
+        return self.cfg.confidence_weight * (after - before)
+
+
+def reward_wrapper(cfg: RewardConfig, classifier: object | None = None):  # noqa: ANN201 - a picklable env -> env function
+    """The wrapper `cfg.kind` names, as a function of the env (for the env factory)."""
+    from functools import partial
+
+    if cfg.kind == "box":
+        return partial(BoxReward, cfg=cfg)
+    if cfg.kind == "classification":
+        if classifier is None:
+            raise AODInputError("the classification reward needs an instance classifier (--reward.classifier_path, or aod train classifier)")
+        return partial(ClassificationReward, cfg=cfg, classifier=classifier)
+    raise AODInputError(f"unknown reward kind {cfg.kind!r}; choose box or classification")

@@ -1,0 +1,108 @@
+"""The Q-learning baselines of Table III, `aod train dqn` (the loop of torchrl's sota-implementations/dqn):
+
+    collector frames (epsilon-greedy, torchrl `EGreedyModule`) -> a prioritized replay buffer (a
+    torchrl `TensorDictReplayBuffer` with the proportional sampler of `rl/replay.py`: torchrl's own
+    needs its C++ extension, which does not load on the locked stack) -> `DQNLoss` (a delayed target
+    network, double Q for D3QN) on sampled batches, priorities updated from the TD errors -> hard
+    target updates.
+
+The reward is the box reward (DQN, D3QN) or the classification reward (DQN-C, D3QN-C), by the variant.
+A resumed run restores the Q-network, its optimiser and the RNG; the replay buffer and the target
+network start afresh from the restored weights.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+import torch
+from lerobot.policies.factory import make_policy, make_pre_post_processors
+from lerobot.utils.random_utils import set_seed
+from tensordict.nn import TensorDictSequential as Seq
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.modules import EGreedyModule
+from torchrl.objectives import DQNLoss, HardUpdate
+from tqdm.auto import tqdm
+
+from aod_lerobot.errors import AODInputError
+from aod_lerobot.rl.checkpoint import load_checkpoint, save_checkpoint
+from aod_lerobot.rl.common import collector_for, env_factory, episode_metrics, iteration_seed, policy_image_features, setup_run
+from aod_lerobot.rl.configs import DQNTrainConfig
+from aod_lerobot.rl.logging import MetricsLog, plot_learning_curves
+from aod_lerobot.rl.modules import q_value_actor
+from aod_lerobot.rl.replay import ProportionalPrioritizedSampler
+from aod_lerobot.rl.rewards import run_reward
+from aod_lerobot.rl.validation import validation_point
+
+
+def train_dqn(cfg: DQNTrainConfig) -> Path:
+    cfg.validate()
+    if cfg.policy.type != "aod_dqn":
+        raise AODInputError(f"aod train dqn trains an aod_dqn policy, got {cfg.policy.type!r} (pass --policy.type=aod_dqn --policy.variant=...)")
+    set_seed(cfg.seed)
+    policy = make_policy(cfg.policy, env_cfg=cfg.env)
+    preprocessor, postprocessor = make_pre_post_processors(cfg.policy, pretrained_path=cfg.policy.pretrained_path)
+    run = setup_run(cfg, policy)
+    policy.train()
+    wrap = run_reward(cfg, policy.config.reward)
+    from_features = policy.config.freeze_backbone  # a frozen encoder runs once per scan image, not per frame
+    features = policy_image_features(policy, run.scans, run.resolution, cfg.feature_cache_dir) if from_features else None
+    env_fn = env_factory(cfg, policy, features, pixels=False if from_features else "uint8", wrap=wrap)
+    env = env_fn()
+    qnet = q_value_actor(policy, env.action_spec_unbatched, from_features)
+    d = cfg.dqn
+    greedy = EGreedyModule(spec=env.action_spec_unbatched, annealing_num_steps=d.annealing_frames, eps_init=d.eps_start, eps_end=d.eps_end)
+    explore = Seq(qnet, greedy)
+    loss = DQNLoss(qnet, loss_function="l2", delay_value=True, double_dqn=policy.config.double_dqn)
+    loss.make_value_estimator(gamma=d.gamma)
+    target = HardUpdate(loss, value_network_update_interval=d.target_update_interval)
+    sampler = ProportionalPrioritizedSampler(d.buffer_size, alpha=d.prioritized_alpha, beta=d.prioritized_beta)
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(d.buffer_size), sampler=sampler, batch_size=d.batch_size, priority_key="td_error")
+    optimizers = {"policy": torch.optim.Adam(policy.get_optim_params(), lr=cfg.optimizer.lr)}
+    start = load_checkpoint(cfg.checkpoint_path, optimizers) if cfg.resume else 0
+    collector = collector_for(cfg, env, explore, env_fn)
+    collector.update_policy_weights_()
+    log = MetricsLog(cfg.output_dir, resume=cfg.resume)
+    if cfg.env_eval_freq > 0 and start == 0:
+        validation_point(log, policy, preprocessor, postprocessor, run.scans, cfg, 0, 0.0)
+    it = iter(collector)
+    last = None
+    frames = start * cfg.collector.frames_per_batch
+    t0 = time.perf_counter()
+    try:
+        for step in tqdm(range(start + 1, cfg.steps + 1), desc=f"{policy.config.variant} {cfg.job_name}", unit="it", initial=start, total=cfg.steps):
+            iteration_seed(cfg.seed, step, collector)
+            data = next(it)
+            frames += data.numel()
+            greedy.step(data.numel())
+            buffer.extend(data.reshape(-1))
+            losses = []
+            if frames >= d.init_random_frames:
+                for _ in range(d.updates_per_iteration):
+                    sample = buffer.sample()
+                    out = loss(sample)
+                    optimizers["policy"].zero_grad(set_to_none=True)
+                    out["loss"].backward()
+                    torch.nn.utils.clip_grad_norm_(policy.get_optim_params(), d.max_grad_norm)
+                    optimizers["policy"].step()
+                    target.step()
+                    buffer.update_tensordict_priority(sample)
+                    losses.append(out["loss"].item())
+            collector.update_policy_weights_()
+            metrics = {
+                "kind": "train", "step": step, "frames": frames, "seconds": time.perf_counter() - t0, "q_loss": sum(losses) / len(losses) if losses else None,
+                "epsilon": float(greedy.eps), "q_value": data["chosen_action_value"].mean().item(), **episode_metrics(data),
+            }  # fmt: skip
+            if step % cfg.log_freq == 0 or step == cfg.steps:
+                log.write(metrics)
+            if cfg.env_eval_freq > 0 and (step % cfg.env_eval_freq == 0 or step == cfg.steps):
+                validation_point(log, policy, preprocessor, postprocessor, run.scans, cfg, step, metrics["seconds"])
+            if cfg.save_checkpoint and (step % cfg.save_freq == 0 or step == cfg.steps):
+                last = save_checkpoint(cfg, step, policy, optimizers, preprocessor, postprocessor)
+    finally:
+        collector.shutdown()
+        plot_learning_curves(cfg.output_dir, title=f"{policy.config.variant.upper()} ({cfg.job_name})")
+    logging.info("last checkpoint %s", last)
+    return last

@@ -1,0 +1,64 @@
+"""Helpers the benchmark scripts share: stock lerobot-train runs with their throughput, evaluations,
+and table formatting. Run the scripts from the repository root (`.venv/bin/python benchmarks/X.py`)."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from aod_lerobot.cmg import CMGAgent
+from aod_lerobot.demo import lerobot_train_command
+from aod_lerobot.eval import make_agent, run_long_term
+
+_SPS = re.compile(r"smp/s:(\d+)")
+
+
+def train_lerobot(policy_type: str, dataset: Path, repo_id: str, out: Path, steps: int, batch: int, seed: int, extra: list[str] | None = None) -> dict:
+    """Stock lerobot-train; returns the checkpoint, wall time and the samples/s lerobot logged last."""
+    if out.exists():
+        shutil.rmtree(out)
+    cmd = lerobot_train_command(policy_type, dataset, repo_id, out, steps, batch, seed, extra)
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    seconds = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(proc.stdout[-3000:] + proc.stderr[-3000:])
+    rates = [int(m) for m in _SPS.findall(proc.stdout + proc.stderr)]
+    return {"ckpt": out / "checkpoints" / "last" / "pretrained_model", "seconds": seconds, "samples_per_s": rates[-1] if rates else float("nan")}
+
+
+def aod(args: list[str]) -> float:
+    """Run the `aod` command; returns its wall time."""
+    t0 = time.perf_counter()
+    proc = subprocess.run([str(Path(sys.executable).with_name("aod")), *args], capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(proc.stdout[-3000:] + proc.stderr[-3000:])
+    return time.perf_counter() - t0
+
+
+def evaluate(spec: str, scans: list[Path], tasks: int | str, seed: int = 0, *, cmg: bool = False, memory: bool = True, **cmg_kw: object) -> dict:
+    """The long-term harness on `scans`; a policy taking the CMG feature is wrapped (memory off unless `cmg`)."""
+    agent = make_agent(spec, seed=seed)
+    res = getattr(agent, "resolution", (160, 90))
+    if cmg or getattr(agent, "uses_cmg_feature", False):
+        agent = CMGAgent(agent, use_memory=cmg and memory, **cmg_kw)
+    summary, _ = run_long_term(agent, scans, tasks_per_scene=tasks, seed=seed, resolution=res, progress=False)
+    return summary
+
+
+def mean_std(xs: list[float], nd: int = 3) -> str:
+    xs = [x for x in xs if x == x]
+    if not xs:
+        return "-"
+    if len(xs) == 1:
+        return f"{xs[0]:.{nd}f}"
+    return f"{statistics.mean(xs):.{nd}f} ± {statistics.stdev(xs):.{nd}f}"
+
+
+def fmt(x: float, nd: int = 3) -> str:
+    return "-" if x != x else f"{x:.{nd}f}"
