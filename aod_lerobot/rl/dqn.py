@@ -88,7 +88,7 @@ def train_dqn(cfg: DQNTrainConfig) -> Path:
                     torch.nn.utils.clip_grad_norm_(policy.get_optim_params(), d.max_grad_norm)
                     optimizers["policy"].step()
                     target.step()
-                    buffer.update_tensordict_priority(sample)
+                    buffer.update_priority(sample["index"], sample["td_error"])
                     losses.append(out["loss"].item())
             collector.update_policy_weights_()
             metrics = {

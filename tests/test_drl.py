@@ -1,0 +1,225 @@
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from aod_lerobot.avdb import ACTIONS
+from aod_lerobot.envs.rewards import BoxReward, ClassificationReward, RewardConfig
+
+FORWARD, DONE = ACTIONS.index("forward"), ACTIONS.index("done")
+
+
+class Scripted(gym.Env):
+    """Steps through given (box, info) pairs: a hand-made transition sequence."""
+
+    observation_space = gym.spaces.Dict({"agent_pos": gym.spaces.Box(-np.inf, np.inf, (14,))})
+    action_space = gym.spaces.Discrete(7)
+
+    def __init__(self, steps: list[tuple[tuple, dict]]) -> None:
+        self.steps = steps
+
+    def _obs(self, box: tuple) -> dict:
+        s = np.zeros(14, np.float32)
+        s[:4] = box
+        return {"agent_pos": s}
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        self.k = 0
+        return self._obs(self.steps[0][0]), {}
+
+    def step(self, action: int) -> tuple[dict, float, bool, bool, dict]:
+        self.k += 1
+        box, info = self.steps[self.k]
+        full = {"is_success": False, "failure": "", **info}
+        return self._obs(box), 0.0, bool(full["failure"] or action == DONE), False, full
+
+
+def test_box_reward_signs() -> None:
+    small, large, off = (0.45, 0.45, 0.55, 0.55), (0.4, 0.4, 0.6, 0.6), (0.0, 0.45, 0.1, 0.55)
+    cfg = RewardConfig()
+    env = BoxReward(Scripted([(small, {}), (large, {}), (off, {}), (off, {"failure": "collision"})]), cfg)
+    env.reset()
+    assert env.step(FORWARD)[1] > 0  # the box grows
+    assert env.step(FORWARD)[1] < 0  # it shrinks and leaves the centre
+    assert env.step(FORWARD)[1] == pytest.approx(-cfg.collision_penalty)  # no box change, a collision
+    for info, expected in (({"is_success": True}, cfg.success_bonus), ({"failure": "done_too_far"}, -cfg.wrong_done_penalty)):
+        env = BoxReward(Scripted([(large, {}), (large, info)]), cfg)
+        env.reset()
+        assert env.step(DONE)[1] == pytest.approx(expected)
+    env = BoxReward(Scripted([(large, {}), ((0, 0, 0, 0), {"failure": "target_lost"})]), cfg)
+    env.reset()
+    assert env.step(FORWARD)[1] < -cfg.lost_penalty + 1e-9
+
+
+def test_classification_reward_follows_the_classifier(detour_scan: Path) -> None:
+    from aod_lerobot.envs import AODEnv
+
+    class Confident:
+        """Confidence 0.9 in image 0 (S facing +x), 0.3 in image 12 (B facing +x)."""
+
+        def confidence_table(self, scene: object) -> np.ndarray:
+            t = np.zeros((len(scene), 34), np.float32)
+            t[0, 12], t[12, 12] = 0.9, 0.3
+            return t
+
+    cfg = RewardConfig(kind="classification")
+    env = ClassificationReward(AODEnv(detour_scan), cfg, Confident())
+    env.reset(options={"start": "000910000010101.jpg", "target": "hunts_sauce"})
+    _, r, *_ = env.step(ACTIONS.index("left"))  # S -> B: the confidence drops by 0.6
+    assert r == pytest.approx(-0.6 * cfg.confidence_weight)
+
+
+def test_classifier_beats_chance(synth_root: Path, tmp_path: Path) -> None:
+    from aod_lerobot.envs.classifier import InstanceClassifier
+    from aod_lerobot.rl.classifier import ClassifierTrainConfig, train_classifier
+    from aod_lerobot.rl.configs import AVDBEnvConfig
+
+    out = tmp_path / "classifier"
+    cfg = ClassifierTrainConfig(env=AVDBEnvConfig(scene_dirs=[str(synth_root / "Home_001_1")]), output_dir=out, steps=250, batch_size=64, test_splits=[])
+    train_classifier(cfg)
+    scores = json.loads((out / "metrics.json").read_text())["accuracy"]
+    assert scores["held_out"] > max(0.6, 3 * scores["chance"])
+    assert "held_out" in (out / "README.md").read_text()
+    model = InstanceClassifier.from_pretrained(out)
+    from aod_lerobot.avdb import load_scene
+
+    scene = load_scene(synth_root / "Home_001_1")
+    table = model.confidence_table(scene)
+    i = next(k for k, bs in enumerate(scene.boxes) if bs)
+    assert table.shape == (len(scene), 34) and 0 < table[i, scene.boxes[i][0].instance_id] <= 1
+    assert table[[k for k, bs in enumerate(scene.boxes) if not bs][0]].sum() == 0
+
+
+def test_double_q_target_differs_from_the_plain_target() -> None:
+    from tensordict import TensorDict
+    from torch import nn
+    from torchrl.data import Categorical
+    from torchrl.modules import QValueActor
+    from torchrl.objectives import DQNLoss
+
+    torch.manual_seed(0)
+    qnet = QValueActor(nn.Linear(4, 3), in_keys=["obs"], spec=Categorical(3))
+    batch = TensorDict(
+        {"obs": torch.randn(8, 4), "action": torch.randint(0, 3, (8,)),
+         "next": {"obs": torch.randn(8, 4), "reward": torch.ones(8, 1), "done": torch.zeros(8, 1, dtype=torch.bool),
+                  "terminated": torch.zeros(8, 1, dtype=torch.bool)}},
+        batch_size=[8],
+    )  # fmt: skip
+    plain, double = DQNLoss(qnet, delay_value=True), DQNLoss(qnet, delay_value=True, double_dqn=True)
+    for loss in (plain, double):
+        loss.make_value_estimator(gamma=0.9)
+    # One target network that disagrees with the online one, in both losses: the plain target takes the
+    # target network's max, double Q the target network's value of the online network's argmax.
+    target = {k: torch.randn_like(v) for k, v in plain.target_value_network_params.items(True, True)}
+    with torch.no_grad():
+        for loss in (plain, double):
+            for k, v in loss.target_value_network_params.items(True, True):
+                v.copy_(target[k])
+    a, b = batch.clone(), batch.clone()
+    plain(a)
+    double(b)
+    assert not torch.allclose(a["td_error"], b["td_error"])
+    # With a target equal to the online network, both targets agree.
+    online = dict(plain.value_network_params.items(True, True))
+    with torch.no_grad():
+        for loss in (plain, double):
+            for k, v in loss.target_value_network_params.items(True, True):
+                v.copy_(online[k])
+    a, b = batch.clone(), batch.clone()
+    plain(a)
+    double(b)
+    torch.testing.assert_close(a["td_error"], b["td_error"])
+
+
+def test_dueling_head_splits_value_and_advantage() -> None:
+    from aod_lerobot.policies.aod_dqn.modeling_aod_dqn import QHead
+
+    head = QHead(8, 16, 7, dueling=True)
+    x = torch.randn(5, 8)
+    q = head(x)
+    a = head.advantage(x)
+    torch.testing.assert_close(q, head.value(x) + a - a.mean(-1, keepdim=True))
+    torch.testing.assert_close(q.mean(-1, keepdim=True), head.value(x))  # the advantage has mean zero
+    assert QHead(8, 16, 7, dueling=False).value is None
+
+
+def test_prioritized_sampler_is_proportional() -> None:
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+    from aod_lerobot.rl.replay import ProportionalPrioritizedSampler
+
+    torch.manual_seed(0)
+    sampler = ProportionalPrioritizedSampler(100, alpha=1.0, beta=1.0)
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(100), sampler=sampler, batch_size=4000, priority_key="td_error")
+    from tensordict import TensorDict
+
+    rb.extend(TensorDict({"x": torch.arange(4.0)}, batch_size=[4]))
+    td = rb.sample()
+    assert {"index", "priority_weight"} <= set(td.keys())
+    td.set("td_error", torch.tensor([1.0, 1.0, 2.0, 4.0])[td["index"]])
+    rb.update_priority(td["index"], td["td_error"])
+    td = rb.sample()
+    freq = torch.bincount(td["index"], minlength=4).float() / len(td["index"])
+    torch.testing.assert_close(freq, torch.tensor([1, 1, 2, 4]) / 8.0, atol=0.03, rtol=0)
+    weights = td["priority_weight"][td["index"] == 3]
+    torch.testing.assert_close(weights, torch.full_like(weights, 0.25))  # (p_i / p_min)^-beta
+
+
+def _run(args: list[str]) -> None:
+    from aod_lerobot.cli import main
+
+    assert main(args) == 0
+
+
+def test_dqn_and_reinforce_end_to_end(synth_root: Path, tmp_path: Path) -> None:
+    common = [
+        f'--env.scene_dirs=["{synth_root / "Home_001_1"}"]', "--env.observation_width=64", "--env.observation_height=36", "--steps=3",
+        "--collector.num_envs=2", "--collector.parallel=false", "--collector.frames_per_batch=32", "--env_eval_freq=3", "--eval_tasks_per_scene=2",
+        "--policy.push_to_hub=false", "--policy.device=cpu", "--policy.image_feature_dim=32", "--policy.hidden_dim=32",
+    ]  # fmt: skip
+    _run(["train", "classifier", f'--env.scene_dirs=["{synth_root / "Home_001_1"}"]', f"--output_dir={tmp_path / 'cls'}", "--steps=20",
+          "--test_splits=[]"])  # fmt: skip
+    runs = {
+        "d3qn_c": ["train", "dqn", "--policy.type=aod_dqn", "--policy.variant=d3qn_c", "--dqn.init_random_frames=32", "--dqn.batch_size=16",
+                   f"--reward.classifier_path={tmp_path / 'cls'}", *common],
+        "dqn": ["train", "dqn", "--policy.type=aod_dqn", "--policy.variant=dqn", "--dqn.init_random_frames=32", "--dqn.batch_size=16", *common],
+        "reinforce": ["train", "reinforce", "--policy.type=aod_reinforce", f"--reward.classifier_path={tmp_path / 'cls'}", *common],
+    }  # fmt: skip
+    for name, args in runs.items():
+        out = tmp_path / name
+        _run([*args, f"--output_dir={out}"])
+        ckpt = out / "checkpoints" / "last" / "pretrained_model"
+        rows = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+        assert [r["step"] for r in rows if r["kind"] == "train"] == [1, 2, 3] and [r["step"] for r in rows if r["kind"] == "val"] == [0, 3]
+        assert (out / "val_sr.png").is_file()
+        _run(["eval", "--policy", str(ckpt), "--scenes", str(synth_root / "Home_002_1"), "--tasks-per-scene", "2", "--out", str(out / "eval")])
+        assert json.loads((out / "eval" / "results.json").read_text())["tasks"] == 2
+    cfg = json.loads((tmp_path / "d3qn_c" / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text())
+    assert cfg["type"] == "aod_dqn" and cfg["variant"] == "d3qn_c"
+    dqn_rows = [json.loads(x) for x in (tmp_path / "dqn" / "metrics.jsonl").read_text().splitlines() if '"train"' in x]
+    assert dqn_rows[-1]["q_loss"] is not None and dqn_rows[-1]["epsilon"] < 1.0
+
+
+def test_a_c_variant_trains_its_classifier_first(synth_root: Path, tmp_path: Path) -> None:
+    from aod_lerobot.rl.configs import DQNTrainConfig
+    from aod_lerobot.rl.rewards import run_reward
+
+    cfg = DQNTrainConfig()
+    cfg.env.scene_dirs = [str(synth_root / "Home_001_1")]
+    cfg.output_dir = tmp_path / "run"
+    cfg.seed = 0
+    import aod_lerobot.rl.classifier as cls_mod
+
+    real = cls_mod.ClassifierTrainConfig
+    cls_mod.ClassifierTrainConfig = lambda **kw: real(**{**kw, "steps": 5})  # keep the test short
+    try:
+        wrap = run_reward(cfg, "classification")
+    finally:
+        cls_mod.ClassifierTrainConfig = real
+    assert (tmp_path / "run" / "classifier" / "config.json").is_file() and cfg.reward.classifier_path == str(tmp_path / "run" / "classifier")
+    assert callable(wrap)
