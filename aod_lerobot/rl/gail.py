@@ -14,6 +14,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.policies.factory import make_policy, make_pre_post_processors
@@ -174,25 +175,20 @@ def train_gail(cfg: GAILTrainConfig) -> Path:
 
 
 class ExpertWindows:
-    """Endless shuffled batches of expert windows (the policy's own delta indices), for the BC term."""
+    """Batches of expert windows (the policy's own delta indices) for the BC term, drawn from
+    (seed, iteration) alone so that a resumed run draws what an uninterrupted one would."""
 
     def __init__(self, cfg: GAILTrainConfig, policy: GAILAODPolicy, preprocessor: object) -> None:
         from lerobot.datasets.factory import resolve_delta_timestamps
 
         meta = LeRobotDataset(cfg.dataset.repo_id, root=cfg.dataset.root).meta
-        ds = LeRobotDataset(cfg.dataset.repo_id, root=cfg.dataset.root, delta_timestamps=resolve_delta_timestamps(policy.config, meta))
-        self.loader = torch.utils.data.DataLoader(ds, batch_size=cfg.gail.bc_batch_size, shuffle=True, drop_last=True,
-                                                  generator=torch.Generator().manual_seed(cfg.seed))  # fmt: skip
-        self.preprocessor = preprocessor
-        self._it = iter(self.loader)
+        self.dataset = LeRobotDataset(cfg.dataset.repo_id, root=cfg.dataset.root, delta_timestamps=resolve_delta_timestamps(policy.config, meta))
+        self.batch_size, self.seed, self.preprocessor = cfg.gail.bc_batch_size, cfg.seed, preprocessor
 
-    def next(self) -> dict:
-        try:
-            batch = next(self._it)
-        except StopIteration:
-            self._it = iter(self.loader)
-            batch = next(self._it)
-        return self.preprocessor(batch)
+    def batch(self, step: int) -> dict:
+        g = torch.Generator().manual_seed(int(np.random.SeedSequence([self.seed, step, 1]).generate_state(1)[0]))
+        idx = torch.randint(len(self.dataset), (self.batch_size,), generator=g).tolist()
+        return self.preprocessor(torch.utils.data.default_collate([self.dataset[i] for i in idx]))
 
 
 def update(
@@ -222,7 +218,7 @@ def update(
     total = loss["loss_critic"] + (0.0 if warming else loss["loss_objective"] + loss["loss_entropy"])
     bc = {}
     if bc_batches is not None:
-        bc_loss, info = policy.forward(bc_batches.next())
+        bc_loss, info = policy.forward(bc_batches.batch(step))
         total = total + cfg.gail.bc_weight * bc_loss
         bc = {"bc_loss": bc_loss.item(), "bc_accuracy": info["accuracy"]}
     opt = optimizers["policy"]
