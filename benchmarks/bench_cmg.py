@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from aod_lerobot.avdb.synth.generate import load_split
-from aod_lerobot.cmg import CMGAgent
+from aod_lerobot.cmg import CMGAgent, CMGConfig, GFEConfig
 from aod_lerobot.datasets import export_dataset
 from aod_lerobot.demo import lerobot_train_command
 from aod_lerobot.eval import make_agent, run_long_term
@@ -28,7 +28,10 @@ def evaluate(policy: str, scans: list[Path], n: int, seed: int, *, cmg: bool, me
     agent = make_agent(policy, seed=seed)
     res = getattr(agent, "resolution", (160, 90))
     if cmg:
-        agent = CMGAgent(agent, u_th=u_th, n_step=n_step, use_memory=memory)
+        from dataclasses import replace
+
+        config = CMGConfig(gfe=replace(getattr(agent, "gfe_config", GFEConfig()), n_step=n_step))
+        agent = CMGAgent(agent, u_th=u_th, config=config, use_memory=memory)
     summary, _ = run_long_term(agent, scans, tasks_per_scene=n, seed=seed, resolution=res, progress=False)
     return summary
 
@@ -59,13 +62,15 @@ def main() -> None:
     out = demo / "cmg_bench"
     out.mkdir(parents=True, exist_ok=True)
 
+    resolution = tuple(json.loads((demo / "lerobot" / "aod_optimal_demo" / "meta" / "aod_lerobot.json").read_text())["resolution"])
     ds = out / "lerobot_cmg"
     if not (ds / "meta" / "info.json").is_file():
-        r = export_dataset(demo / "expert" / "optimal_train_sample.jsonl", "local/aod_optimal_demo", ds, cmg_feature=True, overwrite=True)
+        r = export_dataset(demo / "expert" / "optimal_train_sample.jsonl", "local/aod_optimal_demo_cmg", ds, resolution=resolution, cmg_feature=True,
+                           overwrite=True)  # fmt: skip
         print(f"exported {r['frames']} frames with observation.cmg in {r['seconds']:.0f} s")
     bcg = out / "bcg" / "checkpoints" / "last" / "pretrained_model"
     if not (bcg / "model.safetensors").is_file():
-        cmd = lerobot_train_command(ds, out / "bcg", args.steps, 64, seed)
+        cmd = lerobot_train_command("aod_bc", ds, "local/aod_optimal_demo_cmg", out / "bcg", args.steps, 64, seed)
         t0 = time.perf_counter()
         with (out / "bcg_train.log").open("w") as fh:
             subprocess.run(cmd, stdout=fh, stderr=subprocess.STDOUT, check=True)
@@ -101,20 +106,32 @@ def main() -> None:
     print("\n## cost per decision: CMG lookup + GFE vs the policy (one scan, BC-G)\n")
     cost = cmg_cost(str(bcg), ue[:1], n, seed)
     results["cost"] = cost
-    print(" | ".join(f"{k}: {v * 1e3:.3f} ms" for k, v in cost.items()))
+    print(" | ".join(f"{k}: {v * 1e3:.3f} ms" if isinstance(v, float) else f"{k}: {v}" for k, v in cost.items()))
     (out / "results.json").write_text(json.dumps(results, indent=2, default=float))
     plots(results, out)
     print(f"\nresults and plots under {out}")
 
 
 def cmg_cost(policy: str, scans: list[Path], n: int, seed: int) -> dict:
-    """Median per-decision time of: the memory lookup (plan + remembered action), the GFE, the policy."""
-    import aod_lerobot.cmg.wrapper as w
+    """Median per-decision time of: a plan() call that searches (A* over the remembered subgraph, not
+    the calls that return early), the remembered-action lookup, the GFE, the policy."""
+    import aod_lerobot.cmg.memory as memory_mod
+    from aod_lerobot.cmg.graph import ContextualizedMemoryGraph
 
     agent = make_agent(policy, seed=seed)
     cmg = CMGAgent(agent)
-    times = {"memory lookup": [], "GFE": [], "policy": []}
-    orig_plan, orig_gfe, orig_act = w.ContextualizedMemoryGraph.plan, w.graph_feature, agent.act
+    times = {"plan (searching)": [], "remembered-action lookup": [], "GFE": [], "policy": []}
+    orig_plan, orig_gfe, orig_act, orig_rem = ContextualizedMemoryGraph.plan, memory_mod.graph_feature, agent.act, ContextualizedMemoryGraph.remembered
+
+    def timed_plan(self, start, target):  # noqa: ANN001, ANN202
+        ends = self.end_states.get(target)
+        searches = bool(ends) and orig_rem(self, start, target) is not None and start not in ends
+        t0 = time.perf_counter()
+        try:
+            return orig_plan(self, start, target)
+        finally:
+            if searches:
+                times["plan (searching)"].append(time.perf_counter() - t0)
 
     def timed(key, fn):  # noqa: ANN001, ANN202
         def inner(*a, **k):  # noqa: ANN002, ANN003, ANN202
@@ -126,14 +143,15 @@ def cmg_cost(policy: str, scans: list[Path], n: int, seed: int) -> dict:
 
         return inner
 
-    w.ContextualizedMemoryGraph.plan = timed("memory lookup", orig_plan)
-    w.graph_feature = timed("GFE", orig_gfe)
+    ContextualizedMemoryGraph.plan = timed_plan
+    ContextualizedMemoryGraph.remembered = timed("remembered-action lookup", orig_rem)
+    memory_mod.graph_feature = timed("GFE", orig_gfe)
     agent.act = timed("policy", orig_act)
     try:
         run_long_term(cmg, scans, tasks_per_scene=n, seed=seed, resolution=agent.resolution, progress=False)
     finally:
-        w.ContextualizedMemoryGraph.plan, w.graph_feature = orig_plan, orig_gfe
-    return {k: float(np.median(v)) for k, v in times.items() if v}
+        ContextualizedMemoryGraph.plan, ContextualizedMemoryGraph.remembered, memory_mod.graph_feature = orig_plan, orig_rem, orig_gfe
+    return {k: float(np.median(v)) for k, v in times.items() if v} | {"searching plan calls": len(times["plan (searching)"])}
 
 
 def plots(results: dict, out: Path) -> None:
