@@ -115,6 +115,25 @@ def curves(demo: Path, out: Path, cfg: DemoConfig, scans_json: str, feats: Path,
     return result
 
 
+def action_selection(ckpt: Path, ke: list[Path], ue: list[Path], tasks: int) -> dict:
+    """GAIL-AOD evaluated with argmax and with sampled actions (the config field, set on the loaded policy)."""
+    import torch
+
+    from aod_lerobot.cmg import CMGAgent
+    from aod_lerobot.eval import make_agent, run_long_term
+
+    out = {}
+    for mode in ("argmax", "sample"):
+        torch.manual_seed(0)
+        out[mode] = {}
+        for part, scans in (("ke", ke), ("ue", ue)):
+            agent = make_agent(str(ckpt))
+            agent.policy.config.action_selection = mode
+            runner = CMGAgent(agent, use_memory=False) if agent.uses_cmg_feature else agent
+            out[mode][part], _ = run_long_term(runner, scans, tasks_per_scene=tasks, seed=0, resolution=agent.resolution, progress=False)
+    return out
+
+
 def decision_time(cfg: DemoConfig) -> dict:
     """Median seconds per select_action of gail_aod (LSTM 1024, the paper's) on the CPU."""
     import importlib.util
@@ -175,6 +194,10 @@ def main() -> None:
     print(f"## Table III rows, {args.tasks_per_scene} tasks per test scan, seeds {args.seeds} (mean ± std)\n")
     print(table({m: [results["seeds"][s][m] for s in args.seeds] for m in METHODS}))
     results["checkpoints"] = {m: str(models0[m]) for m in METHODS}
+    results["action_selection"] = action_selection(models0["GAIL-AOD"], ke, ue, args.tasks_per_scene)
+    print("\n## GAIL-AOD's action selection at evaluation (seed 0)\n\n| select_action | KE SR | UE SR |\n|---|---|---|")
+    for mode, r in results["action_selection"].items():
+        print(f"| {mode} | {r['ke']['sr']:.3f} | {r['ue']['sr']:.3f} |")
     results["all_tasks"] = evaluate_all(models0, ke, ue, "all")
     print("\n## The same at every task of each test scan (seed 0)\n")
     print(table({m: [results["all_tasks"][m]] for m in METHODS}))
