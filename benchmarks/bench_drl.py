@@ -40,11 +40,12 @@ def cost(ckpt: Path) -> dict:
 import json, resource, time, torch
 from torch.utils.flop_counter import FlopCounterMode
 import aod_lerobot.policies
+from aod_lerobot.avdb.state import STATE_DIM
 from aod_lerobot.eval.agents import LeRobotAgent
 a = LeRobotAgent({str(ckpt)!r})
 w, h = a.resolution
 cfg = a.policy.config
-batch = {{"observation.image": torch.rand(1, 3, h, w), "observation.state": torch.rand(1, 14)}}
+batch = {{"observation.image": torch.rand(1, 3, h, w), "observation.state": torch.rand(1, STATE_DIM)}}
 if "observation.cmg" in cfg.input_features:
     batch["observation.cmg"] = torch.rand(1, 150)
 before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss

@@ -141,6 +141,7 @@ def decision_time(cfg: DemoConfig) -> dict:
     import torch
     from lerobot.configs.types import FeatureType, PolicyFeature
 
+    from aod_lerobot.avdb.state import STATE_DIM
     from aod_lerobot.policies.gail_aod.configuration_gail_aod import GAILAODConfig
     from aod_lerobot.policies.gail_aod.modeling_gail_aod import GAILAODPolicy
 
@@ -151,11 +152,12 @@ def decision_time(cfg: DemoConfig) -> dict:
         encoders["SE-ResNet50 (timm)"] = ("timm:seresnet50", (w, h))
     for label, (enc, (ww, hh)) in encoders.items():
         c = GAILAODConfig(device="cpu", encoder=enc)
-        c.input_features = {"observation.image": PolicyFeature(FeatureType.VISUAL, (3, hh, ww)), "observation.state": PolicyFeature(FeatureType.STATE, (14,)),
+        c.input_features = {"observation.image": PolicyFeature(FeatureType.VISUAL, (3, hh, ww)),
+                            "observation.state": PolicyFeature(FeatureType.STATE, (STATE_DIM,)),
                             "observation.cmg": PolicyFeature(FeatureType.STATE, (150,))}  # fmt: skip
         c.output_features = {"action": PolicyFeature(FeatureType.ACTION, (1,))}
         p = GAILAODPolicy(c).eval()
-        batch = {"observation.image": torch.rand(1, 3, hh, ww), "observation.state": torch.rand(1, 14), "observation.cmg": torch.rand(1, 150)}
+        batch = {"observation.image": torch.rand(1, 3, hh, ww), "observation.state": torch.rand(1, STATE_DIM), "observation.cmg": torch.rand(1, 150)}
         times = []
         for i in range(60):
             t0 = time.perf_counter()

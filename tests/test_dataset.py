@@ -9,6 +9,7 @@ import torch
 
 from aod_lerobot.avdb import ACTIONS, load_scene
 from aod_lerobot.avdb.state import STATE_DIM, state_vector
+from aod_lerobot.avdb.tasks import SceneTasks
 from aod_lerobot.datasets import export_dataset, pull_dataset
 from aod_lerobot.expert import generate, write_trajectories
 from aod_lerobot.expert.generate import write_trajectory_meta
@@ -51,13 +52,13 @@ def test_state_layout_and_card(exported: tuple[Path, Path, list], synth_root: Pa
     _, root, trajs = exported
     ds = LeRobotDataset("local/aod_opt", root=root)
     scene = load_scene(synth_root / trajs[0].scene)
-    expected = state_vector(scene, scene.index[trajs[0].images[0]], trajs[0].target_id)
+    expected = state_vector(SceneTasks(scene), scene.index[trajs[0].images[0]], trajs[0].target_id)
     np.testing.assert_allclose(ds[0]["observation.state"].numpy(), expected, atol=1e-6)
     assert np.all((expected[:4] >= 0) & (expected[:4] <= 1)) and expected[2] > expected[0]
     meta = json.loads((root / "meta" / "aod_lerobot.json").read_text())
     assert meta["actions"] == list(ACTIONS) and meta["strategy"] == "optimal" and meta["generator_seed"] == 3
     card = (root / "README.md").read_text()
-    assert "optimal" in card and "rotate_ccw" in card and "pose_cos" in card and "aod_lerobot.synth" in card
+    assert "optimal" in card and "rotate_ccw" in card and "pose_cos" in card and "target_distance" in card and "aod_lerobot.synth" in card
 
 
 def test_pull_from_local_snapshot_offline(exported: tuple[Path, Path, list], monkeypatch: pytest.MonkeyPatch) -> None:

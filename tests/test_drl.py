@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from aod_lerobot.avdb import ACTIONS
+from aod_lerobot.avdb.state import STATE_DIM
 from aod_lerobot.envs.rewards import BoxReward, ClassificationReward, RewardConfig
 
 FORWARD, DONE = ACTIONS.index("forward"), ACTIONS.index("done")
@@ -17,14 +18,14 @@ FORWARD, DONE = ACTIONS.index("forward"), ACTIONS.index("done")
 class Scripted(gym.Env):
     """Steps through given (box, info) pairs: a hand-made transition sequence."""
 
-    observation_space = gym.spaces.Dict({"agent_pos": gym.spaces.Box(-np.inf, np.inf, (14,))})
+    observation_space = gym.spaces.Dict({"agent_pos": gym.spaces.Box(-np.inf, np.inf, (STATE_DIM,))})
     action_space = gym.spaces.Discrete(7)
 
     def __init__(self, steps: list[tuple[tuple, dict]]) -> None:
         self.steps = steps
 
     def _obs(self, box: tuple) -> dict:
-        s = np.zeros(14, np.float32)
+        s = np.zeros(STATE_DIM, np.float32)
         s[:4] = box
         return {"agent_pos": s}
 

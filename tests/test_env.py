@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from aod_lerobot.avdb import ACTIONS, MOVES
+from aod_lerobot.avdb.state import STATE_DIM
 from aod_lerobot.envs import ENV_ID, AODEnv
 from aod_lerobot.expert import ExpertPlanner
 
@@ -22,7 +23,7 @@ def test_expert_replay_succeeds_and_rules_hold(synth_root: Path) -> None:
     env = AODEnv([synth_root / "Home_001_1", synth_root / "Home_002_1"])
     for seed in range(15):
         obs, info = env.reset(seed=seed)
-        assert obs["pixels"].shape == (90, 160, 3) and obs["agent_pos"].shape == (14,)
+        assert obs["pixels"].shape == (90, 160, 3) and obs["agent_pos"].shape == (STATE_DIM,)
         planner = ExpertPlanner(env._scan.tasks)
         path = planner.optimal(env.current_image, env.target_id)
         for u, v in zip(path[:-1], path[1:], strict=True):

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from aod_lerobot.avdb import ACTIONS
+from aod_lerobot.avdb.state import STATE_DIM
 from aod_lerobot.policies.aod_bc.configuration_aod_bc import AODBCConfig
 
 
@@ -43,7 +44,7 @@ def test_save_load_same_decisions(bc_checkpoint: Path, tmp_path: Path) -> None:
 
     policy = AODBCPolicy.from_pretrained(bc_checkpoint)
     policy.eval()
-    batch = {"observation.image": torch.rand(4, 3, 45, 80), "observation.state": torch.rand(4, 14)}
+    batch = {"observation.image": torch.rand(4, 3, 45, 80), "observation.state": torch.rand(4, STATE_DIM)}
     policy.save_pretrained(tmp_path / "copy")
     again = AODBCPolicy.from_pretrained(tmp_path / "copy")
     again.eval()
@@ -79,12 +80,12 @@ def test_torchvision_backbone_builds() -> None:
     cfg = AODBCConfig(encoder="torchvision:resnet18", freeze_backbone=True, device="cpu")
     cfg.input_features = {
         "observation.image": PolicyFeature(FeatureType.VISUAL, (3, 64, 64)),
-        "observation.state": PolicyFeature(FeatureType.STATE, (14,)),
+        "observation.state": PolicyFeature(FeatureType.STATE, (STATE_DIM,)),
     }
     cfg.output_features = {"action": PolicyFeature(FeatureType.ACTION, (1,))}
     policy = AODBCPolicy(cfg)
     assert not any(p.requires_grad for p in policy.backbone.parameters())
-    out = policy.select_action({"observation.image": torch.rand(2, 3, 64, 64), "observation.state": torch.rand(2, 14)})
+    out = policy.select_action({"observation.image": torch.rand(2, 3, 64, 64), "observation.state": torch.rand(2, STATE_DIM)})
     assert out.shape == (2, 1)
 
 
@@ -120,7 +121,7 @@ def test_pose_input_is_off_by_default(bc_dataset: Path) -> None:
     posed = make_policy(AODBCConfig(device="cpu", dropout=0.0, use_pose=True), ds_meta=ds.meta)
     assert paper.state_mlp[0].in_features == 10 and posed.state_mlp[0].in_features == 14
     paper.eval()
-    batch = {"observation.image": torch.rand(2, 3, 45, 80), "observation.state": torch.rand(2, 14)}
+    batch = {"observation.image": torch.rand(2, 3, 45, 80), "observation.state": torch.rand(2, STATE_DIM)}
     moved = {**batch, "observation.state": batch["observation.state"].clone()}
     moved["observation.state"][:, 10:] += 5.0  # another home's frame
     torch.testing.assert_close(paper.logits(batch), paper.logits(moved))

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from aod_lerobot.avdb.state import STATE_DIM
 from aod_lerobot.policies.gail_aod.configuration_gail_aod import GAILAODConfig
 
 SMALL = ["--policy.lstm_hidden_size=32", "--policy.head_hidden_dim=32", "--policy.discriminator_hidden_dim=32", "--policy.image_feature_dim=32"]
@@ -62,7 +63,7 @@ def test_bc_forward_masks_the_padding(gail_dataset: Path) -> None:
     policy = _policy(gail_dataset)
     b, w = 4, policy.config.window
     batch = {
-        "observation.image": torch.rand(b, w, 3, 45, 80), "observation.state": torch.rand(b, w, 14), "observation.cmg": torch.rand(b, w, 150),
+        "observation.image": torch.rand(b, w, 3, 45, 80), "observation.state": torch.rand(b, w, STATE_DIM), "observation.cmg": torch.rand(b, w, 150),
         "action": torch.randint(0, 7, (b, w, 1)), "observation.state_is_pad": torch.zeros(b, w, dtype=torch.bool),
     }  # fmt: skip
     batch["observation.state_is_pad"][0, :5] = True  # the first sample's episode starts at frame 5 of its window
@@ -165,7 +166,9 @@ def test_save_load_gives_identical_actions(gail_dataset: Path, tmp_path: Path) -
     policy.save_pretrained(tmp_path / "p")
     again = GAILAODPolicy.from_pretrained(tmp_path / "p")
     again.eval()
-    steps = [{"observation.image": torch.rand(3, 3, 45, 80), "observation.state": torch.rand(3, 14), "observation.cmg": torch.rand(3, 150)} for _ in range(4)]
+    steps = [
+        {"observation.image": torch.rand(3, 3, 45, 80), "observation.state": torch.rand(3, STATE_DIM), "observation.cmg": torch.rand(3, 150)} for _ in range(4)
+    ]
     a = [policy.select_action(s) for s in steps]
     b = [again.select_action(s) for s in steps]
     assert all(torch.equal(x, y) for x, y in zip(a, b, strict=True))

@@ -13,8 +13,9 @@ from tqdm.auto import tqdm
 
 from aod_lerobot import __version__
 from aod_lerobot.avdb.names import scan_seed
-from aod_lerobot.avdb.scene import ACTION_INDEX, ACTIONS, Scene, find_scans, load_scene
+from aod_lerobot.avdb.scene import ACTION_INDEX, ACTIONS, find_scans, load_scene
 from aod_lerobot.avdb.state import STATE_DIM, STATE_NAMES, state_vector
+from aod_lerobot.avdb.tasks import DEFAULT_GOAL_DISTANCE, SceneTasks
 from aod_lerobot.cmg.features import GFE_DIM, GFEConfig
 from aod_lerobot.cmg.memory import CMGConfig
 from aod_lerobot.datasets.fast_writer import EpisodeColumns, ImageColumn, write_lerobot_dataset
@@ -102,7 +103,7 @@ def export_dataset(
         raise TrajectoryFileError(f"{traj_file}: no trajectories")
     t0 = time.perf_counter()
     gfe = gfe or GFEConfig()
-    frames = _frames(traj_file, trajs, scans, resolution, progress)
+    frames = _frames(traj_file, trajs, scans, resolution, side.get("goal_distance") or DEFAULT_GOAL_DISTANCE, progress)
     if cmg_feature:
         cmg = _replay_cmg_features(traj_file, trajs, scans, resolution, gfe, cmg_sequence_length, seed, progress)
         frames.values["observation.cmg"] = np.concatenate([np.stack(c) for c in cmg]).astype(np.float32)
@@ -141,17 +142,20 @@ def export_dataset(
 WRITERS = ("fast", "lerobot")
 
 
-def _frames(traj_file: Path, trajs: list[Trajectory], scans: dict[str, Path], resolution: tuple[int, int], progress: bool) -> EpisodeColumns:
+def _frames(
+    traj_file: Path, trajs: list[Trajectory], scans: dict[str, Path], resolution: tuple[int, int], goal_distance: float, progress: bool
+) -> EpisodeColumns:
     """The dataset's columns: every frame's state, action, scan and image name, and its image as an
     index into the distinct images (each decoded and resized once, however many episodes use it)."""
-    loaded: dict[str, Scene] = {}
+    loaded: dict[str, SceneTasks] = {}
     image_ids: dict[tuple[str, str], int] = {}
     distinct: list[np.ndarray] = []
     states, actions, scene_col, name_col, index = [], [], [], [], []
     for lineno, t in enumerate(tqdm(trajs, desc="export", unit="episode", disable=not progress), start=1):
         if t.scene not in scans:
             raise TrajectoryFileError(f"{traj_file}, trajectory {lineno}: field 'scene' names {t.scene!r}, not among the scans {sorted(scans)}")
-        scene = loaded.get(t.scene) or loaded.setdefault(t.scene, load_scene(scans[t.scene]))
+        tasks = loaded.get(t.scene) or loaded.setdefault(t.scene, SceneTasks(load_scene(scans[t.scene]), goal_distance))
+        scene = tasks.scene
         for name, action in zip(t.images, t.actions, strict=True):
             if name not in scene.index:
                 raise TrajectoryFileError(f"{traj_file}, trajectory {lineno}: field 'images' has {name!r}, not an image of {t.scene}")
@@ -160,7 +164,7 @@ def _frames(traj_file: Path, trajs: list[Trajectory], scans: dict[str, Path], re
                 image_ids[key] = len(distinct)
                 distinct.append(scene.rgb_resized(name, resolution))
             index.append(image_ids[key])
-            states.append(state_vector(scene, scene.index[name], t.target_id))
+            states.append(state_vector(tasks, scene.index[name], t.target_id))
             actions.append(ACTION_INDEX[action])
             scene_col.append(t.scene)
             name_col.append(name)

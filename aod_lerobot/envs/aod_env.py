@@ -25,11 +25,14 @@ import numpy as np
 from gymnasium import spaces
 
 from aod_lerobot import ENV_ID  # noqa: F401 - re-exported for older imports
+from aod_lerobot.avdb.instances import AVDB_INSTANCES
 from aod_lerobot.avdb.poses import relative_motion
 from aod_lerobot.avdb.scene import ACTIONS, DONE, Scene, find_scans, load_scene
 from aod_lerobot.avdb.state import STATE_DIM, state_vector
 from aod_lerobot.avdb.tasks import DEFAULT_GOAL_DISTANCE, SceneTasks, Task
 from aod_lerobot.errors import AODInputError, UnknownNameError
+
+MAX_INSTANCE_ID = max(AVDB_INSTANCES.values())
 
 
 class _Scan:
@@ -82,6 +85,8 @@ class AODEnv(gym.Env):
         obs_spaces = {
             "pixels": spaces.Box(0, 255, (h, w, 3), dtype=np.uint8),
             "agent_pos": spaces.Box(-np.inf, np.inf, (STATE_DIM,), dtype=np.float32),
+            # The target's instance id (what the task string names), for policies that embed it.
+            "target_id": spaces.Box(0, MAX_INSTANCE_ID, (1,), dtype=np.int64),
         }  # fmt: skip
         self.image_features = dict(image_features) if image_features is not None else None
         if self.image_features is not None:
@@ -148,7 +153,8 @@ class AODEnv(gym.Env):
 
     def _observation(self) -> dict[str, np.ndarray]:
         # A copy: gymnasium requires fresh observation data per call (users keep what they get).
-        obs = {"pixels": self._scan.pixels[self._cur].copy(), "agent_pos": state_vector(self._scan.scene, self._cur, self._target)}
+        obs = {"pixels": self._scan.pixels[self._cur].copy(), "agent_pos": state_vector(self._scan.tasks, self._cur, self._target),
+               "target_id": np.array([self._target], dtype=np.int64)}  # fmt: skip
         if self.image_features is not None:
             table = self.image_features[self._scan.scene.name]
             if len(table) != len(self._scan.scene):

@@ -7,12 +7,14 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from aod_lerobot.avdb.state import STATE_NAMES, state_inputs
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.policies.encoders import fingerprint
 
 AOD_META_FILE = "meta/aod_lerobot.json"
 OBS_IMAGE_FEATURES = "observation.view_features"
 OBS_CMG = "observation.cmg"
+OBS_STATE = "observation.state"
 
 
 def check_dataset(policy: object, meta: object) -> None:
@@ -24,6 +26,7 @@ def check_dataset(policy: object, meta: object) -> None:
     missing = [k for k in config.input_features if k not in features]
     if missing:
         raise AODInputError(f"{policy.name}: the dataset at {root} lacks the input feature(s) {', '.join(missing)} this policy was trained with")
+    _check_state(policy, features.get(OBS_STATE), root)
     path = Path(root) / AOD_META_FILE if root is not None else None
     aod = json.loads(path.read_text()) if path is not None and path.is_file() else {}
     if OBS_IMAGE_FEATURES in config.input_features:
@@ -42,3 +45,21 @@ def check_dataset(policy: object, meta: object) -> None:
         own = gfe().to_json()
         if aod["gfe"] != own:
             raise AODInputError(f"{policy.name}: the dataset's {OBS_CMG} was built with GFE settings {aod['gfe']}, the policy's are {own} (set --policy.gfe_*)")
+
+
+def _check_state(policy: object, state: dict | None, root: object) -> None:
+    """The state entries the policy reads must be in the dataset, at the same places: an export from
+    before the distance entries has a shorter `observation.state`."""
+    config = policy.config
+    index = state_inputs(getattr(config, "use_pose", False), getattr(config, "use_distance", False))
+    names = (state or {}).get("names")
+    if not isinstance(names, list):
+        return  # not one of our exports: nothing to compare
+    wanted = [STATE_NAMES[i] for i in index]
+    have = [names[i] if i < len(names) else None for i in index]
+    if have != wanted:
+        lacking = [w for w, h in zip(wanted, have, strict=True) if w != h]
+        raise AODInputError(
+            f"{policy.name}: {OBS_STATE} of the dataset at {root} has entries {names}; the policy reads {wanted} and finds "
+            f"{lacking} missing or out of place: re-export the dataset with this version (aod dataset export)"
+        )

@@ -22,7 +22,11 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
+from aod_lerobot.avdb.instances import AVDB_INSTANCES
 from aod_lerobot.errors import AODInputError
+
+OBS_TARGET_ID = "observation.target_id"
+NUM_INSTANCE_IDS = max(AVDB_INSTANCES.values()) + 1
 
 ENCODER_KINDS = ("cnn", "torchvision", "timm")
 WEIGHT_SUFFIXES = (".pt", ".pth", ".safetensors", ".bin")
@@ -198,17 +202,51 @@ def fingerprint(module: nn.Module, resolution: tuple[int, int]) -> str:
 
 
 class ObservationFusion(nn.Module):
-    """Image features and an embedding of the state (the target box and the feasible-action mask; the
-    pose too when `state_dim` covers it) concatenated: the observation stream every policy builds on
-    (gail_aod feeds it to its LSTM, the deep-RL baselines to their heads)."""
+    """Image features, an embedding of the state entries the policy reads (`state_index`: the target box
+    and the feasible-action mask, and the pose or the target's distance when asked) and, with
+    `identity_dim`, an embedding of the target's identity, concatenated: the observation stream every
+    policy builds on (gail_aod feeds it to its LSTM, the deep-RL baselines to their heads)."""
 
-    def __init__(self, state_dim: int, embed_dim: int) -> None:
+    def __init__(self, state_index: list[int], embed_dim: int, identity_dim: int = 0) -> None:
         super().__init__()
-        self.state_dim = state_dim
-        self.embed = nn.Sequential(nn.Linear(state_dim, embed_dim), nn.ReLU())
+        self.register_buffer("state_index", torch.tensor(state_index, dtype=torch.long), persistent=False)
+        self.embed = nn.Sequential(nn.Linear(len(state_index), embed_dim), nn.ReLU())
+        self.identity = TargetIdentity(identity_dim) if identity_dim else None
 
-    def forward(self, image_features: Tensor, state: Tensor) -> Tensor:
-        return torch.cat([image_features, self.embed(state[..., : self.state_dim])], dim=-1)
+    def forward(self, image_features: Tensor, state: Tensor, target_id: Tensor | None = None) -> Tensor:
+        parts = [image_features, self.embed(state.index_select(-1, self.state_index))]
+        if self.identity is not None:
+            parts.append(self.identity(target_id))
+        return torch.cat(parts, dim=-1)
+
+
+class TargetIdentity(nn.Module):
+    """An embedding of the target's identity over AVDB's instance vocabulary (the task string names the
+    instance; `target_ids` turns batches of task strings into ids)."""
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.embedding = nn.Embedding(NUM_INSTANCE_IDS, dim)
+
+    def forward(self, target_id: Tensor) -> Tensor:
+        """(..., 1) instance ids, the env's `target_id` layout -> (..., dim)."""
+        return self.embedding(target_id.long()[..., 0])
+
+
+def target_ids(batch: dict, shape: tuple[int, ...]) -> Tensor:
+    """(*shape, 1) instance ids of a batch's targets: `observation.target_id` (torchrl rollouts), else
+    the task strings (lerobot datasets, aod eval, lerobot-eval), broadcast over a time axis."""
+    if OBS_TARGET_ID in batch:
+        return batch[OBS_TARGET_ID].long().reshape(*shape, 1)
+    tasks = batch.get("task")
+    if tasks is None:
+        raise AODInputError(f"the policy takes the target's identity: the batch has neither a task string nor {OBS_TARGET_ID}")
+    names = [tasks] if isinstance(tasks, str) else list(tasks)
+    unknown = sorted({t for t in names if t not in AVDB_INSTANCES})
+    if unknown:
+        raise AODInputError(f"task string(s) {unknown} name no AVDB instance: the identity input needs the target's instance name")
+    ids = torch.tensor([AVDB_INSTANCES[t] for t in names], dtype=torch.long)
+    return ids.view(len(names), *([1] * len(shape))).expand(*shape, 1)
 
 
 def mlp(n_in: int, hidden: int, n_out: int) -> nn.Sequential:

@@ -23,7 +23,7 @@ from aod_lerobot.envs.aod_env import AODEnv
 from aod_lerobot.envs.configuration_avdb import AVDBEnvConfig
 from aod_lerobot.errors import AODInputError
 
-RENAMES = {"agent_pos": "observation.state", "cmg": "observation.cmg", "view_features": "observation.view_features"}
+RENAMES = {"agent_pos": "observation.state", "cmg": "observation.cmg", "view_features": "observation.view_features", "target_id": "observation.target_id"}
 
 
 def env_scans(env_cfg: AVDBEnvConfig) -> list[Path]:

@@ -16,6 +16,7 @@ from torch import nn
 from torch.distributions import Categorical
 from torchrl.modules import LSTMModule, ProbabilisticActor, QValueActor
 
+from aod_lerobot.policies.encoders import OBS_TARGET_ID
 from aod_lerobot.policies.gail_aod.configuration_gail_aod import OBS_CMG, OBS_IMAGE, OBS_IMAGE_FEATURES, OBS_STATE
 from aod_lerobot.policies.gail_aod.modeling_gail_aod import GAILAODPolicy
 
@@ -28,7 +29,8 @@ def generator_trunk(policy: GAILAODPolicy, from_features: bool) -> tuple[Seq, LS
     mods = []
     if not from_features:
         mods.append(Mod(policy.encoder, in_keys=[OBS_IMAGE], out_keys=[OBS_IMAGE_FEATURES]))
-    mods.append(Mod(policy.step_input, in_keys=[OBS_IMAGE_FEATURES, OBS_STATE], out_keys=["lstm_input"]))
+    identity = [OBS_TARGET_ID] if policy.config.use_identity else []
+    mods.append(Mod(policy.step_input, in_keys=[OBS_IMAGE_FEATURES, OBS_STATE, *identity], out_keys=["lstm_input"]))
     lstm = LSTMModule(lstm=policy.lstm, in_keys=["lstm_input", *RECURRENT_KEYS], out_keys=["n1", *(("next", k) for k in RECURRENT_KEYS)])
     mods.append(lstm)
     mods.append(Mod(policy.fusion, in_keys=["n1", OBS_CMG] if policy.config.uses_cmg else ["n1"], out_keys=["features"]))

@@ -29,8 +29,11 @@ class AODBCConfig(PreTrainedConfig):
     keeps that encoder (frozen, from `pretrained_backbone_weights`) to run on pixels at evaluation.
 
     Inputs are the paper's: the image, the target box and the feasible-action mask of
-    `observation.state`, plus `observation.cmg` (BC-G) when the dataset has it. `use_pose=True` also
-    feeds the scan-frame pose (`observation.state[10:14]`), which means nothing in an unseen home.
+    `observation.state`, plus `observation.cmg` (BC-G) when the dataset has it. Beyond the paper, each
+    off by default: `use_pose` (the scan-frame pose, `observation.state[10:14]`, which means nothing in
+    an unseen home), `use_distance` (the target's distance from the depth image and its validity flag,
+    `observation.state[14:16]`), `use_identity` (an embedding of the target's instance, from the task
+    string) and `history` (that many past frames and actions: "BC + history").
     `gfe_*` are the settings of the CMG feature the policy is evaluated with (they must match the
     dataset's `observation.cmg`, see `aod dataset export --cmg-feature`).
     """
@@ -38,6 +41,10 @@ class AODBCConfig(PreTrainedConfig):
     n_obs_steps: int = 1
     n_actions: int = len(ACTIONS)
     use_pose: bool = False
+    use_distance: bool = False  # the target's distance from depth (observation.state[14:16])
+    use_identity: bool = False  # an embedding of the target's identity (the task string's instance)
+    identity_dim: int = 16
+    history: int = 0  # past frames and actions the policy also sees (lerobot's delta indices)
     use_cmg_feature: bool = True  # take observation.cmg (BC-G) when the dataset has it
     gfe_n_step: int = 3
     gfe_time_unit: str = "task"
@@ -91,12 +98,12 @@ class AODBCConfig(PreTrainedConfig):
             raise AODInputError("aod_bc needs observation.state (target box, feasible moves, pose)")
 
     @property
-    def observation_delta_indices(self) -> None:
-        return None
+    def observation_delta_indices(self) -> list[int] | None:
+        return list(range(-self.history, 1)) if self.history else None
 
     @property
-    def action_delta_indices(self) -> None:
-        return None
+    def action_delta_indices(self) -> list[int] | None:
+        return list(range(-self.history, 1)) if self.history else None
 
     @property
     def reward_delta_indices(self) -> None:

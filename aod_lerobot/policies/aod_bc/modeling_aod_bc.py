@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+from collections import deque
+
 import torch
 import torch.nn.functional as F  # noqa: N812
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor, nn
 
-from aod_lerobot.avdb.state import PAPER_STATE_DIM
+from aod_lerobot.avdb.state import state_inputs
 from aod_lerobot.policies.aod_bc.configuration_aod_bc import AODBCConfig
 from aod_lerobot.policies.checks import check_dataset
-from aod_lerobot.policies.encoders import ImageEncoder, build_encoder
+from aod_lerobot.policies.encoders import ImageEncoder, TargetIdentity, build_encoder, target_ids
 
 OBS_IMAGE = "observation.image"
 OBS_STATE = "observation.state"
@@ -39,11 +41,16 @@ class AODBCPolicy(PreTrainedPolicy):
         # the cache computes them) runs on pixels at evaluation; trained on images, lerobot's
         # normaliser feeds the backbone directly.
         self.backbone = ImageEncoder(backbone, img_dim) if self.on_features else backbone
-        self.state_dim = config.robot_state_feature.shape[0] if config.use_pose else PAPER_STATE_DIM
-        self.state_mlp = nn.Sequential(nn.Linear(self.state_dim, config.state_feature_dim), nn.ReLU())
+        index = state_inputs(config.use_pose, config.use_distance)
+        self.register_buffer("state_index", torch.tensor(index, dtype=torch.long), persistent=False)
+        self.state_mlp = nn.Sequential(nn.Linear(len(index), config.state_feature_dim), nn.ReLU())
+        self.identity = TargetIdentity(config.identity_dim) if config.use_identity else None
         cmg = config.input_features.get(OBS_CMG)
         self.cmg_mlp = nn.Sequential(nn.Linear(cmg.shape[0], config.state_feature_dim), nn.ReLU()) if cmg is not None else None
-        fused = img_dim + config.state_feature_dim * (2 if cmg is not None else 1)
+        frame = img_dim + config.state_feature_dim
+        h = config.history
+        fused = frame * (h + 1) + config.n_actions * h
+        fused += (config.state_feature_dim if cmg is not None else 0) + (config.identity_dim if config.use_identity else 0)
         if dataset_meta is not None:
             check_dataset(self, dataset_meta)
         self.head = nn.Sequential(
@@ -51,12 +58,15 @@ class AODBCPolicy(PreTrainedPolicy):
             nn.Linear(config.hidden_dim, config.hidden_dim), nn.ReLU(),
             nn.Linear(config.hidden_dim, config.n_actions),
         )  # fmt: skip
+        self.reset()
 
     def get_optim_params(self) -> dict:
         return [p for p in self.parameters() if p.requires_grad]
 
     def reset(self) -> None:
-        """No memory between steps: nothing to clear."""
+        """A new task: with `history`, the past frames and actions start empty (as padding does in training)."""
+        self._frames: deque[Tensor] = deque(maxlen=self.config.history)
+        self._actions: deque[Tensor] = deque(maxlen=self.config.history)
 
     @property
     def encoder(self) -> nn.Module:
@@ -67,20 +77,48 @@ class AODBCPolicy(PreTrainedPolicy):
         # A checkpoint that does not fit the architecture is an error, never a half-random policy.
         return super()._load_as_safetensor(model, model_file, map_location, True)
 
-    def logits(self, batch: dict[str, Tensor]) -> Tensor:
-        state = last_frame(batch[OBS_STATE], 2)[..., : self.state_dim]
+    def frame_features(self, batch: dict[str, Tensor]) -> Tensor:
+        """(..., image features + state embedding) of every frame the batch holds."""
         if OBS_IMAGE_FEATURES in batch:
-            image_features = last_frame(batch[OBS_IMAGE_FEATURES], 2)
+            image_features = batch[OBS_IMAGE_FEATURES]
         else:
-            image_features = self.backbone(last_frame(batch[OBS_IMAGE], 4))
-        parts = [image_features, self.state_mlp(state)]
+            image = batch[OBS_IMAGE]
+            lead = image.shape[:-3]
+            image_features = self.backbone(image.reshape(-1, *image.shape[-3:])).reshape(*lead, -1)
+        state = batch[OBS_STATE].index_select(-1, self.state_index)
+        return torch.cat([image_features, self.state_mlp(state)], dim=-1)
+
+    def _head(self, frames: Tensor, past_actions: Tensor | None, batch: dict[str, Tensor]) -> Tensor:
+        """frames (B, h + 1, F) oldest first, past_actions (B, h, n_actions) -> logits."""
+        parts = [frames.flatten(1)]
+        if past_actions is not None:
+            parts.append(past_actions.flatten(1))
         if self.cmg_mlp is not None:
             parts.append(self.cmg_mlp(last_frame(batch[OBS_CMG], 2)))
+        if self.identity is not None:
+            parts.append(self.identity(target_ids(batch, (frames.shape[0],))))
         return self.head(torch.cat(parts, dim=-1))
+
+    def logits(self, batch: dict[str, Tensor]) -> Tensor:
+        """Logits of the batch's last frame; with `history`, the batch holds windows (lerobot's delta
+        indices) and the padded past (before the episode's start) reads as zeros."""
+        h = self.config.history
+        if h == 0:
+            single = {k: (last_frame(v, 4 if k == OBS_IMAGE else 2) if k in (OBS_IMAGE, OBS_STATE, OBS_IMAGE_FEATURES) else v) for k, v in batch.items()}
+            return self._head(self.frame_features(single)[:, None], None, batch)
+        frames = self.frame_features(batch)  # (B, h + 1, F)
+        pad = batch.get(f"{OBS_STATE}_is_pad")
+        if pad is not None:
+            frames = frames.masked_fill(pad.bool()[..., None], 0.0)
+        actions = F.one_hot(batch[ACTION].long().reshape(frames.shape[0], -1)[:, :h], self.config.n_actions).float()
+        apad = batch.get(f"{ACTION}_is_pad")
+        if apad is not None:
+            actions = actions.masked_fill(apad.bool()[:, :h, None], 0.0)
+        return self._head(frames, actions, batch)
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         logits = self.logits(batch)
-        target = batch[ACTION].long().reshape(-1)
+        target = batch[ACTION].long().reshape(logits.shape[0], -1)[:, -1]
         loss = F.cross_entropy(logits, target, reduction=reduction)
         acc = (logits.argmax(-1) == target).float().mean().item()
         return loss, {"accuracy": acc}
@@ -91,5 +129,18 @@ class AODBCPolicy(PreTrainedPolicy):
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs: object) -> Tensor:
-        """(B, 1) int64 action indices."""
-        return self.logits(batch).argmax(-1, keepdim=True)
+        """(B, 1) int64 action indices; with `history`, the frames and actions of this task so far feed it."""
+        h = self.config.history
+        if h == 0:
+            return self.logits(batch).argmax(-1, keepdim=True)
+        current = self.frame_features(batch)  # (B, F)
+        b = current.shape[0]
+        past = list(self._frames)
+        frames = torch.stack([torch.zeros_like(current)] * (h - len(past)) + past + [current], dim=1)
+        acts = list(self._actions)
+        zeros = torch.zeros(b, self.config.n_actions)
+        actions = torch.stack([zeros] * (h - len(acts)) + acts, dim=1)
+        action = self._head(frames, actions, batch).argmax(-1, keepdim=True)
+        self._frames.append(current)
+        self._actions.append(F.one_hot(action[:, 0], self.config.n_actions).float())
+        return action

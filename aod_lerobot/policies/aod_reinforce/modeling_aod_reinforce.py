@@ -6,7 +6,7 @@ import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor, nn
 
-from aod_lerobot.avdb.state import PAPER_STATE_DIM, STATE_DIM
+from aod_lerobot.avdb.state import state_inputs
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.policies.aod_reinforce.configuration_aod_reinforce import AODReinforceConfig
 from aod_lerobot.policies.encoders import ImageEncoder, ObservationFusion, build_encoder, mlp
@@ -26,8 +26,7 @@ class AODReinforcePolicy(PreTrainedPolicy):
         self.config = config
         backbone, img_dim = build_encoder(config.encoder, config.image_feature_dim, config.pretrained_backbone_weights, config.freeze_backbone)
         self.encoder = ImageEncoder(backbone, img_dim)
-        state_dim = STATE_DIM if config.use_pose else PAPER_STATE_DIM
-        self.fusion = ObservationFusion(state_dim, config.state_embed_dim)
+        self.fusion = ObservationFusion(state_inputs(config.use_pose), config.state_embed_dim)
         n = img_dim + config.state_embed_dim
         self.actor = mlp(n, config.hidden_dim, config.n_actions)
         self.critic = mlp(n, config.hidden_dim, 1)

@@ -43,7 +43,10 @@ class GAILAODConfig(PreTrainedConfig):
     - `discriminator_input` (`state`): what the discriminator sees besides the one-hot action:
       `state` = the target box and the feasible-action mask (cheap, independent of the generator's
       encoder, the default); `state+image` adds the frozen image features (needs a frozen encoder).
-    - `use_pose` (False): also feed the scan-frame pose of `observation.state`.
+    - `use_pose` (False): also feed the scan-frame pose of `observation.state`; `use_distance` (False):
+      the target's distance from the depth image (`observation.state[14:16]`); `use_identity` (False):
+      an embedding of the target's instance (from the task string in lerobot batches,
+      `observation.target_id` in torchrl rollouts). The paper's inputs stay the default.
 
     Optimisation of the adversarial phase (`aod train gail`) uses Adam at `optimizer_lr` (3e-4, the
     paper's) for generator and discriminator; the rest of its hyper-parameters live in the training
@@ -57,6 +60,9 @@ class GAILAODConfig(PreTrainedConfig):
     action_selection: str = "argmax"
     use_cmg_feature: bool = True
     use_pose: bool = False
+    use_distance: bool = False  # the target's distance from depth (observation.state[14:16])
+    use_identity: bool = False  # an embedding of the target's identity (the task string's instance)
+    identity_dim: int = 16
     encoder: str = "cnn"
     pretrained_backbone_weights: str | None = None
     freeze_backbone: bool = False

@@ -21,11 +21,11 @@ import torch.nn.functional as F  # noqa: N812
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor, nn
 
-from aod_lerobot.avdb.state import FEASIBLE, PAPER_STATE_DIM, STATE_DIM
+from aod_lerobot.avdb.state import FEASIBLE, state_inputs
 from aod_lerobot.cmg.features import GFE_DIM
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.policies.checks import check_dataset
-from aod_lerobot.policies.encoders import ImageEncoder, ObservationFusion, build_encoder, mlp
+from aod_lerobot.policies.encoders import ImageEncoder, ObservationFusion, build_encoder, mlp, target_ids
 from aod_lerobot.policies.gail_aod.configuration_gail_aod import OBS_CMG, OBS_IMAGE, OBS_IMAGE_FEATURES, OBS_STATE, GAILAODConfig
 
 ACTION = "action"
@@ -100,15 +100,16 @@ class GAILAODPolicy(PreTrainedPolicy):
             config.encoder, config.image_feature_dim, config.pretrained_backbone_weights, freeze=config.freeze_backbone or on_features
         )
         self.encoder = ImageEncoder(backbone, img_dim)
-        self.state_dim = STATE_DIM if config.use_pose else PAPER_STATE_DIM
-        self.step_input = ObservationFusion(self.state_dim, config.state_embed_dim)
-        self.lstm = nn.LSTM(img_dim + config.state_embed_dim, config.lstm_hidden_size, batch_first=True)
+        identity_dim = config.identity_dim if config.use_identity else 0
+        self.state_index = state_inputs(config.use_pose, config.use_distance)
+        self.step_input = ObservationFusion(self.state_index, config.state_embed_dim, identity_dim)
+        self.lstm = nn.LSTM(img_dim + config.state_embed_dim + identity_dim, config.lstm_hidden_size, batch_first=True)
         cmg_dim = GFE_DIM if config.uses_cmg else 0
         self.fusion = Fusion(cmg_dim)
         n = config.lstm_hidden_size + cmg_dim
         self.actor = ActorHead(n, config.head_hidden_dim, config.n_actions, config.mask_infeasible_actions)
         self.critic = CriticHead(n, config.head_hidden_dim)
-        d_obs = self.state_dim + (img_dim if config.discriminator_input == "state+image" else 0)
+        d_obs = len(self.state_index) + (img_dim if config.discriminator_input == "state+image" else 0)
         self.discriminator = Discriminator(d_obs, config.n_actions, config.discriminator_hidden_dim)
         if dataset_meta is not None:
             check_dataset(self, dataset_meta)
@@ -148,7 +149,8 @@ class GAILAODPolicy(PreTrainedPolicy):
             return x.gather(1, idx.view(b, w, *([1] * (x.ndim - 2))).expand(b, w, *x.shape[2:]))
 
         feats = self.image_features(batch)
-        n1, _ = self.lstm(self.step_input(shifted(feats), shifted(state)))
+        ids = target_ids(batch, (b, w)) if self.config.use_identity else None
+        n1, _ = self.lstm(self.step_input(shifted(feats), shifted(state), ids))
         cmg = shifted(batch[OBS_CMG]) if self.config.uses_cmg else None
         logits = self.actor(self.fusion(n1, cmg), shifted(state))
         target = shifted(batch[ACTION].long().reshape(b, w, -1))[..., 0]
@@ -183,7 +185,8 @@ class GAILAODPolicy(PreTrainedPolicy):
     def step(self, batch: dict[str, Tensor]) -> Tensor:
         """One step of the generator for a batch of single frames: the actor's logits."""
         state = batch[OBS_STATE]
-        n1, self._hidden = self.lstm(self.step_input(self.image_features(batch), state)[:, None], self._hidden)
+        ids = target_ids(batch, (state.shape[0],)) if self.config.use_identity else None
+        n1, self._hidden = self.lstm(self.step_input(self.image_features(batch), state, ids)[:, None], self._hidden)
         cmg = batch.get(OBS_CMG) if self.config.uses_cmg else None
         if self.config.uses_cmg and cmg is None:
             raise AODInputError(f"{self.name} takes the CMG feature ({OBS_CMG}): run it wrapped in the CMG (aod eval --cmg)")
@@ -191,7 +194,7 @@ class GAILAODPolicy(PreTrainedPolicy):
 
     def discriminator_observation(self, state: Tensor, image_features: Tensor | None = None) -> Tensor:
         """What the discriminator sees besides the action (`discriminator_input`)."""
-        obs = state[..., : self.state_dim]
+        obs = state.index_select(-1, self.step_input.state_index)
         if self.config.discriminator_input == "state+image":
             obs = torch.cat([obs, image_features.detach()], dim=-1)
         return obs

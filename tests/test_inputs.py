@@ -1,0 +1,160 @@
+"""Inputs beyond the paper's: the target's distance from depth, its identity, and BC's history."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from aod_lerobot.avdb import MOVES
+from aod_lerobot.avdb.instances import AVDB_INSTANCES
+from aod_lerobot.avdb.state import DISTANCE, STATE_NAMES
+from aod_lerobot.envs import AODEnv
+from aod_lerobot.errors import AODInputError
+
+NAMES = {v: k for k, v in AVDB_INSTANCES.items()}
+
+
+def test_distance_is_the_depth_the_task_reads(detour_scan: Path, synth_root: Path) -> None:
+    env = AODEnv(detour_scan, keep_in_view=False)
+    obs, _ = env.reset(options={"start": "000910000010101.jpg", "target": "hunts_sauce"})
+    assert obs["target_id"].tolist() == [AVDB_INSTANCES["hunts_sauce"]]
+    np.testing.assert_allclose(obs["agent_pos"][DISTANCE], [2.0, 1.0])  # S: in view, 2 m of depth in its box
+    obs, *_ = env.step(MOVES.index("forward"))  # A: the target is hidden, so its distance is unknown
+    np.testing.assert_array_equal(obs["agent_pos"][DISTANCE], [0.0, 0.0])
+    obs, *_ = env.step(MOVES.index("forward"))  # G: 0.8 m
+    np.testing.assert_allclose(obs["agent_pos"][DISTANCE], [0.8, 1.0])
+    # On a generated home, the entry is the task's own distance wherever the target is in view.
+    env = AODEnv(synth_root / "Home_001_1")
+    for seed in range(5):
+        obs, _ = env.reset(seed=seed)
+        d = env._scan.tasks.targets[env.target_id].distance[env.current_image]
+        assert obs["agent_pos"][DISTANCE][1] == 1.0 and obs["agent_pos"][DISTANCE][0] == pytest.approx(d)
+
+
+def _bc(root: Path, **kw: object):  # noqa: ANN202
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_policy
+
+    from aod_lerobot.policies.aod_bc.configuration_aod_bc import AODBCConfig
+
+    policy = make_policy(AODBCConfig(device="cpu", dropout=0.0, **kw), ds_meta=LeRobotDatasetMetadata("local/aod_bc_test", root=root))
+    return policy.eval()
+
+
+def test_identity_comes_from_the_task(bc_dataset: Path) -> None:
+    from aod_lerobot.policies.encoders import target_ids
+
+    policy = _bc(bc_dataset, use_identity=True)
+    batch = {"observation.image": torch.rand(2, 3, 45, 80), "observation.state": torch.rand(2, len(STATE_NAMES))}
+    a = policy.logits({**batch, "task": ["hunts_sauce", "hunts_sauce"]})
+    b = policy.logits({**batch, "task": ["coca_cola_glass_bottle", "hunts_sauce"]})
+    assert not torch.allclose(a[0], b[0]) and torch.allclose(a[1], b[1])
+    by_id = {"observation.target_id": torch.tensor([[AVDB_INSTANCES["coca_cola_glass_bottle"]], [AVDB_INSTANCES["hunts_sauce"]]])}
+    torch.testing.assert_close(target_ids(by_id, (2,)), target_ids({"task": ["coca_cola_glass_bottle", "hunts_sauce"]}, (2,)))
+    with pytest.raises(AODInputError, match="name no AVDB instance"):
+        policy.logits({**batch, "task": ["a red mug", "hunts_sauce"]})
+    with pytest.raises(AODInputError, match="neither a task string"):
+        policy.logits(batch)
+    assert _bc(bc_dataset).logits({**batch, "task": ["a red mug", "x"]}).shape == (2, 7)  # the paper's policy ignores it
+
+
+def test_distance_input_refuses_an_older_dataset(bc_dataset: Path) -> None:
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    from aod_lerobot.policies.checks import check_dataset
+
+    meta = LeRobotDatasetMetadata("local/aod_bc_test", root=bc_dataset)
+    policy = _bc(bc_dataset, use_distance=True)
+    assert policy.state_mlp[0].in_features == 12
+    features = {k: dict(v) for k, v in meta.features.items()}
+    features["observation.state"].update(shape=(14,), names=STATE_NAMES[:14])  # the layout before the distance entries
+    with pytest.raises(AODInputError, match="target_distance") as err:
+        check_dataset(policy, SimpleNamespace(features=features, root=meta.root))
+    assert "re-export" in str(err.value) and str(meta.root) in str(err.value)
+    check_dataset(_bc(bc_dataset), SimpleNamespace(features=features, root=meta.root))  # the paper's inputs are all there
+
+
+def test_history_acts_as_it_trains(bc_dataset: Path) -> None:
+    # select_action, one frame at a time from a task's start, sees what a training window of lerobot's
+    # delta indices sees (the padded past reads as zeros in both).
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    policy = _bc(bc_dataset, history=2)
+    single = LeRobotDataset("local/aod_bc_test", root=bc_dataset)
+    delta = {k: [i / single.fps for i in policy.config.observation_delta_indices] for k in ("observation.image", "observation.state", "action")}
+    windows = LeRobotDataset("local/aod_bc_test", root=bc_dataset, delta_timestamps=delta)
+    episode = single.hf_dataset.select_columns(["episode_index"]).with_format("torch")[:]["episode_index"]
+    n = int((episode == episode[0]).sum())
+    assert n >= 3
+    loss, _ = policy.forward({k: v[None] if isinstance(v, torch.Tensor) else [v] for k, v in windows[n - 1].items()})
+    assert torch.isfinite(loss)
+    seen = []
+    head = policy._head
+    policy._head = lambda *a: seen.append(head(*a)) or seen[-1]
+    policy.reset()
+    for t in range(n):
+        expected = policy.logits({k: v[None] for k, v in windows[t].items() if isinstance(v, torch.Tensor)})
+        frame = single[t]
+        policy.select_action({k: frame[k][None] for k in ("observation.image", "observation.state")})
+        policy._actions[-1] = torch.nn.functional.one_hot(frame["action"].long().view(1), 7).float()  # the expert's, as in training
+        torch.testing.assert_close(seen[-1], expected, atol=1e-5, rtol=1e-5)
+
+
+def test_gail_identity_and_distance_agree_between_torchrl_and_lerobot(gail_dataset: Path, synth_root: Path) -> None:
+    # The torchrl rollout reads observation.target_id; lerobot (aod eval, lerobot-eval) the task string.
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_policy
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from aod_lerobot.cmg.memory import CMGConfig
+    from aod_lerobot.envs.configuration_avdb import AVDBEnvConfig
+    from aod_lerobot.policies.gail_aod.configuration_gail_aod import GAILAODConfig
+    from aod_lerobot.rl.envs import make_env
+    from aod_lerobot.rl.modules import actor_critic
+
+    cfg = GAILAODConfig(device="cpu", lstm_hidden_size=32, head_hidden_dim=32, discriminator_hidden_dim=32, image_feature_dim=32,
+                        use_identity=True, use_distance=True)  # fmt: skip
+    policy = make_policy(cfg, ds_meta=LeRobotDatasetMetadata("local/gail_test", root=gail_dataset)).eval()
+    assert policy.discriminator.net[0].in_features == 12 + 7
+    env_cfg = AVDBEnvConfig(scene_dirs=[str(synth_root / "Home_001_1")], observation_width=80, observation_height=45, keep_in_view=False)
+    env = make_env(env_cfg, num_envs=1, parallel=False, max_steps=40, cmg=CMGConfig(gfe=policy.config.gfe_config()))
+    actor, _, lstm = actor_critic(policy, env.action_spec, from_features=False)
+    env.append_transform(lstm.make_tensordict_primer())
+    env.set_seed(0)
+    with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():
+        td = env.rollout(20, actor, break_when_any_done=False)[0]
+    starts = td["is_init"].squeeze(-1)
+    logits = []
+    with torch.no_grad():
+        for t in range(len(td)):
+            if starts[t]:
+                policy.reset()
+            step = {k: td[t][k][None] for k in ("observation.image", "observation.state", "observation.cmg")}
+            logits.append(policy.step({**step, "task": [NAMES[int(td[t]["observation.target_id"])]]})[0])
+    torch.testing.assert_close(td["logits"], torch.stack(logits), atol=1e-5, rtol=1e-5)
+
+
+def test_lerobot_train_with_every_input_then_eval(bc_dataset: Path, synth_root: Path, tmp_path: Path) -> None:
+    # "BC + all": stock lerobot-train feeds windows of history with the task strings; aod eval runs it.
+    import subprocess
+    import sys
+
+    from aod_lerobot.cli import main
+
+    out = tmp_path / "run"
+    exe = Path(sys.executable).with_name("lerobot-train")
+    cmd = [
+        str(exe), "--policy.type=aod_bc", "--policy.discover_packages_path=aod_lerobot", "--dataset.repo_id=local/aod_bc_test",
+        f"--dataset.root={bc_dataset}", "--steps=4", "--batch_size=8", f"--output_dir={out}", "--policy.push_to_hub=false",
+        "--policy.device=cpu", "--save_freq=4", "--log_freq=2", "--num_workers=0", "--wandb.enable=false",
+        "--policy.use_distance=true", "--policy.use_identity=true", "--policy.history=2",
+    ]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    ckpt = out / "checkpoints" / "last" / "pretrained_model"
+    res = tmp_path / "eval"
+    assert main(["eval", "--policy", str(ckpt), "--scenes", str(synth_root / "Home_001_1"), "--tasks-per-scene", "3", "--out", str(res)]) == 0
