@@ -88,6 +88,13 @@ def _cmd_scenes_show(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_show_episode(args: argparse.Namespace) -> int:
+    from aod_lerobot.eval.viewer import show_episode
+
+    print(f"wrote {show_episode(args.tasks, args.index, args.out, args.scenes)}")
+    return 0
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from aod_lerobot.rl.train import main as train_main
 
@@ -230,6 +237,14 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("--out", required=True, type=Path)
     show.add_argument("--image", help="an image name: draw that view with its boxes instead of the map")
     show.set_defaults(func=_cmd_scenes_show)
+
+    show_cmds = sub.add_parser("show", help="draw evaluation runs").add_subparsers(dest="show_command", required=True)
+    ep = show_cmds.add_parser("episode", help="one task of an aod eval run: frames, path on the map, the branch of each decision")
+    ep.add_argument("--tasks", required=True, type=Path, help="an aod eval run's tasks.jsonl")
+    ep.add_argument("--index", required=True, type=int, help="the task's line in that file (0-based)")
+    ep.add_argument("--out", required=True, type=Path, help="FILE.png (map + strip of frames) or FILE.gif (step by step)")
+    ep.add_argument("--scenes", type=Path, default=None, help="where the scans are (default: as the run's results.json records)")
+    ep.set_defaults(func=_cmd_show_episode)
 
     expert = sub.add_parser("expert", help="expert trajectories").add_subparsers(dest="expert_command", required=True)
     gen = expert.add_parser("generate", help="plan expert trajectories on scans and write them as JSON lines")

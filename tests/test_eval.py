@@ -127,3 +127,28 @@ def test_cli_eval_with_cmg_and_memory_dir(synth_root: Path, tmp_path: Path) -> N
     assert 0 < saved["memory_share"] < 1 and len(saved["memory_hit_rate_by_task_index"]) == 30
     assert (tmp_path / "run" / "memory_hit_rate.png").is_file()
     assert (tmp_path / "mem" / "Home_002_1.cmg.json").is_file()
+
+
+def test_episode_viewer_draws_a_run(synth_root: Path, tmp_path: Path) -> None:
+    from PIL import Image
+
+    from aod_lerobot.cli import main
+    from aod_lerobot.errors import AODInputError
+    from aod_lerobot.eval.viewer import show_episode
+
+    run = tmp_path / "run"
+    assert main(["eval", "--policy", "random", "--scenes", str(synth_root / "Home_002_1"), "--tasks-per-scene", "4", "--out", str(run)]) == 0
+    rec = json.loads((run / "tasks.jsonl").read_text().splitlines()[2])
+    assert len(rec["actions"]) == len(rec["branches"]) == len(rec["path"]) - 1
+    assert main(["show", "episode", "--tasks", str(run / "tasks.jsonl"), "--index", "2", "--out", str(tmp_path / "ep.png")]) == 0
+    assert Image.open(tmp_path / "ep.png").size[0] > 800
+    gif = show_episode(run / "tasks.jsonl", 2, tmp_path / "ep.gif", scenes=synth_root)  # the scans found by name under a root
+    assert Image.open(gif).n_frames == len(rec["path"])
+    with pytest.raises(AODInputError, match="has 4 tasks"):
+        show_episode(run / "tasks.jsonl", 4, tmp_path / "x.png")
+    with pytest.raises(AODInputError, match="'Home_002_1' is not found"):
+        show_episode(run / "tasks.jsonl", 0, tmp_path / "x.png", scenes=synth_root / "Home_001_1")
+    lines = (run / "tasks.jsonl").read_text().splitlines()
+    (run / "tasks.jsonl").write_text("\n".join([lines[0], json.dumps({k: v for k, v in json.loads(lines[1]).items() if k != "path"})]))
+    with pytest.raises(AODInputError, match="line 2: lacks the field"):
+        show_episode(run / "tasks.jsonl", 1, tmp_path / "x.png")

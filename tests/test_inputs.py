@@ -15,8 +15,6 @@ from aod_lerobot.avdb.state import DISTANCE, STATE_NAMES
 from aod_lerobot.envs import AODEnv
 from aod_lerobot.errors import AODInputError
 
-NAMES = {v: k for k, v in AVDB_INSTANCES.items()}
-
 
 def test_distance_is_the_depth_the_task_reads(detour_scan: Path, synth_root: Path) -> None:
     env = AODEnv(detour_scan, keep_in_view=False)
@@ -102,40 +100,6 @@ def test_history_acts_as_it_trains(bc_dataset: Path) -> None:
         policy.select_action({k: frame[k][None] for k in ("observation.image", "observation.state")})
         policy._actions[-1] = torch.nn.functional.one_hot(frame["action"].long().view(1), 7).float()  # the expert's, as in training
         torch.testing.assert_close(seen[-1], expected, atol=1e-5, rtol=1e-5)
-
-
-def test_gail_identity_and_distance_agree_between_torchrl_and_lerobot(gail_dataset: Path, synth_root: Path) -> None:
-    # The torchrl rollout reads observation.target_id; lerobot (aod eval, lerobot-eval) the task string.
-    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
-    from lerobot.policies.factory import make_policy
-    from torchrl.envs.utils import ExplorationType, set_exploration_type
-
-    from aod_lerobot.cmg.memory import CMGConfig
-    from aod_lerobot.envs.configuration_avdb import AVDBEnvConfig
-    from aod_lerobot.policies.gail_aod.configuration_gail_aod import GAILAODConfig
-    from aod_lerobot.rl.envs import make_env
-    from aod_lerobot.rl.modules import actor_critic
-
-    cfg = GAILAODConfig(device="cpu", lstm_hidden_size=32, head_hidden_dim=32, discriminator_hidden_dim=32, image_feature_dim=32,
-                        use_identity=True, use_distance=True)  # fmt: skip
-    policy = make_policy(cfg, ds_meta=LeRobotDatasetMetadata("local/gail_test", root=gail_dataset)).eval()
-    assert policy.discriminator.net[0].in_features == 12 + 7
-    env_cfg = AVDBEnvConfig(scene_dirs=[str(synth_root / "Home_001_1")], observation_width=80, observation_height=45, keep_in_view=False)
-    env = make_env(env_cfg, num_envs=1, parallel=False, max_steps=40, cmg=CMGConfig(gfe=policy.config.gfe_config()))
-    actor, _, lstm = actor_critic(policy, env.action_spec, from_features=False)
-    env.append_transform(lstm.make_tensordict_primer())
-    env.set_seed(0)
-    with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():
-        td = env.rollout(20, actor, break_when_any_done=False)[0]
-    starts = td["is_init"].squeeze(-1)
-    logits = []
-    with torch.no_grad():
-        for t in range(len(td)):
-            if starts[t]:
-                policy.reset()
-            step = {k: td[t][k][None] for k in ("observation.image", "observation.state", "observation.cmg")}
-            logits.append(policy.step({**step, "task": [NAMES[int(td[t]["observation.target_id"])]]})[0])
-    torch.testing.assert_close(td["logits"], torch.stack(logits), atol=1e-5, rtol=1e-5)
 
 
 def test_lerobot_train_with_every_input_then_eval(bc_dataset: Path, synth_root: Path, tmp_path: Path) -> None:

@@ -28,6 +28,24 @@ def _policy(root: Path, **kw: object):  # noqa: ANN202
     return make_policy(cfg, ds_meta=_meta(root))
 
 
+def _rollout(policy, synth_root: Path, steps: int):  # noqa: ANN001, ANN202
+    """A torchrl rollout of the generator (sampled actions) on home 1 scan 1; returns it and the actor."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from aod_lerobot.cmg.memory import CMGConfig
+    from aod_lerobot.envs.configuration_avdb import AVDBEnvConfig
+    from aod_lerobot.rl.envs import make_env
+    from aod_lerobot.rl.modules import actor_critic
+
+    env_cfg = AVDBEnvConfig(scene_dirs=[str(synth_root / "Home_001_1")], observation_width=80, observation_height=45, keep_in_view=False)
+    env = make_env(env_cfg, num_envs=1, parallel=False, max_steps=40, cmg=CMGConfig(gfe=policy.config.gfe_config()))
+    actor, _, lstm = actor_critic(policy, env.action_spec, from_features=False)
+    env.append_transform(lstm.make_tensordict_primer())
+    env.set_seed(0)
+    with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():
+        return env.rollout(steps, actor, break_when_any_done=False)[0], actor
+
+
 def _train(args: list[str], out: Path) -> Path:
     """`aod train gail` in this process, on home 1 scan 1 of the test split."""
     from aod_lerobot.cli import main
@@ -83,23 +101,11 @@ def test_bc_forward_masks_the_padding(gail_dataset: Path) -> None:
 def test_lstm_state_is_kept_within_a_task_and_cleared_at_its_start(gail_dataset: Path, synth_root: Path) -> None:
     # The lerobot path (select_action with reset() at a task start) and the torchrl path (LSTMModule with
     # is_init, single steps and recurrent mode) give the same logits on the same sequence.
-    from torchrl.envs.utils import ExplorationType, set_exploration_type
     from torchrl.modules import set_recurrent_mode
-
-    from aod_lerobot.cmg.memory import CMGConfig
-    from aod_lerobot.envs.configuration_avdb import AVDBEnvConfig
-    from aod_lerobot.rl.envs import make_env
-    from aod_lerobot.rl.modules import actor_critic
 
     policy = _policy(gail_dataset)
     policy.eval()
-    env_cfg = AVDBEnvConfig(scene_dirs=[str(synth_root / "Home_001_1")], observation_width=80, observation_height=45, keep_in_view=False)
-    env = make_env(env_cfg, num_envs=1, parallel=False, max_steps=40, cmg=CMGConfig(gfe=policy.config.gfe_config()))
-    actor, _, lstm = actor_critic(policy, env.action_spec, from_features=False)
-    env.append_transform(lstm.make_tensordict_primer())
-    env.set_seed(0)
-    with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():
-        td = env.rollout(30, actor, break_when_any_done=False)[0]
+    td, actor = _rollout(policy, synth_root, 30)
     starts = td["is_init"].squeeze(-1)
     assert starts[0] and starts.sum() >= 2 and (~starts).sum() >= 5  # several tasks, some longer than a step
     logits = []
@@ -119,6 +125,25 @@ def test_lstm_state_is_kept_within_a_task_and_cleared_at_its_start(gail_dataset:
         for t in range(k + 1):
             carried = policy.step({key: td[t][key][None] for key in ("observation.image", "observation.state", "observation.cmg")})[0]
     assert not torch.allclose(carried, td["logits"][k])
+
+
+def test_gail_identity_and_distance_agree_between_torchrl_and_lerobot(gail_dataset: Path, synth_root: Path) -> None:
+    # The torchrl rollout reads observation.target_id; lerobot (aod eval, lerobot-eval) the task string.
+    from aod_lerobot.avdb.instances import AVDB_INSTANCES
+
+    names = {v: k for k, v in AVDB_INSTANCES.items()}
+    policy = _policy(gail_dataset, use_identity=True, use_distance=True).eval()
+    assert policy.discriminator.net[0].in_features == 12 + 7
+    td, _ = _rollout(policy, synth_root, 20)
+    starts = td["is_init"].squeeze(-1)
+    logits = []
+    with torch.no_grad():
+        for t in range(len(td)):
+            if starts[t]:
+                policy.reset()
+            step = {k: td[t][k][None] for k in ("observation.image", "observation.state", "observation.cmg")}
+            logits.append(policy.step({**step, "task": [names[int(td[t]["observation.target_id"])]]})[0])
+    torch.testing.assert_close(td["logits"], torch.stack(logits), atol=1e-5, rtol=1e-5)
 
 
 def test_discriminator_separates_expert_from_random_frames(gail_dataset: Path) -> None:

@@ -23,10 +23,26 @@ def draw_map(scene: Scene, out: str | Path, *, path: list[str] | None = None, ti
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.patches as mpatches
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(8, 7))
+    plot_map(scene, ax)
+    if path:
+        p = np.array([scene.poses[scene.index[n], :2] for n in path])
+        ax.plot(p[:, 0], p[:, 1], "-o", color="tab:red", ms=3, lw=1.5, label="path", zorder=4)
+    ax.set_title(title or f"{scene.name}: {len(scene)} images, {scene.n_positions} positions, {scene.n_rotations} headings")
+    ax.legend(loc="upper right", fontsize=7)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return out
+
+
+def plot_map(scene: Scene, ax: object) -> None:
+    """The top-down map on a matplotlib axis (what `draw_map` and the episode viewer draw over)."""
+    import matplotlib.patches as mpatches
+
     layout = _layout_of(scene)
     id_to_name = scene.id_to_name
     if layout is not None:
@@ -68,23 +84,24 @@ def draw_map(scene: Scene, out: str | Path, *, path: list[str] | None = None, ti
         color="tab:blue",
         alpha=0.35,
     )
-    if path:
-        p = np.array([scene.poses[scene.index[n], :2] for n in path])
-        ax.plot(p[:, 0], p[:, 1], "-o", color="tab:red", ms=3, lw=1.5, label="path", zorder=4)
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title(title or f"{scene.name}: {len(scene)} images, {scene.n_positions} positions, {scene.n_rotations} headings")
-    ax.legend(loc="upper right", fontsize=7)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    return out
 
 
 def draw_view(scene: Scene, image: str, out: str | Path) -> Path:
     """The RGB image with its boxes and instance names."""
+    import cv2
+
+    rgb = annotated_view(scene, image)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(out), rgb[:, :, ::-1])
+    return out
+
+
+def annotated_view(scene: Scene, image: str, instance_id: int | None = None) -> np.ndarray:
+    """The RGB image (scaled up to about 640 px wide) with its boxes — only `instance_id`'s when given."""
     import cv2
 
     if image not in scene.index:
@@ -94,11 +111,10 @@ def draw_view(scene: Scene, image: str, out: str | Path) -> Path:
     if scale > 1:
         rgb = cv2.resize(rgb, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
     for b in scene.boxes[scene.index[image]]:
+        if instance_id is not None and b.instance_id != instance_id:
+            continue
         p1, p2 = (int(b.x1 * scale), int(b.y1 * scale)), (int(b.x2 * scale) - 1, int(b.y2 * scale) - 1)
         cv2.rectangle(rgb, p1, p2, (255, 40, 40), 2)
         label = f"{scene.id_to_name.get(b.instance_id, b.instance_id)} (d{b.difficulty})"
         cv2.putText(rgb, label, (p1[0], max(12, p1[1] - 4)), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 0), 1, cv2.LINE_AA)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(out), rgb[:, :, ::-1])
-    return out
+    return rgb

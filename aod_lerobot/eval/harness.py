@@ -27,6 +27,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from aod_lerobot.avdb.names import scan_seed
+from aod_lerobot.avdb.scene import ACTIONS
 from aod_lerobot.envs.aod_env import AODEnv
 from aod_lerobot.eval.agents import Agent
 from aod_lerobot.expert.strategies import ExpertPlanner
@@ -48,6 +49,7 @@ class TaskResult:
     branches: list[str] = field(default_factory=list)  # per decision: plan / memory / policy
     optimal_length: int = 0  # the exact expert's path length for this task, done included
     nodes: list[int] = field(default_factory=list)  # per decision: the CMG node the robot was placed at (-1: no CMG)
+    actions: list[str] = field(default_factory=list)  # per decision: the action taken
 
 
 def spl(r: TaskResult) -> float:
@@ -127,7 +129,7 @@ def run_long_term(
             obs, info = env.reset(options={"scene": task.scene, "start": task.start, "target": task.target})
             agent.reset_task(env)
             path = [info["image"]]
-            branches, nodes = [], []
+            branches, nodes, actions = [], [], []
             dt = 0.0
             while True:
                 t0 = time.perf_counter()
@@ -135,6 +137,7 @@ def run_long_term(
                 dt += time.perf_counter() - t0
                 branches.append(getattr(agent, "last_branch", "policy"))
                 nodes.append(getattr(agent, "node", -1))
+                actions.append(ACTIONS[int(a)])
                 obs, _, term, trunc, info = env.step(a)
                 path.append(info["image"])
                 if term or trunc:
@@ -142,14 +145,16 @@ def run_long_term(
             if hasattr(agent, "end_task"):
                 agent.end_task(env, info)  # memory is written here, after the task, only on success
             optimal = len(planner.optimal(env.scene.index[task.start], env.target_id))  # states = moves + done
-            r = TaskResult(task.scene, k, task.start, task.target, bool(info["is_success"]), info["failure"], info["steps"], dt, path, branches, optimal, nodes)
+            r = TaskResult(task.scene, k, task.start, task.target, bool(info["is_success"]), info["failure"], info["steps"], dt, path, branches, optimal, nodes,
+                           actions)  # fmt: skip
             scan_results.append(r)
             bar.update(1)
             bar.set_postfix(sr=f"{np.mean([x.success for x in results + scan_results]):.2f}")
         per_scan[env.scene.name] = metrics(scan_results)
         results += scan_results
     bar.close()
-    summary = {"policy": agent.name, **metrics(results), "per_scan": per_scan, "tasks_per_scene": tasks_per_scene, "seed": seed}
+    summary = {"policy": agent.name, **metrics(results), "per_scan": per_scan, "tasks_per_scene": tasks_per_scene, "seed": seed,
+               "scans": {Path(p).name: str(p) for p in scan_paths}}  # where `aod show episode` finds them
     return summary, results
 
 
