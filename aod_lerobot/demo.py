@@ -33,7 +33,7 @@ class DemoConfig:
     resolution: tuple[int, int] = (80, 45)  # chosen by the resolution study in BENCHMARKS.md
     train_steps: int = 2000  # lerobot-train steps of aod_bc
     batch_size: int = 64
-    gail_warm_steps: int = 400  # lerobot-train steps of gail_aod (behaviour-cloning warm start on the BC encoder's features)
+    gail_warm_steps: int = 300  # lerobot-train steps of gail_aod (behaviour-cloning warm start on the BC encoder's features)
     gail_steps: int = 40  # aod train gail iterations
     gail_lstm: int = 256
     tasks_per_scene: int = 50

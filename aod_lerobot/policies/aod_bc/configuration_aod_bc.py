@@ -63,7 +63,10 @@ class AODBCConfig(PreTrainedConfig):
     optimizer_weight_decay: float = 1e-4
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {
-            "VISUAL": NormalizationMode.MEAN_STD,
+            # Images are normalised inside the encoder (ImageNet statistics, `encoders.ImageEncoder`), the
+            # same way on pixels and in the per-image feature cache: an encoder trained here gives the
+            # features it was trained on when gail_aod or a feature dataset reuses it.
+            "VISUAL": NormalizationMode.IDENTITY,
             "STATE": NormalizationMode.MEAN_STD,
             # Actions are class indices: never rescale them.
             "ACTION": NormalizationMode.IDENTITY,

@@ -37,10 +37,8 @@ class AODBCPolicy(PreTrainedPolicy):
         self.on_features = OBS_IMAGE_FEATURES in config.input_features
         backbone, img_dim = build_encoder(config.encoder, config.image_feature_dim, config.pretrained_backbone_weights,
                                           config.freeze_backbone or self.on_features)  # fmt: skip
-        # Trained on per-image features, the encoder they came from (ImageNet normalisation inside, as
-        # the cache computes them) runs on pixels at evaluation; trained on images, lerobot's
-        # normaliser feeds the backbone directly.
-        self.backbone = ImageEncoder(backbone, img_dim) if self.on_features else backbone
+        # One image normalisation (ImageNet's, inside ImageEncoder) on pixels and in the feature cache.
+        self.backbone = ImageEncoder(backbone, img_dim)
         index = state_inputs(config.use_pose, config.use_distance)
         self.register_buffer("state_index", torch.tensor(index, dtype=torch.long), persistent=False)
         self.state_mlp = nn.Sequential(nn.Linear(len(index), config.state_feature_dim), nn.ReLU())
