@@ -6,14 +6,9 @@ import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor, nn
 
-from aod_lerobot.avdb.state import state_inputs
-from aod_lerobot.errors import AODInputError
 from aod_lerobot.policies.aod_dqn.configuration_aod_dqn import AODDQNConfig
-from aod_lerobot.policies.encoders import ImageEncoder, ObservationFusion, build_encoder, mlp
-
-OBS_IMAGE = "observation.image"
-OBS_VIEW_FEATURES = "observation.view_features"
-OBS_STATE = "observation.state"
+from aod_lerobot.policies.encoders import mlp
+from aod_lerobot.policies.online import OnlineRLPolicy
 
 
 class QHead(nn.Module):
@@ -32,39 +27,17 @@ class QHead(nn.Module):
         return self.value(features) + a - a.mean(dim=-1, keepdim=True)
 
 
-class AODDQNPolicy(PreTrainedPolicy):
+class AODDQNPolicy(OnlineRLPolicy, PreTrainedPolicy):
     config_class = AODDQNConfig
     name = "aod_dqn"
 
     def __init__(self, config: AODDQNConfig, dataset_meta: object | None = None, **kwargs: object) -> None:
         super().__init__(config)
-        config.validate_features()
         self.config = config
-        backbone, img_dim = build_encoder(config.encoder, config.image_feature_dim, config.pretrained_backbone_weights, config.freeze_backbone)
-        self.encoder = ImageEncoder(backbone, img_dim)
-        self.fusion = ObservationFusion(state_inputs(config.use_pose), config.state_embed_dim)
-        self.q = QHead(img_dim + config.state_embed_dim, config.hidden_dim, config.n_actions, config.dueling)
-
-    @classmethod
-    def _load_as_safetensor(cls, model: AODDQNPolicy, model_file: str, map_location: str, strict: bool) -> AODDQNPolicy:
-        return super()._load_as_safetensor(model, model_file, map_location, True)
-
-    def get_optim_params(self) -> list[nn.Parameter]:
-        return [p for p in self.parameters() if p.requires_grad]
-
-    def reset(self) -> None:
-        """No memory between steps: nothing to clear."""
+        self.q = QHead(self.build_stream(config), config.hidden_dim, config.n_actions, config.dueling)
 
     def q_values(self, batch: dict[str, Tensor]) -> Tensor:
-        feats = batch[OBS_VIEW_FEATURES] if OBS_VIEW_FEATURES in batch else self.encoder(batch[OBS_IMAGE])
-        return self.q(self.fusion(feats, batch[OBS_STATE]))
-
-    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
-        raise AODInputError("aod_dqn learns online from its own rollouts: train it with `aod train dqn`, not lerobot-train")
-
-    @torch.no_grad()
-    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs: object) -> Tensor:
-        return self.select_action(batch).unsqueeze(1)
+        return self.q(self.stream(batch))
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs: object) -> Tensor:
