@@ -13,20 +13,27 @@ processes and is rebuilt after a resume.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
+from lerobot.policies.factory import make_policy, make_pre_post_processors
+from lerobot.utils.random_utils import set_seed
 
 from aod_lerobot.avdb.scene import load_scene
 from aod_lerobot.cmg.memory import CMGConfig
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.eval.agents import policy_resolution
 from aod_lerobot.policies.image_features import DEFAULT_CACHE, scan_features
+from aod_lerobot.rl.checkpoint import save_checkpoint
 from aod_lerobot.rl.configs import RLTrainConfig
 from aod_lerobot.rl.envs import env_scans, make_env
+from aod_lerobot.rl.logging import MetricsLog
+from aod_lerobot.rl.validation import validation_point
 
 
 @dataclass
@@ -127,3 +134,53 @@ def episode_metrics(data: object) -> dict:
         "episodes": n, "rollout_success": success.mean().item(), "episode_length": data["next", "step_count"].squeeze(-1)[done].float().mean().item(),
         "episode_reward": data["next", "episode_reward"].squeeze(-1)[done].float().mean().item(),
     }  # fmt: skip
+
+
+class OnlineRun(NamedTuple):
+    """What a deep-RL loop (no expert dataset) starts from."""
+
+    policy: object
+    preprocessor: object
+    postprocessor: object
+    run: Run
+    env_fn: object
+    env: object
+    from_features: bool
+
+
+def setup_online(cfg: RLTrainConfig, command: str, policy_type: str, hint: str, wrap: Callable[[object], object]) -> OnlineRun:
+    """The policy (fresh or `--policy.path`), its processors, the train scans and the env of `aod train <command>`;
+    `wrap(policy)` gives the reward wrapper. A frozen encoder runs once per scan image, not per frame."""
+    cfg.validate()
+    if cfg.policy.type != policy_type:
+        raise AODInputError(f"aod train {command} trains an {policy_type} policy, got {cfg.policy.type!r} (pass {hint})")
+    set_seed(cfg.seed)
+    policy = make_policy(cfg.policy, env_cfg=cfg.env)
+    preprocessor, postprocessor = make_pre_post_processors(cfg.policy, pretrained_path=cfg.policy.pretrained_path)
+    run = setup_run(cfg, policy)
+    policy.train()
+    from_features = bool(policy.config.freeze_backbone)
+    features = policy_image_features(policy, run.scans, run.resolution, cfg.feature_cache_dir) if from_features else None
+    env_fn = env_factory(cfg, policy, features, pixels=False if from_features else "uint8", wrap=wrap(policy))
+    return OnlineRun(policy, preprocessor, postprocessor, run, env_fn, env_fn(), from_features)
+
+
+class IterationLog:
+    """An `aod train` loop's metrics, validation and checkpoints at lerobot-train's frequencies (`log_freq`,
+    `env_eval_freq`, `save_freq`, and always at the last step); `last` is the latest checkpoint written."""
+
+    def __init__(self, cfg: RLTrainConfig, policy: object, processors: tuple[object, object], scans: list[Path], optimizers: dict, start: int) -> None:
+        self.cfg, self.policy, self.processors, self.scans, self.optimizers = cfg, policy, processors, scans, optimizers
+        self.log = MetricsLog(cfg.output_dir, resume=cfg.resume)
+        self.last: Path | None = None
+        if cfg.env_eval_freq > 0 and start == 0:  # the curve starts where the warm start (or a random policy) stands
+            validation_point(self.log, policy, *processors, scans, cfg, 0, 0.0)
+
+    def end_iteration(self, step: int, metrics: dict) -> None:
+        cfg = self.cfg
+        if step % cfg.log_freq == 0 or step == cfg.steps:
+            self.log.write(metrics)
+        if cfg.env_eval_freq > 0 and (step % cfg.env_eval_freq == 0 or step == cfg.steps):
+            validation_point(self.log, self.policy, *self.processors, self.scans, cfg, step, metrics["seconds"])
+        if cfg.save_checkpoint and (step % cfg.save_freq == 0 or step == cfg.steps):
+            self.last = save_checkpoint(cfg, step, self.policy, self.optimizers, *self.processors)

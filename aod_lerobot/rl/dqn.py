@@ -18,39 +18,24 @@ import time
 from pathlib import Path
 
 import torch
-from lerobot.policies.factory import make_policy, make_pre_post_processors
-from lerobot.utils.random_utils import set_seed
 from tensordict.nn import TensorDictSequential as Seq
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.modules import EGreedyModule
 from torchrl.objectives import DQNLoss, HardUpdate
 from tqdm.auto import tqdm
 
-from aod_lerobot.errors import AODInputError
-from aod_lerobot.rl.checkpoint import load_checkpoint, save_checkpoint
-from aod_lerobot.rl.common import collector_for, env_factory, episode_metrics, iteration_seed, policy_image_features, setup_run
+from aod_lerobot.rl.checkpoint import load_checkpoint
+from aod_lerobot.rl.common import IterationLog, collector_for, episode_metrics, iteration_seed, setup_online
 from aod_lerobot.rl.configs import DQNTrainConfig
-from aod_lerobot.rl.logging import MetricsLog, plot_learning_curves
+from aod_lerobot.rl.logging import plot_learning_curves
 from aod_lerobot.rl.modules import q_value_actor
 from aod_lerobot.rl.replay import ProportionalPrioritizedSampler
 from aod_lerobot.rl.rewards import run_reward
-from aod_lerobot.rl.validation import validation_point
 
 
 def train_dqn(cfg: DQNTrainConfig) -> Path:
-    cfg.validate()
-    if cfg.policy.type != "aod_dqn":
-        raise AODInputError(f"aod train dqn trains an aod_dqn policy, got {cfg.policy.type!r} (pass --policy.type=aod_dqn --policy.variant=...)")
-    set_seed(cfg.seed)
-    policy = make_policy(cfg.policy, env_cfg=cfg.env)
-    preprocessor, postprocessor = make_pre_post_processors(cfg.policy, pretrained_path=cfg.policy.pretrained_path)
-    run = setup_run(cfg, policy)
-    policy.train()
-    wrap = run_reward(cfg, policy.config.reward)
-    from_features = policy.config.freeze_backbone  # a frozen encoder runs once per scan image, not per frame
-    features = policy_image_features(policy, run.scans, run.resolution, cfg.feature_cache_dir) if from_features else None
-    env_fn = env_factory(cfg, policy, features, pixels=False if from_features else "uint8", wrap=wrap)
-    env = env_fn()
+    hint = "--policy.type=aod_dqn --policy.variant=..."
+    policy, preprocessor, postprocessor, run, env_fn, env, from_features = setup_online(cfg, "dqn", "aod_dqn", hint, lambda p: run_reward(cfg, p.config.reward))
     qnet = q_value_actor(policy, env.action_spec_unbatched, from_features)
     d = cfg.dqn
     greedy = EGreedyModule(spec=env.action_spec_unbatched, annealing_num_steps=d.annealing_frames, eps_init=d.eps_start, eps_end=d.eps_end)
@@ -64,11 +49,8 @@ def train_dqn(cfg: DQNTrainConfig) -> Path:
     start = load_checkpoint(cfg.checkpoint_path, optimizers) if cfg.resume else 0
     collector = collector_for(cfg, env, explore, env_fn)
     collector.update_policy_weights_()
-    log = MetricsLog(cfg.output_dir, resume=cfg.resume)
-    if cfg.env_eval_freq > 0 and start == 0:
-        validation_point(log, policy, preprocessor, postprocessor, run.scans, cfg, 0, 0.0)
+    book = IterationLog(cfg, policy, (preprocessor, postprocessor), run.scans, optimizers, start)
     it = iter(collector)
-    last = None
     frames = start * cfg.collector.frames_per_batch
     t0 = time.perf_counter()
     try:
@@ -95,14 +77,9 @@ def train_dqn(cfg: DQNTrainConfig) -> Path:
                 "kind": "train", "step": step, "frames": frames, "seconds": time.perf_counter() - t0, "q_loss": sum(losses) / len(losses) if losses else None,
                 "epsilon": float(greedy.eps), "q_value": data["chosen_action_value"].mean().item(), **episode_metrics(data),
             }  # fmt: skip
-            if step % cfg.log_freq == 0 or step == cfg.steps:
-                log.write(metrics)
-            if cfg.env_eval_freq > 0 and (step % cfg.env_eval_freq == 0 or step == cfg.steps):
-                validation_point(log, policy, preprocessor, postprocessor, run.scans, cfg, step, metrics["seconds"])
-            if cfg.save_checkpoint and (step % cfg.save_freq == 0 or step == cfg.steps):
-                last = save_checkpoint(cfg, step, policy, optimizers, preprocessor, postprocessor)
+            book.end_iteration(step, metrics)
     finally:
         collector.shutdown()
         plot_learning_curves(cfg.output_dir, title=f"{policy.config.variant.upper()} ({cfg.job_name})")
-    logging.info("last checkpoint %s", last)
-    return last
+    logging.info("last checkpoint %s", book.last)
+    return book.last

@@ -30,12 +30,11 @@ from tqdm.auto import tqdm
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.policies.gail_aod.configuration_gail_aod import OBS_IMAGE, OBS_IMAGE_FEATURES, OBS_STATE
 from aod_lerobot.policies.gail_aod.modeling_gail_aod import GAILAODPolicy, onehot
-from aod_lerobot.rl.checkpoint import load_checkpoint, save_checkpoint
-from aod_lerobot.rl.common import collector_for, env_factory, episode_metrics, iteration_seed, policy_image_features, setup_run
+from aod_lerobot.rl.checkpoint import load_checkpoint
+from aod_lerobot.rl.common import IterationLog, collector_for, env_factory, episode_metrics, iteration_seed, policy_image_features, setup_run
 from aod_lerobot.rl.configs import GAILConfig, GAILTrainConfig
-from aod_lerobot.rl.logging import MetricsLog, plot_learning_curves
+from aod_lerobot.rl.logging import plot_learning_curves
 from aod_lerobot.rl.modules import actor_critic, discriminator_module
-from aod_lerobot.rl.validation import validation_point
 
 EPS = 1e-8
 
@@ -147,11 +146,8 @@ def train_gail(cfg: GAILTrainConfig) -> Path:
 
     collector = collector_for(cfg, env, actor, env_fn)
     collector.update_policy_weights_()  # remote collectors start from these weights too
-    log = MetricsLog(cfg.output_dir, resume=cfg.resume)
-    last = None
+    book = IterationLog(cfg, policy, (preprocessor, postprocessor), run.scans, optimizers, start)
     it = iter(collector)
-    if cfg.env_eval_freq > 0 and start == 0:  # the curve starts where the warm start (or a random policy) stands
-        validation_point(log, policy, preprocessor, postprocessor, run.scans, cfg, 0, 0.0)
     bar = tqdm(range(start + 1, cfg.steps + 1), desc=f"gail {cfg.job_name}", unit="it", initial=start, total=cfg.steps)
     t0 = time.perf_counter()
     try:
@@ -161,17 +157,12 @@ def train_gail(cfg: GAILTrainConfig) -> Path:
             metrics = update(policy, data, expert, d_loss_module, adv, a2c, optimizers, cfg, step, bc_batches)
             collector.update_policy_weights_()
             metrics.update(kind="train", step=step, frames=step * cfg.collector.frames_per_batch, seconds=time.perf_counter() - t0)
-            if step % cfg.log_freq == 0 or step == cfg.steps:
-                log.write(metrics)
             bar.set_postfix(d=f"{metrics['d_expert']:.2f}/{metrics['d_policy']:.2f}", succ=f"{metrics['rollout_success']:.2f}")
-            if cfg.env_eval_freq > 0 and (step % cfg.env_eval_freq == 0 or step == cfg.steps):
-                validation_point(log, policy, preprocessor, postprocessor, run.scans, cfg, step, metrics["seconds"])
-            if cfg.save_checkpoint and (step % cfg.save_freq == 0 or step == cfg.steps):
-                last = save_checkpoint(cfg, step, policy, optimizers, preprocessor, postprocessor)
+            book.end_iteration(step, metrics)
     finally:
         collector.shutdown()
         plot_learning_curves(cfg.output_dir, title=f"GAIL-AOD ({cfg.job_name})")
-    return last
+    return book.last
 
 
 class ExpertWindows:

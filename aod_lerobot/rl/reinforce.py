@@ -8,36 +8,21 @@ import time
 from pathlib import Path
 
 import torch
-from lerobot.policies.factory import make_policy, make_pre_post_processors
-from lerobot.utils.random_utils import set_seed
 from torchrl.objectives import ReinforceLoss
 from torchrl.objectives.utils import ValueEstimators
 from tqdm.auto import tqdm
 
-from aod_lerobot.errors import AODInputError
-from aod_lerobot.rl.checkpoint import load_checkpoint, save_checkpoint
-from aod_lerobot.rl.common import collector_for, env_factory, episode_metrics, iteration_seed, policy_image_features, setup_run
+from aod_lerobot.rl.checkpoint import load_checkpoint
+from aod_lerobot.rl.common import IterationLog, collector_for, episode_metrics, iteration_seed, setup_online
 from aod_lerobot.rl.configs import ReinforceTrainConfig
-from aod_lerobot.rl.logging import MetricsLog, plot_learning_curves
+from aod_lerobot.rl.logging import plot_learning_curves
 from aod_lerobot.rl.modules import policy_and_baseline
 from aod_lerobot.rl.rewards import run_reward
-from aod_lerobot.rl.validation import validation_point
 
 
 def train_reinforce(cfg: ReinforceTrainConfig) -> Path:
-    cfg.validate()
-    if cfg.policy.type != "aod_reinforce":
-        raise AODInputError(f"aod train reinforce trains an aod_reinforce policy, got {cfg.policy.type!r} (pass --policy.type=aod_reinforce)")
-    set_seed(cfg.seed)
-    policy = make_policy(cfg.policy, env_cfg=cfg.env)
-    preprocessor, postprocessor = make_pre_post_processors(cfg.policy, pretrained_path=cfg.policy.pretrained_path)
-    run = setup_run(cfg, policy)
-    policy.train()
-    wrap = run_reward(cfg, cfg.reward.kind)
-    from_features = policy.config.freeze_backbone
-    features = policy_image_features(policy, run.scans, run.resolution, cfg.feature_cache_dir) if from_features else None
-    env_fn = env_factory(cfg, policy, features, pixels=False if from_features else "uint8", wrap=wrap)
-    env = env_fn()
+    hint, reward = "--policy.type=aod_reinforce", lambda _: run_reward(cfg, cfg.reward.kind)
+    policy, preprocessor, postprocessor, run, env_fn, env, from_features = setup_online(cfg, "reinforce", "aod_reinforce", hint, reward)
     actor, critic = policy_and_baseline(policy, env.action_spec, from_features)
     loss = ReinforceLoss(actor, critic)
     loss.make_value_estimator(ValueEstimators.TDLambda, gamma=cfg.reinforce.gamma, lmbda=1.0)
@@ -45,11 +30,8 @@ def train_reinforce(cfg: ReinforceTrainConfig) -> Path:
     start = load_checkpoint(cfg.checkpoint_path, optimizers) if cfg.resume else 0
     collector = collector_for(cfg, env, actor, env_fn)
     collector.update_policy_weights_()
-    log = MetricsLog(cfg.output_dir, resume=cfg.resume)
-    if cfg.env_eval_freq > 0 and start == 0:
-        validation_point(log, policy, preprocessor, postprocessor, run.scans, cfg, 0, 0.0)
+    book = IterationLog(cfg, policy, (preprocessor, postprocessor), run.scans, optimizers, start)
     it = iter(collector)
-    last = None
     t0 = time.perf_counter()
     try:
         for step in tqdm(range(start + 1, cfg.steps + 1), desc=f"reinforce {cfg.job_name}", unit="it", initial=start, total=cfg.steps):
@@ -67,13 +49,8 @@ def train_reinforce(cfg: ReinforceTrainConfig) -> Path:
                 "loss_actor": out["loss_actor"].item(), "loss_value": out["loss_value"].item(), "grad_norm": float(grad_norm),
                 "reward": data["next", "reward"].mean().item(), **episode_metrics(data),
             }  # fmt: skip
-            if step % cfg.log_freq == 0 or step == cfg.steps:
-                log.write(metrics)
-            if cfg.env_eval_freq > 0 and (step % cfg.env_eval_freq == 0 or step == cfg.steps):
-                validation_point(log, policy, preprocessor, postprocessor, run.scans, cfg, step, metrics["seconds"])
-            if cfg.save_checkpoint and (step % cfg.save_freq == 0 or step == cfg.steps):
-                last = save_checkpoint(cfg, step, policy, optimizers, preprocessor, postprocessor)
+            book.end_iteration(step, metrics)
     finally:
         collector.shutdown()
         plot_learning_curves(cfg.output_dir, title=f"REINFORCE ({cfg.job_name})")
-    return last
+    return book.last
