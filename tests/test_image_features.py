@@ -84,6 +84,8 @@ def test_policies_train_on_features_and_run_on_pixels(feature_dataset: Path, bc_
         ckpt = out / "checkpoints" / "last" / "pretrained_model"
         cfg = json.loads((ckpt / "config.json").read_text())
         assert cfg["image_features_fingerprint"] == meta["image_features"]["fingerprint"] and cfg["image_resolution"] == [80, 45]
+        if policy_type == "aod_bc":
+            _same_input_from_features_and_pixels(ckpt, ds[3], synth_root)
         assert main(["eval", "--policy", str(ckpt), "--scenes", str(synth_root / "Home_002_1"), "--tasks-per-scene", "3", "--out", str(out / "eval")]) == 0
         exe = Path(sys.executable).with_name("lerobot-eval")
         cmd = [
@@ -93,6 +95,24 @@ def test_policies_train_on_features_and_run_on_pixels(feature_dataset: Path, bc_
         ]  # fmt: skip
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
         assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+
+
+def _same_input_from_features_and_pixels(ckpt: Path, frame: dict, synth_root: Path) -> None:
+    """What the policy sees of a frame in training (the dataset's features, through its preprocessor) is
+    what it sees at evaluation (the same image's pixels through the same preprocessor, encoded inside)."""
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from aod_lerobot.policies.aod_bc.modeling_aod_bc import AODBCPolicy
+
+    policy = AODBCPolicy.from_pretrained(ckpt).eval()
+    pre, _ = make_pre_post_processors(policy.config, pretrained_path=str(ckpt))
+    rgb = load_scene(synth_root / frame["scene"]).rgb_resized(frame["image_name"], (80, 45))
+    pixels = torch.from_numpy(rgb).permute(2, 0, 1).float()[None] / 255.0
+    state, task = frame["observation.state"][None], [frame["task"]]
+    with torch.no_grad():
+        trained = policy.frame_features(pre({"observation.view_features": frame["observation.view_features"][None], "observation.state": state, "task": task}))
+        evaluated = policy.frame_features(pre({"observation.image": pixels, "observation.state": state, "task": task}))
+    torch.testing.assert_close(trained, evaluated, atol=1e-5, rtol=1e-5)
 
 
 def test_features_of_another_encoder_are_refused(feature_dataset: Path) -> None:

@@ -153,8 +153,9 @@ def run_long_term(
         per_scan[env.scene.name] = metrics(scan_results)
         results += scan_results
     bar.close()
+    # "scans" says where `aod show episode` finds the scans of this run again.
     summary = {"policy": agent.name, **metrics(results), "per_scan": per_scan, "tasks_per_scene": tasks_per_scene, "seed": seed,
-               "scans": {Path(p).name: str(p) for p in scan_paths}}  # where `aod show episode` finds them
+               "scans": {Path(p).name: str(p) for p in scan_paths}}  # fmt: skip
     return summary, results
 
 
