@@ -20,9 +20,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from common import aod, evaluate, mean_std
-
-from aod_lerobot.avdb.synth.generate import load_split
+from common import aod, demo_scans, evaluate, mean_std
 
 DRL = {
     "REINFORCE": ["reinforce", "--policy.type=aod_reinforce"],
@@ -76,9 +74,7 @@ def main() -> None:
     args = ap.parse_args()
     demo, out = args.demo, args.out
     out.mkdir(parents=True, exist_ok=True)
-    split = load_split("synthetic")
-    ke, ue = ([demo / "scenes" / s for s in split[k]] for k in ("ke_test", "ue_test"))
-    scans_json = json.dumps([str(demo / "scenes" / s) for s in split["train"]])
+    ke, ue, scans_json = demo_scans(demo)
     w, h = json.loads((demo / "lerobot" / "aod_optimal_demo" / "meta" / "aod_lerobot.json").read_text())["resolution"]
 
     classifier = out / "classifier"

@@ -21,9 +21,8 @@ import shutil
 import time
 from pathlib import Path
 
-from common import aod, evaluate, mean_std, train_lerobot
+from common import aod, demo_scans, evaluate, mean_std, train_lerobot
 
-from aod_lerobot.avdb.synth.generate import load_split
 from aod_lerobot.datasets import export_dataset
 from aod_lerobot.demo import DemoConfig
 
@@ -179,9 +178,7 @@ def main() -> None:
     demo, out = args.demo, args.out
     out.mkdir(parents=True, exist_ok=True)
     cfg = DemoConfig()
-    split = load_split("synthetic")
-    ke, ue = ([demo / "scenes" / s for s in split[k]] for k in ("ke_test", "ue_test"))
-    scans_json = json.dumps([str(demo / "scenes" / s) for s in split["train"]])
+    ke, ue, scans_json = demo_scans(demo)
     cmg_ds = out / "cmg_dataset"
     if not (cmg_ds / "meta" / "info.json").is_file():
         export_dataset(demo / "expert" / "optimal_train_sample.jsonl", "local/cmg", cmg_ds, resolution=cfg.resolution, cmg_feature=True, overwrite=True,

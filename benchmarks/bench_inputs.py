@@ -22,9 +22,8 @@ import shutil
 import time
 from pathlib import Path
 
-from common import aod, evaluate, mean_std, train_lerobot
+from common import aod, demo_scans, evaluate, mean_std, train_lerobot
 
-from aod_lerobot.avdb.synth.generate import load_split
 from aod_lerobot.datasets import export_dataset
 from aod_lerobot.demo import DemoConfig
 
@@ -39,9 +38,10 @@ INPUTS = {
 GAIL_INPUTS = {k: [f for f in v if "history" not in f] for k, v in INPUTS.items() if k != "+ history"}  # its LSTM is its history
 
 
-def train_bc(feats: Path, out: Path, variant: str, seed: int, steps: int) -> Path:
+def train_bc(feats: Path, out: Path, variant: str, seed: int, steps: int, encoder: Path) -> Path:
     run = out / "bc" / f"{slug(variant)}_seed{seed}"
-    return train_lerobot("aod_bc", feats, "local/inputs", run, steps, 64, seed, ["--policy.use_cmg_feature=false", *INPUTS[variant]])["ckpt"]
+    extra = [f"--policy.pretrained_backbone_weights={encoder}", "--policy.use_cmg_feature=false", *INPUTS[variant]]
+    return train_lerobot("aod_bc", feats, "local/inputs", run, steps, 64, seed, extra)["ckpt"]
 
 
 def train_gail(feats: Path, out: Path, variant: str, seed: int, cfg: DemoConfig, encoder: Path, scans_json: str) -> Path:
@@ -81,9 +81,7 @@ def main() -> None:
     demo, out = args.demo, args.out
     out.mkdir(parents=True, exist_ok=True)
     cfg = DemoConfig()
-    split = load_split("synthetic")
-    ke, ue = ([demo / "scenes" / s for s in split[k]] for k in ("ke_test", "ue_test"))
-    scans_json = json.dumps([str(demo / "scenes" / s) for s in split["train"]])
+    ke, ue, scans_json = demo_scans(demo)
     encoder = demo / "bc" / "checkpoints" / "last" / "pretrained_model"
     feats = out / "features"
     t0 = time.perf_counter()
@@ -98,7 +96,7 @@ def main() -> None:
             t0 = time.perf_counter()
             for seed in seeds:
                 if family == "bc":
-                    ckpt = train_bc(feats, out, variant, seed, args.bc_steps)
+                    ckpt = train_bc(feats, out, variant, seed, args.bc_steps, encoder)
                 else:
                     ckpt = train_gail(feats, out, variant, seed, cfg, encoder, scans_json)
                 runs.append({f"{part}{'_cmg' if cmg else ''}": evaluate(str(ckpt), scans, args.tasks_per_scene, cmg=cmg)

@@ -14,9 +14,8 @@ import argparse
 import json
 from pathlib import Path
 
-from common import evaluate, mean_std, train_lerobot
+from common import demo_scans, evaluate, mean_std, train_lerobot
 
-from aod_lerobot.avdb.synth.generate import load_split
 from aod_lerobot.demo import DemoConfig
 
 
@@ -27,8 +26,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--tasks-per-scene", type=int, default=50)
     args = ap.parse_args()
-    split = load_split("synthetic")
-    ke, ue = ([args.demo / "scenes" / s for s in split[k]] for k in ("ke_test", "ue_test"))
+    ke, ue, _ = demo_scans(args.demo)
     ds = args.demo / "lerobot" / "aod_optimal_demo"
     steps = DemoConfig().train_steps
     results: dict = {}

@@ -3,6 +3,7 @@ and table formatting. Run the scripts from the repository root (`.venv/bin/pytho
 
 from __future__ import annotations
 
+import json
 import re
 import shutil
 import statistics
@@ -11,11 +12,19 @@ import sys
 import time
 from pathlib import Path
 
+from aod_lerobot.avdb.synth.generate import load_split
 from aod_lerobot.cmg import CMGAgent
 from aod_lerobot.demo import lerobot_train_command
 from aod_lerobot.eval import make_agent, run_long_term
 
 _SPS = re.compile(r"smp/s:(\d+)")
+
+
+def demo_scans(demo: Path) -> tuple[list[Path], list[Path], str]:
+    """The main job's KE and UE test scans, and its train scans as the JSON list `--env.scene_dirs` takes."""
+    split = load_split("synthetic")
+    ke, ue = ([demo / "scenes" / s for s in split[k]] for k in ("ke_test", "ue_test"))
+    return ke, ue, json.dumps([str(demo / "scenes" / s) for s in split["train"]])
 
 
 def train_lerobot(policy_type: str, dataset: Path, repo_id: str, out: Path, steps: int, batch: int, seed: int, extra: list[str] | None = None) -> dict:
