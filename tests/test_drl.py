@@ -114,27 +114,23 @@ def test_double_q_target_differs_from_the_plain_target() -> None:
     plain, double = DQNLoss(qnet, delay_value=True), DQNLoss(qnet, delay_value=True, double_dqn=True)
     for loss in (plain, double):
         loss.make_value_estimator(gamma=0.9)
-    # One target network that disagrees with the online one, in both losses: the plain target takes the
-    # target network's max, double Q the target network's value of the online network's argmax.
-    target = {k: torch.randn_like(v) for k, v in plain.target_value_network_params.items(True, True)}
-    with torch.no_grad():
-        for loss in (plain, double):
-            for k, v in loss.target_value_network_params.items(True, True):
-                v.copy_(target[k])
-    a, b = batch.clone(), batch.clone()
-    plain(a)
-    double(b)
-    assert not torch.allclose(a["td_error"], b["td_error"])
+
+    def td_errors(target: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        """Both losses' TD errors on the batch with `target` as their (shared) target network."""
+        with torch.no_grad():
+            for loss in (plain, double):
+                for k, v in loss.target_value_network_params.items(True, True):
+                    v.copy_(target[k])
+        a, b = batch.clone(), batch.clone()
+        plain(a)
+        double(b)
+        return a["td_error"], b["td_error"]
+
+    # A target network that disagrees with the online one: the plain target takes the target network's
+    # max, double Q the target network's value of the online network's argmax.
+    assert not torch.allclose(*td_errors({k: torch.randn_like(v) for k, v in plain.target_value_network_params.items(True, True)}))
     # With a target equal to the online network, both targets agree.
-    online = dict(plain.value_network_params.items(True, True))
-    with torch.no_grad():
-        for loss in (plain, double):
-            for k, v in loss.target_value_network_params.items(True, True):
-                v.copy_(online[k])
-    a, b = batch.clone(), batch.clone()
-    plain(a)
-    double(b)
-    torch.testing.assert_close(a["td_error"], b["td_error"])
+    torch.testing.assert_close(*td_errors(dict(plain.value_network_params.items(True, True))))
 
 
 def test_dueling_head_splits_value_and_advantage() -> None:
