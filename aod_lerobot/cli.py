@@ -112,6 +112,16 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from aod_lerobot.reproduce import load_profile
+    from aod_lerobot.reproduce.pipeline import run_reproduce
+
+    profile = load_profile(args.profile)
+    command = "aod reproduce " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["reproduce"] else f"aod reproduce --out {args.out} --profile {args.profile}"
+    print(f"wrote {run_reproduce(args.out, profile, args.seeds, command=command)}")
+    return 0
+
+
 def _cmd_expert_generate(args: argparse.Namespace) -> int:
     from aod_lerobot.expert import generate, write_trajectories
     from aod_lerobot.expert.generate import write_trajectory_meta
@@ -181,7 +191,17 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
         config = CMGConfig(args.cmg_odometry, args.odometry_noise, args.view_tol, _gfe(args, getattr(agent, "gfe_config", None)), args.seed)
         agent = CMGAgent(agent, u_th=args.u_th, config=config, memory_dir=args.memory_dir)
+    carried = None
+    if args.memory_from:
+        from aod_lerobot.eval.known_env import carry_memories
+
+        carried = carry_memories(agent, scans, args.memory_from, tasks_per_scene=args.tasks_per_scene, seed=args.seed, resolution=resolution,
+                                 max_steps=args.max_steps, save_to=args.out / "memory_from")  # fmt: skip
+        for scan, r in carried.items():
+            print(f"{scan} starts from the memory of {r['from']} ({r['nodes']} nodes, {r['remembered']} remembered actions; {r['origin']})")
     summary, results = run_long_term(agent, scans, tasks_per_scene=args.tasks_per_scene, seed=args.seed, resolution=resolution, max_steps=args.max_steps)
+    if carried is not None:
+        summary["memory_from"] = carried
     path = write_results(args.out, summary, results)
     print(markdown_table(summary))
     print(f"failures: {summary['failures']}")
@@ -306,6 +326,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--view-tol", type=float, default=None, help="also require the stored view to match within this mean difference (off by default)")
     _gfe_flags(ev)
     ev.add_argument("--memory-dir", type=Path, default=None, help="load and save each scan's CMG here (survives restarts)")
+    ev.add_argument("--memory-from", type=Path, default=None, metavar="DIR",
+                    help="known-environment protocol (with --cmg): each scan starts from the CMG of its home's first scan, read from "
+                         "DIR/<scan>.cmg.json or built by running this policy's task sequence in DIR/<scan>/ first")  # fmt: skip
     ev.set_defaults(func=_cmd_eval)
 
     tr = sub.add_parser("train", help="train a policy with torchrl (lerobot-style flags: aod train gail --help)", add_help=False)
@@ -313,6 +336,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="gail: GAIL-AOD's adversarial phase; dqn: DQN / D3QN (-C); reinforce: REINFORCE; classifier: the -C rewards' classifier")  # fmt: skip
     tr.add_argument("flags", nargs=argparse.REMAINDER, help="--policy.type/--policy.path, --dataset.*, --env.*, --steps, --output_dir, ...")
     tr.set_defaults(func=_cmd_train)
+
+    rep = sub.add_parser("reproduce", help="the paper's experiments end to end: every table and figure, in OUT/REPORT.md")
+    rep.add_argument("--out", type=Path, default=Path("runs/paper"))
+    rep.add_argument("--profile", default="quick", help="tiny, quick or full (configs/reproduce/), or a profile file")
+    rep.add_argument("--seeds", type=int, default=None, help="training seeds (default: the profile's)")
+    rep.set_defaults(func=_cmd_reproduce)
 
     demo = sub.add_parser("demo", help="the main job on the embedded default (synthetic split)")
     demo.add_argument("--out", type=Path, default=Path("runs/demo"))

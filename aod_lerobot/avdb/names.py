@@ -54,6 +54,15 @@ def parse_scan_folder(name: str) -> tuple[int, int, int] | None:
     return (0 if m.group(1) == "Home" else 1, int(m.group(2)), int(m.group(3)))
 
 
+def first_scan_of(name: str) -> str | None:
+    """The name of the first scan of the same home (`Home_001_2` -> `Home_001_1`); None for a first
+    scan or a name that is not an AVDB scan folder."""
+    parsed = parse_scan_folder(name)
+    if parsed is None or parsed[2] == 1:
+        return None
+    return scan_folder_name(parsed[0], parsed[1], 1)
+
+
 def scan_seed(name: str) -> int:
     """A stable 32-bit number of a scan name, for per-scan random streams (task sequences, random
     agents). A hash of the bytes: names that are anagrams or share a character sum stay apart

@@ -9,6 +9,7 @@ written only if the task succeeded. A move that collided is remembered whatever 
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -18,7 +19,7 @@ from aod_lerobot.avdb.names import scan_seed
 from aod_lerobot.avdb.scene import Scene
 from aod_lerobot.avdb.state import BOX
 from aod_lerobot.cmg.features import GFEConfig, graph_feature
-from aod_lerobot.cmg.graph import ContextualizedMemoryGraph
+from aod_lerobot.cmg.graph import CMGFileError, ContextualizedMemoryGraph
 from aod_lerobot.cmg.odometry import Odometry, OdometryModel
 from aod_lerobot.cmg.tracker import TaskTracker
 
@@ -47,6 +48,7 @@ class LongTermMemory:
         self.config = config or CMGConfig()
         self.memory_dir = Path(memory_dir) if memory_dir else None
         self.graphs: dict[str, ContextualizedMemoryGraph] = {}
+        self.carried: dict[str, ContextualizedMemoryGraph] = {}  # scan -> the memory it starts from (another scan's)
         self._odometry: dict[str, Odometry] = {}
         self.cmg: ContextualizedMemoryGraph | None = None
         self.tracker: TaskTracker | None = None
@@ -60,7 +62,10 @@ class LongTermMemory:
         `memory_dir`; `keep=True` (training over many episodes) goes on with the one already built."""
         if not (keep and scene.name in self.graphs):
             path = self.memory_path(scene.name)
-            if path is not None and path.is_file():
+            if scene.name in self.carried:
+                self.graphs[scene.name] = copy.deepcopy(self.carried[scene.name])
+                self.graphs[scene.name].scene = scene.name
+            elif path is not None and path.is_file():
                 self.graphs[scene.name] = ContextualizedMemoryGraph.load(path, scene=scene.name)
             else:
                 self.graphs[scene.name] = ContextualizedMemoryGraph(scene.translation_step, scene.rotation_step, scene.name, view_tol=self.config.view_tol)
@@ -68,6 +73,18 @@ class LongTermMemory:
         self.cmg = self.graphs[scene.name]
         self.odometry = self._odometry[scene.name]
         return self.cmg
+
+    def carry(self, graph: ContextualizedMemoryGraph, scene: Scene, *, min_overlap: float = 0.8) -> float:
+        """Start `scene`'s task sequence from `graph`, the memory built in another scan of the same home
+        (the known-environment protocol). Poses are compared as they are, so both scans must share a
+        frame: refused unless at least `min_overlap` of the graph's nodes stand where `scene` has a
+        position. Returns that share."""
+        share = frame_overlap(graph, scene)
+        if share < min_overlap:
+            raise CMGFileError(f"memory of scan {graph.scene!r} cannot be carried to {scene.name!r}: only {share:.0%} of its nodes stand at one of "
+                               f"{scene.name}'s positions (need {min_overlap:.0%}); the two scans do not share a frame")  # fmt: skip
+        self.carried[scene.name] = graph
+        return share
 
     def start_task(self, start_pose: tuple[float, float, float], target: int) -> None:
         self.tracker = TaskTracker(self.cmg, start_pose, self.odometry)
@@ -111,3 +128,13 @@ class LongTermMemory:
 
     def memory_path(self, scene: str) -> Path | None:
         return None if self.memory_dir is None else self.memory_dir / f"{scene}.cmg.json"
+
+
+def frame_overlap(graph: ContextualizedMemoryGraph, scene: Scene) -> float:
+    """Share of the graph's nodes within its position tolerance of one of `scene`'s positions."""
+    if not graph.poses:
+        return 1.0
+    nodes = np.asarray(graph.poses)[:, :2]
+    positions = np.unique(np.round(scene.poses[:, :2], 3), axis=0)
+    d = np.hypot(nodes[:, None, 0] - positions[None, :, 0], nodes[:, None, 1] - positions[None, :, 1]).min(axis=1)
+    return float((d <= graph.pos_tol).mean())

@@ -1,0 +1,372 @@
+"""`OUT/REPORT.md` and its plots: each of the paper's tables with our numbers (mean ± std over seeds),
+the paper's beside them and the difference, the orderings the paper reports tested on our numbers,
+and the project's own goal for "Ours"."""
+
+from __future__ import annotations
+
+import platform
+import statistics
+import time
+from pathlib import Path
+
+from aod_lerobot.reproduce import paper
+from aod_lerobot.reproduce.pipeline import DEFAULT_N, DRL
+from aod_lerobot.reproduce.plan import Plan
+from aod_lerobot.reproduce.profile import Profile
+
+TABLE_III_ROWS = ("Random", "Forward", *DRL, "BC", "GAIL-AOD", "BC-G", "Ours")
+GOAL_SR = {"ke": 0.95, "ue": 0.90}
+GOAL_APL_RATIO = 1.1
+
+
+class Results:
+    """Read access to the plan's evaluation results over seeds."""
+
+    def __init__(self, plan: Plan, seeds: list[int]) -> None:
+        self.r, self.seeds = plan.results, seeds
+
+    def runs(self, label: str, part: str) -> list[dict]:
+        return [self.r[k] for s in self.seeds if (k := f"seed{s}/eval/{label}/{part}") in self.r]
+
+    def values(self, label: str, part: str, key: str, scale: float = 1.0) -> list[float]:
+        return [x[key] * scale for x in self.runs(label, part) if x[key] == x[key]]
+
+    def mean(self, label: str, part: str, key: str) -> float:
+        v = self.values(label, part, key)
+        return statistics.mean(v) if v else float("nan")
+
+    def cell(self, label: str, part: str, key: str, nd: int = 3, scale: float = 1.0) -> str:
+        return mean_std(self.values(label, part, key, scale), nd)
+
+    def avg(self, label: str, key: str) -> float:
+        return (self.mean(label, "ke", key) + self.mean(label, "ue", key)) / 2
+
+
+def mean_std(xs: list[float], nd: int = 3) -> str:
+    xs = [x for x in xs if x == x]
+    if not xs:
+        return "-"
+    if len(xs) == 1:
+        return f"{xs[0]:.{nd}f}"
+    return f"{statistics.mean(xs):.{nd}f} ± {statistics.stdev(xs):.{nd}f}"
+
+
+def _f(x: float, nd: int = 3, sign: bool = False) -> str:
+    return "-" if x != x else (f"{x:+.{nd}f}" if sign else f"{x:.{nd}f}")
+
+
+def _table(header: list[str], rows: list[list[str]]) -> str:
+    return "\n".join(["| " + " | ".join(header) + " |", "|" + "---|" * len(header), *("| " + " | ".join(r) + " |" for r in rows)]) + "\n"
+
+
+def _machine() -> str:
+    import os
+
+    import torch
+
+    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
+    cpu = platform.processor() or platform.machine()
+    return f"{platform.node()}: {cpu}, {os.cpu_count()} CPU cores, {gpu}; Python {platform.python_version()}, torch {torch.__version__}"
+
+
+def write_report(out: Path, p: Profile, plan: Plan, seeds: list[int], *, command: str, wall_s: float) -> Path:
+    res = Results(plan, seeds)
+    figures = out / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
+    total = sum(plan.seconds.values())
+    parts = [
+        f"# Reproduction report: profile `{p.profile}`\n",
+        f"{p.description}\n",
+        f"- command: `{command}`",
+        f"- date: {time.strftime('%Y-%m-%d %H:%M')}; machine: {_machine()}",
+        f"- seeds: {len(seeds)} (every training repeated per seed; cells are mean ± std over seeds, one number for one seed)",
+        f"- steps: {len(plan.steps)} ({len(plan.reused)} reused from an earlier run); compute of all steps {total / 60:.1f} min, "
+        f"this run {wall_s / 60:.1f} min",
+        f"- profile file: `{p.source}`; tasks per test scan: {p.tasks_per_scene}; ADT is milliseconds on this CPU (the paper's: seconds on an RTX 3090)",
+        "- the paper's numbers are real AVDB; ours are the synthetic split named below: compare orderings and gaps, not absolute values\n",
+        _split_section(plan, p),
+        _table_iii(res),
+        _table_iv(plan, res),
+        _table_v(plan, res, p),
+        _table_vi(res),
+        _table_vii(res, p),
+        _fig7(plan, seeds, figures),
+        _fig8(res, figures),
+        _fig10(res, p, figures),
+        _orderings(plan, res, p),
+        _goal(res),
+        _episodes(res, out, figures),
+    ]
+    path = out / "REPORT.md"
+    tmp = path.with_suffix(".md.tmp")
+    tmp.write_text("\n".join(parts))
+    tmp.replace(path)
+    return path
+
+
+def _split_section(plan: Plan, p: Profile) -> str:
+    stats = plan.results["scenes"]["statistics"]
+    rows = []
+    for part, label in (("train", "train"), ("ke_test", "KE test"), ("ue_test", "UE test")):
+        s = stats[part]
+        per = [r["images"] for r in s["scans"]]
+        rows.append([label, ", ".join(r["scan"] for r in s["scans"]), f"{min(per)}-{max(per)}", str(s["tasks"]), _f(s["optimal_apl"], 2),
+                     " ".join(f"{k}: {v}" for k, v in s["optimal_length_bins"].items())])  # fmt: skip
+    a = paper.AVDB
+    return (f"## Split `{p.split}` (Table I)\n\n" + _table(["part", "scans", "images per scan", "tasks", "optimal APL", "optimal path lengths"], rows)
+            + f"\nAVDB (the paper's): {a['homes']} homes, {a['images']}, {a['boxes']}; {a['train_scans']} train scans, {a['ke_scans']} KE and "
+            f"{a['ue_scans']} UE test scans; {a['expert_trajectories']:,} expert trajectories; methods' APL {a['methods_apl']}. "
+            "Maps of every scan: `pictures/`.\n")  # fmt: skip
+
+
+def _row(res: Results, label: str, ref: tuple[float, ...] | None) -> list[str]:
+    cells = [label]
+    for i, part in enumerate(("ke", "ue")):
+        pr = ref[3 * i : 3 * i + 3] if ref else (float("nan"),) * 3
+        cells += [f"{res.cell(label, part, 'sr')} ({_f(pr[0])})", f"{res.cell(label, part, 'apl', 2)} ({_f(pr[1], 2)})",
+                  f"{res.cell(label, part, 'adt', 2, 1000)} ({_f(pr[2])})"]  # fmt: skip
+    paper_avg = (ref[0] + ref[3]) / 2 if ref else float("nan")
+    cells += [_f(res.avg(label, "sr")), _f(res.avg(label, "sr") - paper_avg, sign=True)]
+    return cells
+
+
+_HEAD = ["method", "KE SR (paper)", "KE APL (paper)", "KE ADT ms (paper s)", "UE SR (paper)", "UE APL (paper)", "UE ADT ms (paper s)", "avg SR", "Δ avg SR"]
+
+
+def _table_iii(res: Results) -> str:
+    rows = [_row(res, m, paper.TABLE_III.get(m)) for m in TABLE_III_ROWS] + [_row(res, "Expert", None)]
+    return "## Table III: every method\n\n" + _table(_HEAD, rows) + "\nExpert: the exact optimal planner under the same rules, for reference.\n"
+
+
+def _table_iv(plan: Plan, res: Results) -> str:
+    rows = []
+    for m in ("REINFORCE", "DQN", "D3QN", "BC", "BC-G", "GAIL-AOD"):
+        c = plan.results.get(f"seed0/cost/{m}")
+        if c:
+            rows.append([m, f"{c['flops'] / 1e6:.1f} M", f"{c['params'] / 1e6:.2f} M", f"{c['peak_rss_mb']:.0f}", f"{1000 * c['decision_s']:.2f}",
+                         _f(1000 * res.avg(m, "adt"), 2)])  # fmt: skip
+    rows.append(["Ours", "= GAIL-AOD's (the CMG runs no network)", "", "", "", _f(1000 * res.avg("Ours", "adt"), 2)])
+    return ("## Table IV: cost of a decision (CPU, seed 0)\n\n"
+            + _table(["method", "FLOPs / decision", "parameters", "peak memory (MB)", "select_action (ms)", "ADT in the harness (ms)"], rows)
+            + "\nThe paper's Table IV figures are not in the text this project has, so no paper column.\n")  # fmt: skip
+
+
+def _table_v(plan: Plan, res: Results, p: Profile) -> str:
+    rows = []
+    names = {"heuristic": "Heuristic", "astar": "NetworkX + A*", "paper": "Ours (paper's repair, eq. 1)", "optimal": "exact optimal (ours)"}
+    for s in ("heuristic", "astar", "paper", "optimal"):
+        if s not in p.strategies:
+            continue
+        label = "Ours" if s == "optimal" else f"Ours [{s} expert]"
+        e = plan.results[f"expert/{s}"]
+        ref = paper.TABLE_V.get(s)
+        pr = ref or (float("nan"),) * 4
+        rows.append([names[s], _f(e["apl"], 2), f"{100 * e['in_view_share']:.1f}%", f"{res.cell(label, 'ke', 'sr')} ({_f(pr[0])})",
+                     f"{res.cell(label, 'ke', 'apl', 2)} ({_f(pr[1], 2)})", f"{res.cell(label, 'ue', 'sr')} ({_f(pr[2])})",
+                     f"{res.cell(label, 'ue', 'apl', 2)} ({_f(pr[3], 2)})"])  # fmt: skip
+    return ("## Table V: GAIL-AOD + CMG trained on each expert strategy's data\n\n"
+            + _table(["expert strategy", "expert APL", "expert states with target in view", "KE SR (paper)", "KE APL (paper)", "UE SR (paper)",
+                      "UE APL (paper)"], rows))  # fmt: skip
+
+
+TABLE_VI_ROWS = {(False, False): "GAIL-AOD without GFE", (True, False): "GAIL-AOD", (False, True): "GAIL-AOD without GFE + Algorithm 1", (True, True): "Ours"}
+
+
+def _table_vi(res: Results) -> str:
+    rows = []
+    for (state, action), label in TABLE_VI_ROWS.items():
+        r = _row(res, label, paper.TABLE_VI[(state, action)])
+        rows.append(["✓" if state else "", "✓" if action else "", *r[1:]])
+    return "## Table VI: the CMG as state input (GFE) and as action decision (Algorithm 1)\n\n" + _table(["state input", "action decision", *_HEAD[1:]], rows)
+
+
+def _u_label(u: float) -> str:
+    return "Ours" if u == 0.5 else f"Ours u_th={u}"
+
+
+def _table_vii(res: Results, p: Profile) -> str:
+    rows = []
+    for u in p.u_th:
+        ref = paper.TABLE_VII.get(u, (float("nan"),) * 3)
+        carried = f"Ours u_th={u}, memory from scan 1"
+        rows.append([str(u), f"{_f(res.avg(_u_label(u), 'sr'))} ({_f(ref[0])})", f"{_f(res.avg(_u_label(u), 'apl'), 2)} ({_f(ref[1], 2)})",
+                     f"{_f(1000 * res.avg(_u_label(u), 'adt'), 2)} ({_f(ref[2])})", res.cell(carried, "ke", "sr"), res.cell(carried, "ke", "apl", 2),
+                     res.cell(carried, "ke", "memory_share"), res.cell(_u_label(u), "ke", "sr"), res.cell(_u_label(u), "ke", "memory_share")])  # fmt: skip
+    return ("## Table VII: the IoU threshold u_th of eq. (7)\n\n"
+            + _table(["u_th", "avg SR (paper)", "avg APL (paper)", "avg ADT ms (paper s)", "KE SR, memory from scan 1", "KE APL, memory from scan 1",
+                      "KE memory share, from scan 1", "KE SR, fresh memory", "KE memory share, fresh"], rows)
+            + "\n\"memory from scan 1\" is our reading of the known-environment protocol (`aod eval --memory-from`): each KE scan starts from the CMG "
+            "the same policy built over a task sequence in scan 1 of its home, where the objects stood elsewhere. \"fresh\": the CMG starts empty "
+            "in each test scan (Table III's protocol).\n")  # fmt: skip
+
+
+def _plot(path: Path, draw) -> str:  # noqa: ANN001
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = draw(plt)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return f"![{path.stem}](figures/{path.name})\n"
+
+
+def _fig7(plan: Plan, seeds: list[int], figures: Path) -> str:
+    runs = {"GAIL-AOD": "gail/optimal", **{m: f"drl/{m}" for m in DRL}}
+
+    def draw(plt):  # noqa: ANN001, ANN202
+        fig, ax = plt.subplots(figsize=(6.5, 3.8))
+        for label, key in runs.items():
+            curves = [plan.results[f"seed{s}/{key}"]["val_sr"] for s in seeds if f"seed{s}/{key}" in plan.results]
+            if not curves or not curves[0]:
+                continue
+            steps = [x for x, _ in curves[0]]
+            vals = [[c[i][1] for c in curves if i < len(c)] for i in range(len(steps))]
+            mu = [statistics.mean(v) for v in vals]
+            sd = [statistics.pstdev(v) for v in vals]
+            ax.plot(steps, mu, "-o", ms=3, label=label)
+            ax.fill_between(steps, [a - b for a, b in zip(mu, sd, strict=True)], [a + b for a, b in zip(mu, sd, strict=True)], alpha=0.15)
+        ax.set_xlabel("iteration (128 env frames each)")
+        ax.set_ylabel("validation SR (train scans)")
+        ax.set_ylim(0, 1)
+        ax.legend(fontsize=7)
+        return fig, ax
+
+    return ("## Fig. 7: validation SR along training (mean and deviation over seeds)\n\n" + _plot(figures / "fig7_validation_sr.png", draw)
+            + "\nGAIL-AOD starts from its behaviour-cloning warm start; the deep-RL baselines from scratch, the same frame budget each.\n")  # fmt: skip
+
+
+def _fig8(res: Results, figures: Path) -> str:
+    methods = ["Expert", "REINFORCE", "DQN", "DQN-C", "D3QN", "D3QN-C", "BC", "GAIL-AOD", "Ours"]
+
+    def draw(plt):  # noqa: ANN001, ANN202
+        fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), sharey=True)
+        for ax, part in zip(axes, ("ke", "ue"), strict=True):
+            runs = res.runs("Expert", part)
+            bins = list(runs[0]["path_length_bins"]) if runs else []
+            width = 0.8 / len(methods)
+            for k, m in enumerate(methods):
+                rs = res.runs(m, part)
+                if not rs:
+                    continue
+                share = [statistics.mean(r["path_length_bins"][b] / max(1, r["successes"]) for r in rs) for b in bins]
+                ax.bar([i + k * width for i in range(len(bins))], share, width, label=m)
+            ax.set_xticks([i + 0.4 for i in range(len(bins))], bins)
+            ax.set_title(part.upper())
+            ax.set_xlabel("path length of successful tasks")
+        axes[0].set_ylabel("share of successful tasks")
+        axes[1].legend(fontsize=6)
+        return fig, axes
+
+    return "## Fig. 8: path lengths of successful tasks\n\n" + _plot(figures / "fig8_path_lengths.png", draw)
+
+
+def _n_label(n: int) -> str:
+    return "Ours" if n == DEFAULT_N else f"Ours n={n}"
+
+
+def _fig10(res: Results, p: Profile, figures: Path) -> str:
+    ns = sorted(p.n_steps)
+
+    def draw(plt):  # noqa: ANN001, ANN202
+        fig, ax = plt.subplots(figsize=(5.5, 3.5))
+        for part in ("ke", "ue"):
+            ax.plot(ns, [res.mean(_n_label(n), part, "sr") for n in ns], "-o", label=f"SR {part.upper()}")
+        ax.set_xlabel("n-step (sub-CMG radius)")
+        ax.set_ylabel("SR")
+        ax.set_ylim(0, 1)
+        ax.legend(fontsize=7)
+        return fig, ax
+
+    rows = [[str(n), res.cell(_n_label(n), "ke", "sr"), res.cell(_n_label(n), "ke", "apl", 2), res.cell(_n_label(n), "ue", "sr"),
+             res.cell(_n_label(n), "ue", "apl", 2)] for n in ns]  # fmt: skip
+    return ("## Fig. 10: GAIL-AOD + CMG trained and evaluated at each n-step\n\n" + _plot(figures / "fig10_n_step.png", draw) + "\n"
+            + _table(["n", "KE SR", "KE APL", "UE SR", "UE APL"], rows)
+            + "\nThe paper reports n = 3 best (its Fig. 10 values are not in our text).\n")  # fmt: skip
+
+
+def _check(text: str, holds: bool, numbers: str) -> list[str]:
+    return [text, "holds" if holds else "does not hold", numbers]
+
+
+def _orderings(plan: Plan, res: Results, p: Profile) -> str:
+    rows = []
+    sr = {s: res.avg("Ours" if s == "optimal" else f"Ours [{s} expert]", "sr") for s in p.strategies}
+    if {"astar", "heuristic"} <= set(sr):
+        best = max(sr.get("optimal", 0), sr.get("paper", 0))
+        rows.append(_check("expert strategies: ours/optimal > A* only and heuristic in SR", best > sr["astar"] and best > sr["heuristic"],
+                           ", ".join(f"{k} {_f(v)}" for k, v in sr.items())))  # fmt: skip
+        apl = {s: plan.results[f"expert/{s}"]["apl"] for s in p.strategies}
+        rows.append(_check("expert strategies: heuristic has the longest expert paths", max(apl, key=apl.get) == "heuristic",
+                           ", ".join(f"{k} {_f(v, 2)}" for k, v in apl.items())))  # fmt: skip
+    a, b = res.avg("GAIL-AOD without GFE", "sr"), res.avg("GAIL-AOD", "sr")
+    rows.append(_check("CMG as state input raises SR (Table VI, row 2 vs 1)", b > a, f"{_f(a)} -> {_f(b)}"))
+    ga, oa = res.avg("GAIL-AOD", "apl"), res.avg("Ours", "apl")
+    gt, ot = res.avg("GAIL-AOD", "adt"), res.avg("Ours", "adt")
+    rows.append(_check("CMG as action decision cuts APL and ADT (row 4 vs 2)", oa < ga and ot < gt,
+                       f"APL {_f(ga, 2)} -> {_f(oa, 2)}, ADT {_f(1000 * gt, 2)} -> {_f(1000 * ot, 2)} ms"))  # fmt: skip
+    us = {u: res.avg(_u_label(u), "sr") for u in p.u_th}
+    top = max(us.values())
+    rows.append(_check("u_th = 0.5 best (Table VII)", us.get(0.5, -1) >= top and list(us.values()).count(top) == 1,
+                       ", ".join(f"{u}: {_f(v)}" for u, v in us.items()) + _u_reason(res, p)))  # fmt: skip
+    ns = {n: res.avg(_n_label(n), "sr") for n in p.n_steps}
+    rows.append(_check("n = 3 best (Fig. 10)", ns.get(3, -1) >= max(ns.values()) and list(ns.values()).count(max(ns.values())) == 1,
+                       ", ".join(f"n={n}: {_f(v)}" for n, v in sorted(ns.items()))))  # fmt: skip
+    return "## The paper's orderings, on our numbers\n\n" + _table(["claim", "here", "numbers (avg SR unless said)"], rows)
+
+
+def _u_reason(res: Results, p: Profile) -> str:
+    """Why u_th may not matter: the share of decisions Algorithm 1's memory took at each u_th."""
+    shares = [res.mean(_u_label(u), "ke", "memory_share") for u in p.u_th]
+    if len({round(s, 4) for s in shares[:-1] if s == s}) <= 1:
+        return f"; KE memory share is the same at every u_th below 1.0 ({_f(shares[0])}): the threshold changes no decision there"
+    return ""
+
+
+def _goal(res: Results) -> str:
+    lines = ["## The project's goal for Ours: SR ≥ 0.95 KE and ≥ 0.90 UE, APL within 1.1× of the exact expert's\n"]
+    for part in ("ke", "ue"):
+        sr = res.mean("Ours", part, "sr")
+        apl, opt = res.mean("Ours", part, "apl"), res.mean("Ours", part, "optimal_apl")
+        met = sr >= GOAL_SR[part] and apl <= GOAL_APL_RATIO * opt
+        runs = res.runs("Ours", part)
+        fails: dict[str, int] = {}
+        for r in runs:
+            for k, v in r["failures"].items():
+                fails[k] = fails.get(k, 0) + v
+        div = runs[0]["divergence"] if runs else {}
+        lines.append(f"- **{part.upper()}**: SR {_f(sr)} (goal {GOAL_SR[part]}: {'met' if sr >= GOAL_SR[part] else f'short by {GOAL_SR[part] - sr:.3f}'}), "
+                     f"APL {_f(apl, 2)} vs the exact expert's {_f(opt, 2)} on the same tasks (×{_f(apl / opt if opt else float('nan'), 2)}); "
+                     f"{'goal met' if met else 'goal not met'}. Failures (all seeds): {fails or 'none'}; "
+                     f"memory share {res.cell('Ours', part, 'memory_share')}; "
+                     f"first step off an optimal path on failed tasks (seed 0): median step {_f(div.get('median_step', float('nan')), 1)}, "
+                     f"by branch {div.get('branch', {})}, most often {div.get('top', [])}.")  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def _episodes(res: Results, out: Path, figures: Path) -> str:
+    """Fig. 9 / Fig. 14: the same hard KE task (the longest for the exact expert) drawn for each method."""
+    import json
+
+    from aod_lerobot.eval.viewer import show_episode
+
+    ours = res.runs("Ours", "ke")
+    if not ours:
+        return ""
+    records = [json.loads(x) for x in Path(ours[0]["tasks_file"]).read_text().splitlines()]
+    index = max(range(len(records)), key=lambda i: records[i]["optimal_length"])
+    rec = records[index]
+    lines = [f"## Fig. 9: one hard KE task for every method (seed 0): {rec['scene']}, target {rec['target']}, start {rec['start']}, "
+             f"exact expert {rec['optimal_length']} steps\n",
+             "Drawn by `aod show episode --tasks RUN/tasks.jsonl --index N --out FILE.png`: frames with the target's box, the path on the map, "
+             "each decision coloured by the branch that took it.\n"]  # fmt: skip
+    for m in ("REINFORCE", "DQN", "D3QN-C", "BC", "BC-G", "GAIL-AOD", "Ours"):
+        runs = res.runs(m, "ke")
+        if not runs:
+            continue
+        png = figures / f"episode_{m.replace(' ', '_')}.png"
+        show_episode(Path(runs[0]["tasks_file"]), index, png, out / "scenes")
+        lines.append(f"**{m}**\n\n![{m}](figures/{png.name})\n")
+    return "\n".join(lines)
