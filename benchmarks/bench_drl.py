@@ -16,50 +16,14 @@ import argparse
 import json
 import shutil
 import statistics
-import subprocess
-import sys
 from pathlib import Path
 
 from common import aod, demo_scans, evaluate, mean_std
 
-DRL = {
-    "REINFORCE": ["reinforce", "--policy.type=aod_reinforce"],
-    "DQN": ["dqn", "--policy.type=aod_dqn", "--policy.variant=dqn"],
-    "DQN-C": ["dqn", "--policy.type=aod_dqn", "--policy.variant=dqn_c"],
-    "D3QN": ["dqn", "--policy.type=aod_dqn", "--policy.variant=d3qn"],
-    "D3QN-C": ["dqn", "--policy.type=aod_dqn", "--policy.variant=d3qn_c"],
-}
+from aod_lerobot.eval.cost import decision_cost
+from aod_lerobot.reproduce.pipeline import DRL
+
 CONVERGED = 0.95  # Min-Epochs: the first checkpoint whose mean KE/UE SR reaches 95% of the run's best
-
-
-def cost(ckpt: Path) -> dict:
-    """FLOPs, parameters and peak memory of one decision, in a fresh process (peak RSS is per process)."""
-    code = f"""
-import json, resource, time, torch
-from torch.utils.flop_counter import FlopCounterMode
-import aod_lerobot.policies
-from aod_lerobot.avdb.state import STATE_DIM
-from aod_lerobot.eval.agents import LeRobotAgent
-a = LeRobotAgent({str(ckpt)!r})
-w, h = a.resolution
-cfg = a.policy.config
-batch = {{"observation.image": torch.rand(1, 3, h, w), "observation.state": torch.rand(1, STATE_DIM)}}
-if "observation.cmg" in cfg.input_features:
-    batch["observation.cmg"] = torch.rand(1, 150)
-before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-with FlopCounterMode(display=False) as fc:
-    a.policy.select_action(batch)
-a.policy.reset()
-times = []
-for i in range(40):
-    t0 = time.perf_counter(); a.policy.select_action(batch); times.append(time.perf_counter() - t0)
-print(json.dumps({{"flops": fc.get_total_flops(), "params": sum(p.numel() for p in a.policy.parameters()),
-                  "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "decision_s": sorted(times)[20]}}))
-"""
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise RuntimeError(proc.stderr[-2000:])
-    return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
 def main() -> None:
@@ -159,7 +123,7 @@ def main() -> None:
     for m, ckpt in cost_rows.items():
         if not ckpt:
             continue
-        c = cost(Path(ckpt))
+        c = decision_cost(Path(ckpt))
         if m in runs:
             mins = []
             for r in runs[m]:

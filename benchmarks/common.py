@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import re
 import shutil
-import statistics
 import subprocess
 import sys
 import time
@@ -16,6 +15,7 @@ from aod_lerobot.avdb.synth.generate import load_split
 from aod_lerobot.cmg import CMGAgent
 from aod_lerobot.demo import lerobot_train_command
 from aod_lerobot.eval import make_agent, run_long_term
+from aod_lerobot.reproduce.report import mean_std  # noqa: F401 - the benchmark scripts take it from here
 
 _SPS = re.compile(r"smp/s:(\d+)")
 
@@ -58,15 +58,6 @@ def evaluate(spec: str, scans: list[Path], tasks: int | str, seed: int = 0, *, c
         agent = CMGAgent(agent, use_memory=cmg and memory, **cmg_kw)
     summary, _ = run_long_term(agent, scans, tasks_per_scene=tasks, seed=seed, resolution=res, progress=False)
     return summary
-
-
-def mean_std(xs: list[float], nd: int = 3) -> str:
-    xs = [x for x in xs if x == x]
-    if not xs:
-        return "-"
-    if len(xs) == 1:
-        return f"{xs[0]:.{nd}f}"
-    return f"{statistics.mean(xs):.{nd}f} ± {statistics.stdev(xs):.{nd}f}"
 
 
 def fmt(x: float, nd: int = 3) -> str:

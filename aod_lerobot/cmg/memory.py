@@ -131,10 +131,18 @@ class LongTermMemory:
 
 
 def frame_overlap(graph: ContextualizedMemoryGraph, scene: Scene) -> float:
-    """Share of the graph's nodes within its position tolerance of one of `scene`'s positions."""
+    """Share of the graph's nodes that stand at one of `scene`'s positions: within half the distance
+    between neighbouring positions of the scan (the graph's own tolerance can be wider, since a
+    diagonal move sets its step)."""
     if not graph.poses:
         return 1.0
     nodes = np.asarray(graph.poses)[:, :2]
     positions = np.unique(np.round(scene.poses[:, :2], 3), axis=0)
+    if len(positions) > 1:
+        gaps = np.hypot(positions[:, None, 0] - positions[None, :, 0], positions[:, None, 1] - positions[None, :, 1])
+        np.fill_diagonal(gaps, np.inf)
+        tol = min(graph.pos_tol, 0.5 * float(np.median(gaps.min(axis=1))))
+    else:
+        tol = graph.pos_tol
     d = np.hypot(nodes[:, None, 0] - positions[None, :, 0], nodes[:, None, 1] - positions[None, :, 1]).min(axis=1)
-    return float((d <= graph.pos_tol).mean())
+    return float((d <= tol).mean())
