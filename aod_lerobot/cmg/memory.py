@@ -58,15 +58,16 @@ class LongTermMemory:
 
     # -- scans and tasks ----------------------------------------------------------------------
     def reset_scan(self, scene: Scene, *, keep: bool = False) -> ContextualizedMemoryGraph:
-        """Switch to `scene`'s CMG. `keep=False` (evaluation) starts it afresh, or from its file in
-        `memory_dir`; `keep=True` (training over many episodes) goes on with the one already built."""
+        """Switch to `scene`'s CMG. `keep=False` (evaluation) starts it from its file in `memory_dir`,
+        else from the memory carried from another scan (`carry`), else afresh; `keep=True` (training
+        over many episodes) goes on with the one already built."""
         if not (keep and scene.name in self.graphs):
             path = self.memory_path(scene.name)
-            if scene.name in self.carried:
+            if path is not None and path.is_file():  # this scan's own memory, saved by an earlier run, goes on
+                self.graphs[scene.name] = ContextualizedMemoryGraph.load(path, scene=scene.name)
+            elif scene.name in self.carried:
                 self.graphs[scene.name] = copy.deepcopy(self.carried[scene.name])
                 self.graphs[scene.name].scene = scene.name
-            elif path is not None and path.is_file():
-                self.graphs[scene.name] = ContextualizedMemoryGraph.load(path, scene=scene.name)
             else:
                 self.graphs[scene.name] = ContextualizedMemoryGraph(scene.translation_step, scene.rotation_step, scene.name, view_tol=self.config.view_tol)
             self._odometry[scene.name] = Odometry(self.config.odometry, self.config.odometry_noise, seed=[self.config.seed, scan_seed(scene.name)])

@@ -96,6 +96,7 @@ def write_report(out: Path, p: Profile, plan: Plan, seeds: list[int], *, command
         _orderings(plan, res, p),
         _goal(res),
         _episodes(res, out, figures),
+        _times(plan),
     ]
     path = out / "REPORT.md"
     tmp = path.with_suffix(".md.tmp")
@@ -344,6 +345,29 @@ def _goal(res: Results) -> str:
                      f"first step off an optimal path on failed tasks (seed 0): median step {_f(div.get('median_step', float('nan')), 1)}, "
                      f"by branch {div.get('branch', {})}, most often {div.get('top', [])}.")  # fmt: skip
     return "\n".join(lines) + "\n"
+
+
+STAGES = {"scenes": "scans and their statistics", "expert": "expert planning (4 strategies)", "dataset": "LeRobot datasets of images",
+          "features": "LeRobot datasets of the BC encoder's features", "bc": "BC (lerobot-train)", "bcg": "BC-G (lerobot-train)",
+          "gail_warm": "GAIL-AOD warm starts (lerobot-train)", "gail": "GAIL-AOD adversarial phases (aod train gail)",
+          "classifier": "the -C rewards' classifier (aod train classifier)", "drl": "deep-RL baselines (aod train dqn / reinforce)",
+          "eval": "evaluations (the long-term harness)", "cost": "Table IV measurements"}  # fmt: skip
+
+
+def stage_of(step: str) -> str:
+    """`seed0/gail_warm/paper` -> `gail_warm`; `expert/astar` -> `expert`."""
+    parts = step.split("/")
+    return parts[1] if parts[0].startswith("seed") and len(parts) > 1 else parts[0]
+
+
+def _times(plan: Plan) -> str:
+    """Compute time per stage (as each step recorded it when it ran, reused steps included)."""
+    by: dict[str, list[float]] = {}
+    for name, seconds in plan.seconds.items():
+        by.setdefault(stage_of(name), []).append(seconds)
+    total = sum(plan.seconds.values()) or 1.0
+    rows = [[STAGES.get(k, k), str(len(v)), f"{sum(v) / 60:.1f}", f"{100 * sum(v) / total:.0f}%"] for k, v in by.items()]
+    return "## Where the time went\n\n" + _table(["stage", "steps", "minutes", "share"], rows)
 
 
 def _episodes(res: Results, out: Path, figures: Path) -> str:
