@@ -159,6 +159,21 @@ def _remembered_path() -> tuple[ContextualizedMemoryGraph, list[int]]:
     return g, nodes
 
 
+def test_an_end_state_that_a_later_success_moved_on_from_is_dropped() -> None:
+    """Found on an 8x45 KE scan with scan 1's memory: a later success passed through scan 1's end state
+    and went on (the object had moved), yet plans still stopped there and said done too far away."""
+    g, nodes = _remembered_path()
+    far = g.locate((0.9, 0, 0), np.zeros(4))
+    g.add_edge(nodes[2], FORWARD, far)
+    box = (0.4, 0.4, 0.6, 0.6)
+    g.commit(12, [(nodes[1], box, FORWARD), (nodes[2], box, FORWARD), (far, box, DONE)])
+    assert g.end_states[12] == {far}
+    assert g.plan(nodes[0], 12) == [FORWARD, FORWARD, FORWARD, DONE]
+    # A success that stops at a node again makes it an end state again; the other one, not revisited, stays.
+    g.commit(12, [(nodes[1], box, FORWARD), (nodes[2], box, DONE)])
+    assert g.end_states[12] == {nodes[2], far} and g.plan(nodes[0], 12) == [FORWARD, FORWARD, DONE]
+
+
 def test_every_branch_of_algorithm_1_can_act() -> None:
     g, nodes = _remembered_path()
     box = (0.4, 0.4, 0.6, 0.6)

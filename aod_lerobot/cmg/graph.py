@@ -133,12 +133,20 @@ class ContextualizedMemoryGraph:
 
     # -- local memory -----------------------------------------------------------------------
     def commit(self, target: int, steps: list[tuple[int, tuple[float, float, float, float] | None, int]]) -> None:
-        """Write a *successful* task's (node, box, action) steps into the LM; its last node is an end state."""
+        """Write a *successful* task's (node, box, action) steps into the LM; its last node is an end state.
+
+        A node stays an end state only while its latest memory for the target is `done`: a later
+        success that went on from there (objects moved, or a better place to stop) overwrites it, and a
+        plan to it would then stop where the newer memory says to move on."""
+        latest: dict[int, int] = {}
         for node, box, action in steps:
             if box is not None:
                 self.memory.setdefault(node, {})[target] = Memory(tuple(float(v) for v in box), int(action))
+                latest[node] = int(action)
+        ends = self.end_states.setdefault(target, set())
+        ends -= {n for n, a in latest.items() if a != DONE}
         if steps and steps[-1][2] == DONE:
-            self.end_states.setdefault(target, set()).add(steps[-1][0])
+            ends.add(steps[-1][0])
 
     def remembered(self, node: int, target: int) -> Memory | None:
         return self.memory.get(node, {}).get(target)

@@ -343,7 +343,7 @@ def _goal(res: Results) -> str:
                      f"{'goal met' if met else 'goal not met'}. Failures (all seeds): {fails or 'none'}; "
                      f"memory share {res.cell('Ours', part, 'memory_share')}; "
                      f"first step off an optimal path on failed tasks (seed 0): median step {_f(div.get('median_step', float('nan')), 1)}, "
-                     f"by branch {div.get('branch', {})}, most often {div.get('top', [])}.")  # fmt: skip
+                     f"by branch {div.get('branch', {})}, most often {', '.join(f'{what} ({n})' for what, n in div.get('top', [])) or '-'}.")  # fmt: skip
     return "\n".join(lines) + "\n"
 
 
