@@ -199,8 +199,8 @@ def _train_gail(cfg: DemoConfig, features: Path, bc: Path) -> Path:
 
 
 def _evaluate(cfg: DemoConfig, parts: dict[str, list[Path]], bc: Path, gail: Path) -> list[dict]:
-    from aod_lerobot.cmg import CMGAgent
-    from aod_lerobot.eval import make_agent, run_long_term, write_results
+    from aod_lerobot.eval import run_long_term, write_results
+    from aod_lerobot.eval.agents import make_eval_agent
 
     rows = []
     methods = (("Random", "random", "random", False), ("Forward", "forward", "forward", False), ("Expert", "expert", "expert", False),
@@ -208,11 +208,8 @@ def _evaluate(cfg: DemoConfig, parts: dict[str, list[Path]], bc: Path, gail: Pat
     for label, spec, name, cmg in methods:
         row = {"method": label}
         for part, key in (("KE", "ke_test"), ("UE", "ue_test")):
-            agent = make_agent(spec, seed=cfg.seed)
-            resolution = getattr(agent, "resolution", cfg.resolution)
-            if cmg or getattr(agent, "uses_cmg_feature", False):
-                # GAIL-AOD takes the CMG feature as an input (memory decisions off); Ours adds Algorithm 1.
-                agent = CMGAgent(agent, use_memory=cmg)
+            # GAIL-AOD takes the CMG feature as an input (memory decisions off); Ours adds Algorithm 1.
+            agent, resolution = make_eval_agent(spec, cfg.seed, memory=cmg, resolution=cfg.resolution)
             summary, results = run_long_term(agent, parts[key], tasks_per_scene=cfg.tasks_per_scene, seed=cfg.seed, resolution=resolution)
             write_results(cfg.out / "eval" / f"{name}_{part.lower()}", summary, results)
             row.update({f"{part} SR": round(summary["sr"], 3), f"{part} SPL": _r(summary["spl"]), f"{part} APL": _r(summary["apl"]),

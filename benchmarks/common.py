@@ -12,9 +12,9 @@ import time
 from pathlib import Path
 
 from aod_lerobot.avdb.synth.generate import load_split
-from aod_lerobot.cmg import CMGAgent
 from aod_lerobot.demo import lerobot_train_command
-from aod_lerobot.eval import make_agent, run_long_term
+from aod_lerobot.eval import run_long_term
+from aod_lerobot.eval.agents import make_eval_agent
 from aod_lerobot.reproduce.report import mean_std  # noqa: F401 - the benchmark scripts take it from here
 
 _SPS = re.compile(r"smp/s:(\d+)")
@@ -50,12 +50,9 @@ def aod(args: list[str]) -> float:
     return time.perf_counter() - t0
 
 
-def evaluate(spec: str, scans: list[Path], tasks: int | str, seed: int = 0, *, cmg: bool = False, memory: bool = True, **cmg_kw: object) -> dict:
+def evaluate(spec: str, scans: list[Path], tasks: int | str, seed: int = 0, *, cmg: bool = False, memory: bool = True) -> dict:
     """The long-term harness on `scans`; a policy taking the CMG feature is wrapped (memory off unless `cmg`)."""
-    agent = make_agent(spec, seed=seed)
-    res = getattr(agent, "resolution", (160, 90))
-    if cmg or getattr(agent, "uses_cmg_feature", False):
-        agent = CMGAgent(agent, use_memory=cmg and memory, **cmg_kw)
+    agent, res = make_eval_agent(spec, seed, memory=cmg and memory)
     summary, _ = run_long_term(agent, scans, tasks_per_scene=tasks, seed=seed, resolution=res, progress=False)
     return summary
 

@@ -133,8 +133,8 @@ def _plan_seed(plan: Plan, out: Path, p: Profile, seed: int) -> None:
             name = f"seed{seed}/eval/{label}/{part}"
             settings = {"tasks": p.tasks_per_scene, "memory": row["memory"], "u_th": row["u_th"], "carried": row["carried"], "seed": seed}
             plan.add(name, settings, deps, partial(_evaluate, out, p, spec, part, row, seed, d / "eval" / _slug(label) / part))
-    for method in ("REINFORCE", "DQN", "D3QN", "BC", "BC-G", "GAIL-AOD"):
-        if seed == 0:
+    if seed == 0:  # Table IV: one seed's networks
+        for method in ("REINFORCE", "DQN", "D3QN", "BC", "BC-G", "GAIL-AOD"):
             policy = evaluations(p)[method]["policy"]
             plan.add(f"seed0/cost/{method}", {}, [checkpoints[policy]], partial(_cost, d / policy / CHECKPOINT))
 
@@ -264,15 +264,12 @@ def _classifier(out: Path, p: Profile) -> dict:
 
 
 def _evaluate(out: Path, p: Profile, spec: str, part: str, row: dict, seed: int, dest: Path) -> dict:
-    from aod_lerobot.cmg import CMGAgent
-    from aod_lerobot.eval import make_agent, run_long_term, write_results
+    from aod_lerobot.eval import run_long_term, write_results
+    from aod_lerobot.eval.agents import make_eval_agent
     from aod_lerobot.eval.known_env import carry_memories
     from aod_lerobot.reproduce.stats import first_divergences
 
-    agent = make_agent(spec, seed=seed)
-    resolution = getattr(agent, "resolution", p.resolution)
-    if row["memory"] or getattr(agent, "uses_cmg_feature", False):
-        agent = CMGAgent(agent, u_th=row["u_th"], use_memory=row["memory"])
+    agent, resolution = make_eval_agent(spec, seed, memory=row["memory"], u_th=row["u_th"], resolution=p.resolution)
     scans = _scans(out, p, part)
     carried = None
     if row["carried"]:
