@@ -15,15 +15,14 @@ from pathlib import Path
 import numpy as np
 from common import demo_scans, fmt
 
-from aod_lerobot.cmg import CMGAgent
 from aod_lerobot.cmg.graph import iou
-from aod_lerobot.eval import make_agent, run_long_term
+from aod_lerobot.eval import run_long_term
+from aod_lerobot.eval.agents import make_eval_agent
 from aod_lerobot.eval.known_env import carry_memories
 
 
 def run(ckpt: Path, ke: list[Path], scenes: Path, tasks: int, u_th: float, carried: bool) -> tuple[dict, np.ndarray]:
-    inner = make_agent(str(ckpt))
-    agent = CMGAgent(inner, u_th=u_th)
+    agent, resolution = make_eval_agent(str(ckpt), 0, memory=True, u_th=u_th)
     ious: list[float] = []
     agrees = agent._agrees
 
@@ -36,9 +35,9 @@ def run(ckpt: Path, ke: list[Path], scenes: Path, tasks: int, u_th: float, carri
     agent._agrees = spy
     recording = False
     if carried:
-        carry_memories(agent, ke, scenes, tasks_per_scene=tasks, seed=0, resolution=inner.resolution, progress=False)
+        carry_memories(agent, ke, scenes, tasks_per_scene=tasks, seed=0, resolution=resolution, progress=False)
     recording = True
-    summary, _ = run_long_term(agent, ke, tasks_per_scene=tasks, seed=0, resolution=inner.resolution, progress=False)
+    summary, _ = run_long_term(agent, ke, tasks_per_scene=tasks, seed=0, resolution=resolution, progress=False)
     return summary, np.asarray(ious)
 
 

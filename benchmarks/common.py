@@ -15,7 +15,7 @@ from aod_lerobot.avdb.synth.generate import load_split
 from aod_lerobot.demo import lerobot_train_command
 from aod_lerobot.eval import run_long_term
 from aod_lerobot.eval.agents import make_eval_agent
-from aod_lerobot.reproduce.report import mean_std  # noqa: F401 - the benchmark scripts take it from here
+from aod_lerobot.reproduce.report import fmt, mean_std  # noqa: F401 - the benchmark scripts take them from here
 
 _SPS = re.compile(r"smp/s:(\d+)")
 
@@ -55,7 +55,3 @@ def evaluate(spec: str, scans: list[Path], tasks: int | str, seed: int = 0, *, c
     agent, res = make_eval_agent(spec, seed, memory=cmg and memory)
     summary, _ = run_long_term(agent, scans, tasks_per_scene=tasks, seed=seed, resolution=res, progress=False)
     return summary
-
-
-def fmt(x: float, nd: int = 3) -> str:
-    return "-" if x != x else f"{x:.{nd}f}"

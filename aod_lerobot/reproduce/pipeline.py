@@ -23,7 +23,7 @@ from pathlib import Path
 from aod_lerobot.avdb.synth.generate import load_split, make_split
 from aod_lerobot.demo import lerobot_train_command
 from aod_lerobot.reproduce.plan import Plan
-from aod_lerobot.reproduce.profile import Profile
+from aod_lerobot.reproduce.profile import DEFAULT_N, Profile
 
 DRL: dict[str, list[str]] = {
     "REINFORCE": ["reinforce", "--policy.type=aod_reinforce"],
@@ -32,7 +32,7 @@ DRL: dict[str, list[str]] = {
     "D3QN": ["dqn", "--policy.type=aod_dqn", "--policy.variant=d3qn"],
     "D3QN-C": ["dqn", "--policy.type=aod_dqn", "--policy.variant=d3qn_c"],
 }
-DEFAULT_N = 3
+DEFAULT_U_TH = 0.5  # eq. (7)'s threshold the main rows use (the paper's best)
 CHECKPOINT = Path("checkpoints") / "last" / "pretrained_model"
 
 
@@ -44,12 +44,32 @@ def gail_variants(p: Profile) -> dict[str, tuple[str, int, bool]]:
     return out
 
 
+def strategy_label(strategy: str) -> str:
+    """The row of GAIL-AOD + CMG trained on `strategy`'s expert data (Table V)."""
+    return "Ours" if strategy == "optimal" else f"Ours [{strategy} expert]"
+
+
+def n_label(n: int) -> str:
+    """The row of GAIL-AOD + CMG trained and evaluated at sub-CMG radius `n` (Fig. 10)."""
+    return "Ours" if n == DEFAULT_N else f"Ours n={n}"
+
+
+def u_label(u: float) -> str:
+    """The row of GAIL-AOD + CMG at threshold `u` with a fresh CMG per scan (Table VII)."""
+    return "Ours" if u == DEFAULT_U_TH else f"Ours u_th={u}"
+
+
+def carried_label(u: float) -> str:
+    """The KE row at threshold `u` whose CMG is carried from scan 1 (Table VII, `eval.known_env`)."""
+    return f"Ours u_th={u}, memory from scan 1"
+
+
 def evaluations(p: Profile) -> dict[str, dict]:
     """Every evaluated row of one seed: label -> what runs (a policy spec key), whether Algorithm 1
     decides (`memory`), its u_th, the parts it runs on and whether KE carries scan 1's memory."""
     rows: dict[str, dict] = {}
 
-    def add(label: str, policy: str, memory: bool = False, u_th: float = 0.5, parts: tuple[str, ...] = ("ke", "ue"), carried: bool = False) -> None:
+    def add(label: str, policy: str, memory: bool = False, u_th: float = DEFAULT_U_TH, parts: tuple[str, ...] = ("ke", "ue"), carried: bool = False) -> None:
         rows[label] = {"policy": policy, "memory": memory, "u_th": u_th, "parts": parts, "carried": carried}
 
     add("Expert", "expert")
@@ -63,16 +83,16 @@ def evaluations(p: Profile) -> dict[str, dict]:
     add("Ours", "gail/optimal", memory=True)
     for s in p.strategies:
         if s != "optimal":
-            add(f"Ours [{s} expert]", f"gail/{s}", memory=True)
+            add(strategy_label(s), f"gail/{s}", memory=True)
     add("GAIL-AOD without GFE", "gail/no_gfe")
     add("GAIL-AOD without GFE + Algorithm 1", "gail/no_gfe", memory=True)
     for n in p.n_steps:
         if n != DEFAULT_N:
-            add(f"Ours n={n}", f"gail/n{n}", memory=True)
+            add(n_label(n), f"gail/n{n}", memory=True)
     for u in p.u_th:
-        if u != 0.5:
-            add(f"Ours u_th={u}", "gail/optimal", memory=True, u_th=u)
-        add(f"Ours u_th={u}, memory from scan 1", "gail/optimal", memory=True, u_th=u, parts=("ke",), carried=True)
+        if u != DEFAULT_U_TH:
+            add(u_label(u), "gail/optimal", memory=True, u_th=u)
+        add(carried_label(u), "gail/optimal", memory=True, u_th=u, parts=("ke",), carried=True)
     return rows
 
 
@@ -103,7 +123,8 @@ def _plan_seed(plan: Plan, out: Path, p: Profile, seed: int) -> None:
     plan.add(f"seed{seed}/bcg", {**lerobot, "steps": p.bc_steps}, ["dataset/images"],
              partial(_lerobot_train, "aod_bc", images, d / "bcg", p.bc_steps, p.batch_size, seed, []))  # fmt: skip
     bc = d / "bc" / CHECKPOINT
-    for variant, (strategy, n, use_gfe) in gail_variants(p).items():
+    variants, rows = gail_variants(p), evaluations(p)
+    for variant, (strategy, n, use_gfe) in variants.items():
         feats = f"seed{seed}/features/{strategy}_n{n}"
         if feats not in plan.steps:
             plan.add(feats, {"n_step": n, "resolution": p.resolution}, [f"expert/{strategy}", f"seed{seed}/bc"],
@@ -123,9 +144,9 @@ def _plan_seed(plan: Plan, out: Path, p: Profile, seed: int) -> None:
                  f"--reward.classifier_path={out / 'classifier'}"]  # fmt: skip
         plan.add(f"seed{seed}/drl/{method}", {"steps": p.drl_steps, "seed": seed}, ["scenes", "classifier"],
                  partial(_aod_train, out, p, algo, flags, d / "drl" / method, p.drl_steps, seed))  # fmt: skip
-    checkpoints = {"bc": f"seed{seed}/bc", "bcg": f"seed{seed}/bcg", **{f"gail/{v}": f"seed{seed}/gail/{v}" for v in gail_variants(p)},
+    checkpoints = {"bc": f"seed{seed}/bc", "bcg": f"seed{seed}/bcg", **{f"gail/{v}": f"seed{seed}/gail/{v}" for v in variants},
                    **{f"drl/{m}": f"seed{seed}/drl/{m}" for m in DRL}}  # fmt: skip
-    for label, row in evaluations(p).items():
+    for label, row in rows.items():
         policy = row["policy"]
         spec = policy if policy in ("expert", "random", "forward") else str(d / policy / CHECKPOINT)
         deps = [checkpoints[policy]] if policy in checkpoints else ["scenes"]
@@ -135,7 +156,7 @@ def _plan_seed(plan: Plan, out: Path, p: Profile, seed: int) -> None:
             plan.add(name, settings, deps, partial(_evaluate, out, p, spec, part, row, seed, d / "eval" / _slug(label) / part))
     if seed == 0:  # Table IV: one seed's networks
         for method in ("REINFORCE", "DQN", "D3QN", "BC", "BC-G", "GAIL-AOD"):
-            policy = evaluations(p)[method]["policy"]
+            policy = rows[method]["policy"]
             plan.add(f"seed0/cost/{method}", {}, [checkpoints[policy]], partial(_cost, d / policy / CHECKPOINT))
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 from aod_lerobot.errors import AODInputError
 
 PROFILES_DIR = Path(__file__).resolve().parents[2] / "configs" / "reproduce"
+DEFAULT_N = 3  # the sub-CMG radius the main rows (Ours, GAIL-AOD) use, as in the paper
 
 
 @dataclass(frozen=True)
@@ -64,7 +65,7 @@ def load_profile(name_or_path: str | Path) -> Profile:
         raise AODInputError(f"{path}: field 'tasks_per_scene' must be a positive integer or 'all', got {tasks!r}")
     if "optimal" not in data["strategies"]:
         raise AODInputError(f"{path}: field 'strategies' must include 'optimal' (the main rows train on it)")
-    if 3 not in data["n_steps"]:
-        raise AODInputError(f"{path}: field 'n_steps' must include 3 (the default radius the main rows use)")
+    if DEFAULT_N not in data["n_steps"]:
+        raise AODInputError(f"{path}: field 'n_steps' must include {DEFAULT_N} (the default radius the main rows use)")
     return Profile(**{**data, "resolution": tuple(data["resolution"]), "strategies": tuple(data["strategies"]), "n_steps": tuple(data["n_steps"]),
                       "u_th": tuple(float(u) for u in data["u_th"]), "source": str(path)})  # fmt: skip

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 from aod_lerobot.reproduce import paper
-from aod_lerobot.reproduce.pipeline import DEFAULT_N, DRL
+from aod_lerobot.reproduce.pipeline import DEFAULT_N, DEFAULT_U_TH, DRL, carried_label, n_label, strategy_label, u_label
 from aod_lerobot.reproduce.plan import Plan
 from aod_lerobot.reproduce.profile import Profile
 
@@ -51,7 +51,8 @@ def mean_std(xs: list[float], nd: int = 3) -> str:
     return f"{statistics.mean(xs):.{nd}f} ± {statistics.stdev(xs):.{nd}f}"
 
 
-def _f(x: float, nd: int = 3, sign: bool = False) -> str:
+def fmt(x: float, nd: int = 3, sign: bool = False) -> str:
+    """`x` to `nd` places (signed with `sign`); "-" for a missing value (NaN)."""
     return "-" if x != x else (f"{x:+.{nd}f}" if sign else f"{x:.{nd}f}")
 
 
@@ -111,7 +112,7 @@ def _split_section(plan: Plan, p: Profile) -> str:
     for part, label in (("train", "train"), ("ke_test", "KE test"), ("ue_test", "UE test")):
         s = stats[part]
         per = [r["images"] for r in s["scans"]]
-        rows.append([label, ", ".join(r["scan"] for r in s["scans"]), f"{min(per)}-{max(per)}", str(s["tasks"]), _f(s["optimal_apl"], 2),
+        rows.append([label, ", ".join(r["scan"] for r in s["scans"]), f"{min(per)}-{max(per)}", str(s["tasks"]), fmt(s["optimal_apl"], 2),
                      " ".join(f"{k}: {v}" for k, v in s["optimal_length_bins"].items())])  # fmt: skip
     a = paper.AVDB
     return (f"## Split `{p.split}` (Table I)\n\n" + _table(["part", "scans", "images per scan", "tasks", "optimal APL", "optimal path lengths"], rows)
@@ -124,10 +125,10 @@ def _row(res: Results, label: str, ref: tuple[float, ...] | None) -> list[str]:
     cells = [label]
     for i, part in enumerate(("ke", "ue")):
         pr = ref[3 * i : 3 * i + 3] if ref else (float("nan"),) * 3
-        cells += [f"{res.cell(label, part, 'sr')} ({_f(pr[0])})", f"{res.cell(label, part, 'apl', 2)} ({_f(pr[1], 2)})",
-                  f"{res.cell(label, part, 'adt', 2, 1000)} ({_f(pr[2])})"]  # fmt: skip
+        cells += [f"{res.cell(label, part, 'sr')} ({fmt(pr[0])})", f"{res.cell(label, part, 'apl', 2)} ({fmt(pr[1], 2)})",
+                  f"{res.cell(label, part, 'adt', 2, 1000)} ({fmt(pr[2])})"]  # fmt: skip
     paper_avg = (ref[0] + ref[3]) / 2 if ref else float("nan")
-    cells += [_f(res.avg(label, "sr")), _f(res.avg(label, "sr") - paper_avg, sign=True)]
+    cells += [fmt(res.avg(label, "sr")), fmt(res.avg(label, "sr") - paper_avg, sign=True)]
     return cells
 
 
@@ -145,8 +146,8 @@ def _table_iv(plan: Plan, res: Results) -> str:
         c = plan.results.get(f"seed0/cost/{m}")
         if c:
             rows.append([m, f"{c['flops'] / 1e6:.1f} M", f"{c['params'] / 1e6:.2f} M", f"{c['peak_rss_mb']:.0f}", f"{1000 * c['decision_s']:.2f}",
-                         _f(1000 * res.avg(m, "adt"), 2)])  # fmt: skip
-    rows.append(["Ours", "= GAIL-AOD's (the CMG runs no network)", "", "", "", _f(1000 * res.avg("Ours", "adt"), 2)])
+                         fmt(1000 * res.avg(m, "adt"), 2)])  # fmt: skip
+    rows.append(["Ours", "= GAIL-AOD's (the CMG runs no network)", "", "", "", fmt(1000 * res.avg("Ours", "adt"), 2)])
     return ("## Table IV: cost of a decision (CPU, seed 0)\n\n"
             + _table(["method", "FLOPs / decision", "parameters", "peak memory (MB)", "select_action (ms)", "ADT in the harness (ms)"], rows)
             + "\nThe paper's Table IV figures are not in the text this project has, so no paper column.\n")  # fmt: skip
@@ -158,13 +159,13 @@ def _table_v(plan: Plan, res: Results, p: Profile) -> str:
     for s in ("heuristic", "astar", "paper", "optimal"):
         if s not in p.strategies:
             continue
-        label = "Ours" if s == "optimal" else f"Ours [{s} expert]"
+        label = strategy_label(s)
         e = plan.results[f"expert/{s}"]
         ref = paper.TABLE_V.get(s)
         pr = ref or (float("nan"),) * 4
-        rows.append([names[s], _f(e["apl"], 2), f"{100 * e['in_view_share']:.1f}%", f"{res.cell(label, 'ke', 'sr')} ({_f(pr[0])})",
-                     f"{res.cell(label, 'ke', 'apl', 2)} ({_f(pr[1], 2)})", f"{res.cell(label, 'ue', 'sr')} ({_f(pr[2])})",
-                     f"{res.cell(label, 'ue', 'apl', 2)} ({_f(pr[3], 2)})"])  # fmt: skip
+        rows.append([names[s], fmt(e["apl"], 2), f"{100 * e['in_view_share']:.1f}%", f"{res.cell(label, 'ke', 'sr')} ({fmt(pr[0])})",
+                     f"{res.cell(label, 'ke', 'apl', 2)} ({fmt(pr[1], 2)})", f"{res.cell(label, 'ue', 'sr')} ({fmt(pr[2])})",
+                     f"{res.cell(label, 'ue', 'apl', 2)} ({fmt(pr[3], 2)})"])  # fmt: skip
     return ("## Table V: GAIL-AOD + CMG trained on each expert strategy's data\n\n"
             + _table(["expert strategy", "expert APL", "expert states with target in view", "KE SR (paper)", "KE APL (paper)", "UE SR (paper)",
                       "UE APL (paper)"], rows))  # fmt: skip
@@ -181,18 +182,14 @@ def _table_vi(res: Results) -> str:
     return "## Table VI: the CMG as state input (GFE) and as action decision (Algorithm 1)\n\n" + _table(["state input", "action decision", *_HEAD[1:]], rows)
 
 
-def _u_label(u: float) -> str:
-    return "Ours" if u == 0.5 else f"Ours u_th={u}"
-
-
 def _table_vii(res: Results, p: Profile) -> str:
     rows = []
     for u in p.u_th:
         ref = paper.TABLE_VII.get(u, (float("nan"),) * 3)
-        carried = f"Ours u_th={u}, memory from scan 1"
-        rows.append([str(u), f"{_f(res.avg(_u_label(u), 'sr'))} ({_f(ref[0])})", f"{_f(res.avg(_u_label(u), 'apl'), 2)} ({_f(ref[1], 2)})",
-                     f"{_f(1000 * res.avg(_u_label(u), 'adt'), 2)} ({_f(ref[2])})", res.cell(carried, "ke", "sr"), res.cell(carried, "ke", "apl", 2),
-                     res.cell(carried, "ke", "memory_share"), res.cell(_u_label(u), "ke", "sr"), res.cell(_u_label(u), "ke", "memory_share")])  # fmt: skip
+        carried = carried_label(u)
+        rows.append([str(u), f"{fmt(res.avg(u_label(u), 'sr'))} ({fmt(ref[0])})", f"{fmt(res.avg(u_label(u), 'apl'), 2)} ({fmt(ref[1], 2)})",
+                     f"{fmt(1000 * res.avg(u_label(u), 'adt'), 2)} ({fmt(ref[2])})", res.cell(carried, "ke", "sr"), res.cell(carried, "ke", "apl", 2),
+                     res.cell(carried, "ke", "memory_share"), res.cell(u_label(u), "ke", "sr"), res.cell(u_label(u), "ke", "memory_share")])  # fmt: skip
     return ("## Table VII: the IoU threshold u_th of eq. (7)\n\n"
             + _table(["u_th", "avg SR (paper)", "avg APL (paper)", "avg ADT ms (paper s)", "KE SR, memory from scan 1", "KE APL, memory from scan 1",
                       "KE memory share, from scan 1", "KE SR, fresh memory", "KE memory share, fresh"], rows)
@@ -264,25 +261,21 @@ def _fig8(res: Results, figures: Path) -> str:
     return "## Fig. 8: path lengths of successful tasks\n\n" + _plot(figures / "fig8_path_lengths.png", draw)
 
 
-def _n_label(n: int) -> str:
-    return "Ours" if n == DEFAULT_N else f"Ours n={n}"
-
-
 def _fig10(res: Results, p: Profile, figures: Path) -> str:
     ns = sorted(p.n_steps)
 
     def draw(plt):  # noqa: ANN001, ANN202
         fig, ax = plt.subplots(figsize=(5.5, 3.5))
         for part in ("ke", "ue"):
-            ax.plot(ns, [res.mean(_n_label(n), part, "sr") for n in ns], "-o", label=f"SR {part.upper()}")
+            ax.plot(ns, [res.mean(n_label(n), part, "sr") for n in ns], "-o", label=f"SR {part.upper()}")
         ax.set_xlabel("n-step (sub-CMG radius)")
         ax.set_ylabel("SR")
         ax.set_ylim(0, 1)
         ax.legend(fontsize=7)
         return fig, ax
 
-    rows = [[str(n), res.cell(_n_label(n), "ke", "sr"), res.cell(_n_label(n), "ke", "apl", 2), res.cell(_n_label(n), "ue", "sr"),
-             res.cell(_n_label(n), "ue", "apl", 2)] for n in ns]  # fmt: skip
+    rows = [[str(n), res.cell(n_label(n), "ke", "sr"), res.cell(n_label(n), "ke", "apl", 2), res.cell(n_label(n), "ue", "sr"),
+             res.cell(n_label(n), "ue", "apl", 2)] for n in ns]  # fmt: skip
     return ("## Fig. 10: GAIL-AOD + CMG trained and evaluated at each n-step\n\n" + _plot(figures / "fig10_n_step.png", draw) + "\n"
             + _table(["n", "KE SR", "KE APL", "UE SR", "UE APL"], rows)
             + "\nThe paper reports n = 3 best (its Fig. 10 values are not in our text).\n")  # fmt: skip
@@ -294,35 +287,35 @@ def _check(text: str, holds: bool, numbers: str) -> list[str]:
 
 def _orderings(plan: Plan, res: Results, p: Profile) -> str:
     rows = []
-    sr = {s: res.avg("Ours" if s == "optimal" else f"Ours [{s} expert]", "sr") for s in p.strategies}
+    sr = {s: res.avg(strategy_label(s), "sr") for s in p.strategies}
     if {"astar", "heuristic"} <= set(sr):
         best = max(sr.get("optimal", 0), sr.get("paper", 0))
         rows.append(_check("expert strategies: ours/optimal > A* only and heuristic in SR", best > sr["astar"] and best > sr["heuristic"],
-                           ", ".join(f"{k} {_f(v)}" for k, v in sr.items())))  # fmt: skip
+                           ", ".join(f"{k} {fmt(v)}" for k, v in sr.items())))  # fmt: skip
         apl = {s: plan.results[f"expert/{s}"]["apl"] for s in p.strategies}
         rows.append(_check("expert strategies: heuristic has the longest expert paths", max(apl, key=apl.get) == "heuristic",
-                           ", ".join(f"{k} {_f(v, 2)}" for k, v in apl.items())))  # fmt: skip
+                           ", ".join(f"{k} {fmt(v, 2)}" for k, v in apl.items())))  # fmt: skip
     a, b = res.avg("GAIL-AOD without GFE", "sr"), res.avg("GAIL-AOD", "sr")
-    rows.append(_check("CMG as state input raises SR (Table VI, row 2 vs 1)", b > a, f"{_f(a)} -> {_f(b)}"))
+    rows.append(_check("CMG as state input raises SR (Table VI, row 2 vs 1)", b > a, f"{fmt(a)} -> {fmt(b)}"))
     ga, oa = res.avg("GAIL-AOD", "apl"), res.avg("Ours", "apl")
     gt, ot = res.avg("GAIL-AOD", "adt"), res.avg("Ours", "adt")
     rows.append(_check("CMG as action decision cuts APL and ADT (row 4 vs 2)", oa < ga and ot < gt,
-                       f"APL {_f(ga, 2)} -> {_f(oa, 2)}, ADT {_f(1000 * gt, 2)} -> {_f(1000 * ot, 2)} ms"))  # fmt: skip
-    us = {u: res.avg(_u_label(u), "sr") for u in p.u_th}
+                       f"APL {fmt(ga, 2)} -> {fmt(oa, 2)}, ADT {fmt(1000 * gt, 2)} -> {fmt(1000 * ot, 2)} ms"))  # fmt: skip
+    us = {u: res.avg(u_label(u), "sr") for u in p.u_th}
     top = max(us.values())
-    rows.append(_check("u_th = 0.5 best (Table VII)", us.get(0.5, -1) >= top and list(us.values()).count(top) == 1,
-                       ", ".join(f"{u}: {_f(v)}" for u, v in us.items()) + _u_reason(res, p)))  # fmt: skip
-    ns = {n: res.avg(_n_label(n), "sr") for n in p.n_steps}
-    rows.append(_check("n = 3 best (Fig. 10)", ns.get(3, -1) >= max(ns.values()) and list(ns.values()).count(max(ns.values())) == 1,
-                       ", ".join(f"n={n}: {_f(v)}" for n, v in sorted(ns.items()))))  # fmt: skip
+    rows.append(_check(f"u_th = {DEFAULT_U_TH} best (Table VII)", us.get(DEFAULT_U_TH, -1) >= top and list(us.values()).count(top) == 1,
+                       ", ".join(f"{u}: {fmt(v)}" for u, v in us.items()) + _u_reason(res, p)))  # fmt: skip
+    ns = {n: res.avg(n_label(n), "sr") for n in p.n_steps}
+    rows.append(_check(f"n = {DEFAULT_N} best (Fig. 10)", ns.get(DEFAULT_N, -1) >= max(ns.values()) and list(ns.values()).count(max(ns.values())) == 1,
+                       ", ".join(f"n={n}: {fmt(v)}" for n, v in sorted(ns.items()))))  # fmt: skip
     return "## The paper's orderings, on our numbers\n\n" + _table(["claim", "here", "numbers (avg SR unless said)"], rows)
 
 
 def _u_reason(res: Results, p: Profile) -> str:
     """Why u_th may not matter: the share of decisions Algorithm 1's memory took at each u_th."""
-    shares = [res.mean(_u_label(u), "ke", "memory_share") for u in p.u_th]
+    shares = [res.mean(u_label(u), "ke", "memory_share") for u in p.u_th]
     if len({round(s, 4) for s in shares[:-1] if s == s}) <= 1:
-        return f"; KE memory share is the same at every u_th below 1.0 ({_f(shares[0])}): the threshold changes no decision there"
+        return f"; KE memory share is the same at every u_th below 1.0 ({fmt(shares[0])}): the threshold changes no decision there"
     return ""
 
 
@@ -338,11 +331,11 @@ def _goal(res: Results) -> str:
             for k, v in r["failures"].items():
                 fails[k] = fails.get(k, 0) + v
         div = runs[0]["divergence"] if runs else {}
-        lines.append(f"- **{part.upper()}**: SR {_f(sr)} (goal {GOAL_SR[part]}: {'met' if sr >= GOAL_SR[part] else f'short by {GOAL_SR[part] - sr:.3f}'}), "
-                     f"APL {_f(apl, 2)} vs the exact expert's {_f(opt, 2)} on the same tasks (×{_f(apl / opt if opt else float('nan'), 2)}); "
+        lines.append(f"- **{part.upper()}**: SR {fmt(sr)} (goal {GOAL_SR[part]}: {'met' if sr >= GOAL_SR[part] else f'short by {GOAL_SR[part] - sr:.3f}'}), "
+                     f"APL {fmt(apl, 2)} vs the exact expert's {fmt(opt, 2)} on the same tasks (×{fmt(apl / opt if opt else float('nan'), 2)}); "
                      f"{'goal met' if met else 'goal not met'}. Failures (all seeds): {fails or 'none'}; "
                      f"memory share {res.cell('Ours', part, 'memory_share')}; "
-                     f"first step off an optimal path on failed tasks (seed 0): median step {_f(div.get('median_step', float('nan')), 1)}, "
+                     f"first step off an optimal path on failed tasks (seed 0): median step {fmt(div.get('median_step', float('nan')), 1)}, "
                      f"by branch {div.get('branch', {})}, most often {', '.join(f'{what} ({n})' for what, n in div.get('top', [])) or '-'}.")  # fmt: skip
     return "\n".join(lines) + "\n"
 
