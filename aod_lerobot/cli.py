@@ -186,11 +186,14 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     scans = find_scans(args.scenes) if args.scenes else split_scans(args.split_file, args.split, args.scenes_root)
     agent = make_agent(args.policy, seed=args.seed)
     resolution = getattr(agent, "resolution", (160, 90))  # a learned policy sees what it was trained on
-    if args.cmg:
+    if args.cmg or getattr(agent, "uses_cmg_feature", False):
         from aod_lerobot.cmg import CMGAgent, CMGConfig
 
+        if not args.cmg:
+            print(f"{agent.name} takes the CMG feature (observation.cmg): it runs with the feature of a live CMG, memory decisions off "
+                  "(--cmg adds Algorithm 1's plan and remembered actions)")  # fmt: skip
         config = CMGConfig(args.cmg_odometry, args.odometry_noise, args.view_tol, _gfe(args, getattr(agent, "gfe_config", None)), args.seed)
-        agent = CMGAgent(agent, u_th=args.u_th, config=config, memory_dir=args.memory_dir)
+        agent = CMGAgent(agent, u_th=args.u_th, config=config, memory_dir=args.memory_dir, use_memory=args.cmg)
     carried = None
     if args.memory_from:
         from aod_lerobot.eval.known_env import carry_memories

@@ -70,6 +70,7 @@ def _expert_dataset(cfg: DemoConfig, train: list[Path]) -> Path:
     from aod_lerobot.datasets import export_dataset
     from aod_lerobot.expert import generate, write_trajectories
     from aod_lerobot.expert.generate import write_trajectory_meta
+    from aod_lerobot.expert.sample import stratified_sample
 
     report = generate(train, "optimal")
     traj = cfg.out / "expert" / "optimal_train.jsonl"
@@ -87,8 +88,7 @@ def _expert_dataset(cfg: DemoConfig, train: list[Path]) -> Path:
         print(f"LeRobot dataset already at {root} (same recipe)")
         return root
     sample = cfg.out / "expert" / "optimal_train_sample.jsonl"
-    step = max(1, len(report.trajectories) // cfg.dataset_episodes)
-    write_trajectories(sample, report.trajectories[::step][: cfg.dataset_episodes])
+    write_trajectories(sample, stratified_sample(report.trajectories, cfg.dataset_episodes, lambda t: t.scene, seed=cfg.seed))
     write_trajectory_meta(sample, train, report, 1.0)
     r = export_dataset(sample, "local/aod_optimal_demo", root, resolution=cfg.resolution, overwrite=True)
     write_recipe(root, recipe)

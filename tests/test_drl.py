@@ -215,8 +215,8 @@ def test_a_c_variant_trains_its_classifier_first(synth_root: Path, tmp_path: Pat
     real = cls_mod.ClassifierTrainConfig
     cls_mod.ClassifierTrainConfig = lambda **kw: real(**{**kw, "steps": 5})  # keep the test short
     try:
-        wrap = run_reward(cfg, "classification")
+        reward = run_reward(cfg, "classification")
     finally:
         cls_mod.ClassifierTrainConfig = real
     assert (tmp_path / "run" / "classifier" / "config.json").is_file() and cfg.reward.classifier_path == str(tmp_path / "run" / "classifier")
-    assert callable(wrap)
+    assert callable(reward.wrapper()) and reward.classifier is not None

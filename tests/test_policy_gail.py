@@ -133,7 +133,7 @@ def test_gail_identity_and_distance_agree_between_torchrl_and_lerobot(gail_datas
 
     names = {v: k for k, v in AVDB_INSTANCES.items()}
     policy = _policy(gail_dataset, use_identity=True, use_distance=True).eval()
-    assert policy.discriminator.net[0].in_features == 12 + 7
+    assert policy.discriminator.net[0].in_features == 12 + 1 + 7  # box, mask, pose-free distance; the absorbing flag; the action
     td, _ = _rollout(policy, synth_root, 20)
     starts = td["is_init"].squeeze(-1)
     logits = []
@@ -151,22 +151,23 @@ def test_discriminator_separates_expert_from_random_frames(gail_dataset: Path) -
     from torchrl.objectives import GAILLoss
 
     from aod_lerobot.policies.gail_aod.modeling_gail_aod import onehot
-    from aod_lerobot.rl.configs import GAILConfig
-    from aod_lerobot.rl.gail import ExpertFrames, discriminator_step
+    from aod_lerobot.rl.expert import ExpertData
+    from aod_lerobot.rl.gail import DiscriminatorData
     from aod_lerobot.rl.modules import discriminator_module
 
     torch.manual_seed(0)
     policy = _policy(gail_dataset)
-    expert = ExpertFrames(LeRobotDataset("local/gail_test", root=gail_dataset), policy)
+    d_data = DiscriminatorData(policy, ExpertData(LeRobotDataset("local/gail_test", root=gail_dataset), policy))
     loss = GAILLoss(discriminator_module(policy))
     opt = torch.optim.Adam(policy.discriminator.parameters(), lr=3e-3)
-    e = expert.sample(256)
-    rnd_obs = e["observation"][torch.randperm(256)]  # expert states with random actions
+    e = torch.randint(len(d_data.expert_obs), (256,))
+    e_obs, e_act = d_data.expert_obs[e], d_data.expert_act[e]
+    rnd_obs = e_obs[torch.randperm(256)]  # expert states with random actions
     rnd_act = onehot(torch.randint(0, 7, (256,)), 7)
     for _ in range(150):
-        discriminator_step(loss, opt, expert, rnd_obs, rnd_act, GAILConfig(discriminator_batch_size=128))
+        d_data.step(loss, opt, rnd_obs, rnd_act, 128)
     with torch.no_grad():
-        d_expert = policy.discriminator(e["observation"], e["action"]).mean()
+        d_expert = policy.discriminator(e_obs, e_act).mean()
         d_random = policy.discriminator(rnd_obs, rnd_act).mean()
     assert d_expert > 0.7 and d_random < 0.3
 

@@ -80,6 +80,24 @@ class ContextualizedMemoryGraph:
         self.max_step = 0.0  # the longest move seen, for an admissible A* heuristic on any geometry
         for (u, a), v in list(self.edges.items()):
             self.add_edge(u, a, v)
+        # The poses as an array, grown with the list: node search reads it every decision, and
+        # converting the list each time costs more than the search.
+        self._pose_array: tuple[list, np.ndarray, int] | None = None
+
+    def pose_array(self) -> np.ndarray:
+        """(N, 3) the nodes' poses; rows appended to `poses` since the last call are copied in, and a
+        replaced list is read afresh."""
+        n = len(self.poses)
+        cache = self._pose_array
+        if cache is None or cache[0] is not self.poses or cache[2] > n:
+            cache = (self.poses, np.zeros((max(16, 2 * n), 3)), 0)
+        src, arr, filled = cache
+        if filled < n:
+            if len(arr) < n:
+                arr = np.concatenate([arr, np.zeros((max(n, len(arr)), 3))])
+            arr[filled:n] = np.asarray(self.poses[filled:n], dtype=np.float64)
+        self._pose_array = (src, arr, n)
+        return arr[:n]
 
     def __len__(self) -> int:
         return len(self.poses)
@@ -90,7 +108,7 @@ class ContextualizedMemoryGraph:
         its stored view when that check is on), or None."""
         if not self.poses:
             return None
-        p = np.asarray(self.poses)
+        p = self.pose_array()
         dist = np.hypot(p[:, 0] - pose[0], p[:, 1] - pose[1])
         dang = np.abs(np.angle(np.exp(1j * (p[:, 2] - pose[2]))))
         cand = np.nonzero((dist <= self.pos_tol) & (dang < self.alpha / 2))[0]

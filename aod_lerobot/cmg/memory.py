@@ -92,10 +92,11 @@ class LongTermMemory:
         self.target = int(target)
         self.steps = []
 
-    def observe(self, pixels: np.ndarray, agent_pos: np.ndarray, measured: np.ndarray | None = None) -> int:
-        """The current node, after the previous action's odometry; call once per decision."""
+    def observe(self, pixels: np.ndarray | None, agent_pos: np.ndarray, measured: np.ndarray | None = None, *, view: np.ndarray | None = None) -> int:
+        """The current node, after the previous action's odometry; call once per decision (`view`:
+        the view's precomputed `view_feature`, in place of `pixels`)."""
         self._box = box_of(agent_pos)
-        return self.tracker.observe(pixels, measured)
+        return self.tracker.observe(pixels, measured, view=view)
 
     @property
     def node(self) -> int:

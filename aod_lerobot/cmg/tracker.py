@@ -22,14 +22,17 @@ class TaskTracker:
         self.pose: tuple[float, float, float] = self.start_pose
         self.prev_action: int | None = None
 
-    def observe(self, pixels: np.ndarray, measured: np.ndarray | None = None) -> int:
+    def observe(self, pixels: np.ndarray | None, measured: np.ndarray | None = None, *, view: np.ndarray | None = None) -> int:
         """The node of the current view (call once per decision, before deciding); `measured` is the
-        odometry of the previous action (the env's `info["odometry"]`)."""
+        odometry of the previous action (the env's `info["odometry"]`). `view`: the view's
+        `view_feature` when the caller has it already (the batched env keeps one per image), in
+        place of `pixels`."""
+        view = view_feature(pixels) if view is None else view
         if self.node is None:
-            self.node = self.cmg.locate(self.start_pose, view_feature(pixels))
+            self.node = self.cmg.locate(self.start_pose, view)
         elif self.prev_action != DONE:
             motion = self.odometry.motion(ACTIONS[self.prev_action], measured, self.cmg.d, self.cmg.alpha)
-            node = self.cmg.locate(compose(self.pose, motion), view_feature(pixels))
+            node = self.cmg.locate(compose(self.pose, motion), view)
             self.cmg.add_edge(self.node, self.prev_action, node)
             self.node = node
         # An existing node re-anchors odometry at its pose; a new one keeps the predicted pose.

@@ -35,7 +35,7 @@ from aod_lerobot.errors import AODInputError, UnknownNameError
 MAX_INSTANCE_ID = max(AVDB_INSTANCES.values())
 
 
-class _Scan:
+class LoadedScan:
     """A loaded scan with its pixels decoded and resized once, and its task list."""
 
     def __init__(self, path: Path, resolution: tuple[int, int], goal_distance: float, keep_in_view: bool) -> None:
@@ -80,7 +80,7 @@ class AODEnv(gym.Env):
         self.goal_distance = goal_distance
         self.keep_in_view = keep_in_view
         self.render_mode = render_mode
-        self._scans: dict[str, _Scan] = {}
+        self._scans: dict[str, LoadedScan] = {}
         w, h = self.resolution
         obs_spaces = {
             "pixels": spaces.Box(0, 255, (h, w, 3), dtype=np.uint8),
@@ -99,7 +99,7 @@ class AODEnv(gym.Env):
             obs_spaces["view_features"] = spaces.Box(-np.inf, np.inf, (dims.pop(),), dtype=np.float32)
         self.observation_space = spaces.Dict(obs_spaces)
         self.action_space = spaces.Discrete(len(ACTIONS))
-        self._scan: _Scan | None = None
+        self._scan: LoadedScan | None = None
         self._cur = -1
         self._target = 0
         self._target_name = ""
@@ -107,12 +107,12 @@ class AODEnv(gym.Env):
         self._odometry = np.zeros(3)
 
     # -- scans and tasks -----------------------------------------------------------------------
-    def scan(self, name: str) -> _Scan:
+    def scan(self, name: str) -> LoadedScan:
         if name not in self._scans:
             path = next((p for p in self.scan_paths if p.name == name), None)
             if path is None:
                 raise UnknownNameError(f"no scan {name!r}; scans: {[p.name for p in self.scan_paths]}")
-            self._scans[name] = _Scan(path, self.resolution, self.goal_distance, self.keep_in_view)
+            self._scans[name] = LoadedScan(path, self.resolution, self.goal_distance, self.keep_in_view)
         return self._scans[name]
 
     @property
@@ -127,7 +127,7 @@ class AODEnv(gym.Env):
 
     @property
     def task_list(self) -> list[Task]:
-        """The tasks this env samples from in its current scan (see `_Scan.task_list`)."""
+        """The tasks this env samples from in its current scan (see `LoadedScan.task_list`)."""
         assert self._scan is not None, "call reset() first"
         return self._scan.task_list
 

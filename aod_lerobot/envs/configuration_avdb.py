@@ -8,8 +8,10 @@ from dataclasses import dataclass, field
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 
-from aod_lerobot import ENV_ID
+from aod_lerobot import CMG_ENV_ID, ENV_ID
 from aod_lerobot.avdb.state import STATE_DIM
+
+CMG_DIM = 150  # cmg.features.GFE_DIM, kept literal so that this config imports without numpy-heavy modules
 
 
 @EnvConfig.register_subclass("avdb")
@@ -29,6 +31,18 @@ class AVDBEnvConfig(EnvConfig):
     episode_length: int = 100
     goal_distance: float = 1.0
     keep_in_view: bool = True
+    # Training rollouts (`aod train`): "batched" (the tensor env, `envs/batched.py`) or "gym" (AODEnv in
+    # torchrl's ParallelEnv); None: batched wherever the policy reads a frozen encoder's per-image
+    # features, gym where an encoder trains on pixels. lerobot-eval and `aod eval` always run AODEnv.
+    backend: str | None = None
+    # lerobot-eval: give every observation the CMG's graph feature (observation.cmg, one CMG per scan across
+    # the episodes, memory written on success), so a policy that reads it (gail_aod, BC-G) runs on stock
+    # lerobot-eval; the gfe_* settings must be the policy's (its config.json records them). Policies that
+    # do not read it ignore it.
+    cmg_feature: bool = True
+    gfe_n_step: int = 3
+    gfe_time_unit: str = "task"
+    gfe_tau: float = 50.0
     render_mode: str = "rgb_array"  # lerobot-eval records videos from env.render()
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=lambda: {"action": "action", "agent_pos": "observation.state", "pixels": "observation.image"})
@@ -39,6 +53,9 @@ class AVDBEnvConfig(EnvConfig):
             "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(STATE_DIM,)),
             "pixels": PolicyFeature(type=FeatureType.VISUAL, shape=(self.observation_height, self.observation_width, 3)),
         }
+        if self.cmg_feature:
+            self.features["environment_state"] = PolicyFeature(type=FeatureType.ENV, shape=(CMG_DIM,))
+            self.features_map.setdefault("environment_state", "observation.cmg")
 
     @property
     def package_name(self) -> str:
@@ -46,7 +63,14 @@ class AVDBEnvConfig(EnvConfig):
 
     @property
     def gym_id(self) -> str:
-        return ENV_ID
+        return CMG_ENV_ID if self.cmg_feature else ENV_ID
+
+    def get_env_processors(self):  # noqa: ANN201 - lerobot's (preprocessor, postprocessor) pipelines
+        """lerobot-eval's env processors: observation.environment_state (the CMG feature) -> observation.cmg."""
+        from lerobot.processor import PolicyProcessorPipeline, RenameObservationsProcessorStep
+
+        steps = [RenameObservationsProcessorStep(rename_map={"observation.environment_state": "observation.cmg"})] if self.cmg_feature else []
+        return PolicyProcessorPipeline(steps=steps), PolicyProcessorPipeline(steps=[])
 
     def resolved_scene_dirs(self) -> list[str]:
         if self.scene_dirs:
@@ -64,4 +88,5 @@ class AVDBEnvConfig(EnvConfig):
             "goal_distance": self.goal_distance,
             "keep_in_view": self.keep_in_view,
             "render_mode": self.render_mode,
+            **({"gfe_n_step": self.gfe_n_step, "gfe_time_unit": self.gfe_time_unit, "gfe_tau": self.gfe_tau} if self.cmg_feature else {}),
         }

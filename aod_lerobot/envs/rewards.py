@@ -1,4 +1,5 @@
-"""The rewards of the deep-RL baselines of Table III, as gymnasium wrappers over `AODEnv`.
+"""The rewards of the deep-RL baselines of Table III: gymnasium wrappers over `AODEnv`, and the same
+rewards on the tensors of the batched env (`TensorReward`, equal transition by transition).
 
 Both add the same terminal terms to a dense term:
 
@@ -23,6 +24,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import torch
 
 from aod_lerobot.avdb.scene import DONE
 from aod_lerobot.avdb.state import BOX
@@ -111,6 +113,50 @@ class ClassificationReward(_TerminalTerms):
 
     def dense(self, before: float, after: float) -> float:
         return self.cfg.confidence_weight * (after - before)
+
+
+class TensorReward:
+    """The wrappers' rewards for `BatchedAODEnv(reward=TensorReward(cfg))`: the measure of every
+    (target, image) pair (box size and centre offset, or the classifier's confidence) is computed once
+    from the env's tables, then each step is the same float64 arithmetic as the wrappers'."""
+
+    def __init__(self, cfg: RewardConfig) -> None:
+        if cfg.kind not in ("box", "classification"):
+            raise AODInputError(f"unknown reward kind {cfg.kind!r}; choose box or classification")
+        self.cfg = cfg
+
+    def bind(self, env: object) -> None:
+        self.env = env
+        if self.cfg.kind == "box":
+            box = env.state[:, BOX].to(torch.float64)
+            x1, y1, x2, y2 = box.unbind(-1)
+            valid = (x2 > x1) & (y2 > y1)
+            size = torch.where(valid, ((x2 - x1) * (y2 - y1)).clamp(min=0).sqrt(), 0.0)
+            offset = torch.where(valid, ((x1 + x2) / 2 - 0.5).abs() / 0.5, 1.0)
+            self.measure = torch.stack([size, offset], dim=-1)
+        else:
+            missing = [t.name for t in env.tables if t.confidence is None]
+            if missing:
+                raise AODInputError(f"the classification reward needs the classifier's confidence table of scan(s) {', '.join(missing)}")
+            self.measure = torch.cat([torch.as_tensor(t.confidence.reshape(-1), dtype=torch.float32) for t in env.tables]).to(torch.float64)[:, None]
+        self._before = torch.zeros(env.num_envs, self.measure.shape[1], dtype=torch.float64)
+
+    def reset(self, envs: torch.Tensor) -> None:
+        self._before[envs] = self.measure[self.env.pair(env=envs)]
+
+    def step(self, action: torch.Tensor, success: torch.Tensor, collision: torch.Tensor, lost: torch.Tensor, pair_after: torch.Tensor) -> torch.Tensor:
+        c = self.cfg
+        after = self.measure[pair_after]
+        before, self._before = self._before, after
+        if c.kind == "box":
+            reward = c.size_weight * (after[:, 0] - before[:, 0]) + c.centre_weight * (before[:, 1] - after[:, 1])
+        else:
+            reward = c.confidence_weight * (after[:, 0] - before[:, 0])
+        is_done = action == DONE
+        terminal = torch.where(is_done, torch.where(success, c.success_bonus, -c.wrong_done_penalty), 0.0)
+        terminal = torch.where(~is_done & collision, -c.collision_penalty, terminal)
+        terminal = torch.where(~is_done & lost, -c.lost_penalty, terminal)
+        return (reward + terminal.to(torch.float64)).to(torch.float32)
 
 
 def reward_wrapper(cfg: RewardConfig, classifier: object | None = None):  # noqa: ANN201 - a picklable env -> env function

@@ -1,10 +1,11 @@
-"""Gymnasium wrappers over `AODEnv`.
+"""The CMG's graph feature as an observation of the training envs.
 
-`CMGObservation` adds the CMG's graph feature (`obs["cmg"]`, eqs. 2-3) maintained by the robot's
-long-term memory over the episodes: one CMG per scan, living across the episodes in that scan, the
-memory of actions written when an episode succeeds. It is the same `LongTermMemory` that evaluation's
-`CMGAgent` uses, so a policy that takes the feature sees it built the same way in training rollouts,
-in the exported dataset and at evaluation.
+`CMGObservation` (a gymnasium wrapper over `AODEnv`) and `BatchedCMG` (beside the tensors of
+`BatchedAODEnv`, one robot's memory per env) add `cmg` / `observation.cmg`, the GFE (eqs. 2-3),
+maintained by the robot's long-term memory over the episodes: one CMG per scan, living across the
+episodes in that scan, the memory of actions written when an episode succeeds. It is the same
+`LongTermMemory` that evaluation's `CMGAgent` uses, so a policy that takes the feature sees it built
+the same way in training rollouts, in the exported dataset and at evaluation.
 """
 
 from __future__ import annotations
@@ -13,10 +14,27 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import torch
 from gymnasium import spaces
+from torchrl.data import Unbounded
 
+from aod_lerobot.avdb.scene import Scene
 from aod_lerobot.cmg.features import GFE_DIM
 from aod_lerobot.cmg.memory import CMGConfig, LongTermMemory
+from aod_lerobot.envs.batched import FAILURES
+from aod_lerobot.errors import AODInputError
+
+
+def start_episode(memory: LongTermMemory, scene: Scene, image: int, target: int, agent_pos: np.ndarray, sequence_length: int | None, *,
+                  pixels: np.ndarray | None = None, view: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+    """A new episode of `memory`'s robot at `image` of `scene`: its scan's CMG goes on (afresh after
+    `sequence_length` episodes there), the robot is localised at the start; returns the feature."""
+    cmg = memory.graphs.get(scene.name)
+    fresh = cmg is None or (sequence_length is not None and cmg.tasks >= sequence_length)
+    memory.reset_scan(scene, keep=not fresh)
+    memory.start_task(tuple(scene.poses[image]), target)
+    memory.observe(pixels, agent_pos, view=view)
+    return memory.feature()
 
 
 class CMGObservation(gym.Wrapper):
@@ -32,12 +50,9 @@ class CMGObservation(gym.Wrapper):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict, dict]:
         obs, info = self.env.reset(seed=seed, options=options)
         base = self.env.unwrapped
-        cmg = self.memory.graphs.get(base.scene.name)
-        fresh = cmg is None or (self.sequence_length is not None and cmg.tasks >= self.sequence_length)
-        self.memory.reset_scan(base.scene, keep=not fresh)
-        self.memory.start_task(tuple(base.scene.poses[base.current_image]), base.target_id)
-        self.memory.observe(obs["pixels"], obs["agent_pos"])
-        return self._with_feature(obs), info
+        self._feature = start_episode(self.memory, base.scene, base.current_image, base.target_id, obs["agent_pos"], self.sequence_length,
+                                      pixels=obs["pixels"])  # fmt: skip
+        return {**obs, "cmg": self._feature.copy()}, info
 
     def step(self, action: Any) -> tuple[dict, float, bool, bool, dict]:
         self.memory.record(int(np.asarray(action).reshape(-1)[0]))
@@ -46,8 +61,85 @@ class CMGObservation(gym.Wrapper):
             self.memory.end_task(info)
             return {**obs, "cmg": self._feature.copy()}, reward, terminated, truncated, info
         self.memory.observe(obs["pixels"], obs["agent_pos"], info["odometry"])
-        return self._with_feature(obs), reward, terminated, truncated, info
-
-    def _with_feature(self, obs: dict) -> dict:
         self._feature = self.memory.feature()
-        return {**obs, "cmg": self._feature.copy()}
+        return {**obs, "cmg": self._feature.copy()}, reward, terminated, truncated, info
+
+
+def make_cmg_env(*, gfe_n_step: int = 3, gfe_time_unit: str = "task", gfe_tau: float = 50.0, **kwargs: Any) -> gym.Env:
+    """`AODEnv(**kwargs)` with the CMG feature as `environment_state` (the `aod_lerobot/AOD-CMG-v0` id,
+    which lerobot-eval builds through the avdb env type): one CMG per scan across the episodes, the
+    memory written on success, the feature computed with the policy's GFE settings."""
+    from aod_lerobot.cmg.features import GFEConfig
+    from aod_lerobot.envs.aod_env import AODEnv
+
+    env = CMGObservation(AODEnv(**kwargs), CMGConfig(gfe=GFEConfig(gfe_n_step, gfe_time_unit, gfe_tau)))
+    return EnvironmentState(env)
+
+
+class EnvironmentState(gym.ObservationWrapper):
+    """`cmg` renamed `environment_state`, the one extra key lerobot's `preprocess_observation` passes on."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        spaces_ = dict(env.observation_space.spaces)
+        spaces_["environment_state"] = spaces_.pop("cmg")
+        self.observation_space = spaces.Dict(spaces_)
+
+    def observation(self, observation: dict) -> dict:
+        out = dict(observation)
+        out["environment_state"] = out.pop("cmg")
+        return out
+
+
+class BatchedCMG:
+    """`observation.cmg` for `BatchedAODEnv(cmg=BatchedCMG(...))`: env i is one robot with its own
+    `LongTermMemory` (one CMG per scan it works in), updated in-process from the env's tensors — the
+    image's stored view (`ScanTables.cmg_views`), the state row and the move's odometry — exactly as
+    `CMGObservation` updates it from a gym env's observation and info."""
+
+    def __init__(self, config: CMGConfig | None = None, *, sequence_length: int | None = None) -> None:
+        self.config = config or CMGConfig()
+        self.sequence_length = sequence_length
+        self.env = None
+
+    def bind(self, env: object) -> None:
+        missing = [t.name for t in env.tables if t.cmg_views is None]
+        if missing:
+            raise AODInputError(f"the CMG feature needs each scan's per-image views (cmg_views): none for {', '.join(missing)}")
+        self.env = env
+        self.views = np.concatenate([t.cmg_views for t in env.tables])
+        self.memories = [LongTermMemory(self.config) for _ in range(env.num_envs)]
+        self.features = np.zeros((env.num_envs, GFE_DIM), dtype=np.float32)
+
+    def spec(self, batch: tuple[int, ...]) -> Unbounded:
+        return Unbounded(shape=(*batch, GFE_DIM), dtype=torch.float32)
+
+    def _feature_tensor(self) -> torch.Tensor:
+        return torch.from_numpy(self.features.copy())
+
+    def reset(self, envs: torch.Tensor) -> torch.Tensor:
+        env = self.env
+        state, image, target = env.state[env.pair()].numpy(), env._image.tolist(), env.target_id.tolist()
+        for e in envs.tolist():
+            s = int(env.scan_of_image[image[e]])
+            local = image[e] - int(env.image_offset[s])
+            self.features[e] = start_episode(self.memories[e], env.tables[s].scene, local, target[e], state[e], self.sequence_length,
+                                             view=self.views[image[e]])  # fmt: skip
+        return self._feature_tensor()
+
+    def record(self, action: torch.Tensor) -> None:
+        for memory, a in zip(self.memories, action.tolist(), strict=True):
+            memory.record(a)
+
+    def step(self, done: torch.Tensor, success: torch.Tensor, failure: torch.Tensor, odometry: torch.Tensor) -> torch.Tensor:
+        env = self.env
+        state, image = env.state[env.pair()].numpy(), env._image.tolist()
+        odo = odometry.numpy()
+        for e, (d, ok, f) in enumerate(zip(done.tolist(), success.tolist(), failure.tolist(), strict=True)):
+            memory = self.memories[e]
+            if d:  # the feature of the last frame stays (as CMGObservation's)
+                memory.end_task({"failure": FAILURES[f], "is_success": ok})
+                continue
+            memory.observe(None, state[e], odo[e], view=self.views[image[e]])
+            self.features[e] = memory.feature()
+        return self._feature_tensor()

@@ -15,6 +15,7 @@ from aod_lerobot.avdb.scene import find_scans, load_scene
 from aod_lerobot.avdb.synth.generate import LAYOUT_FILE
 from aod_lerobot.avdb.tasks import DEFAULT_GOAL_DISTANCE, SceneTasks, Task
 from aod_lerobot.errors import AODInputError, UnknownNameError
+from aod_lerobot.expert.sample import stratified_sample
 from aod_lerobot.expert.strategies import STRATEGIES, ExpertPlanner, StrategyFailed
 from aod_lerobot.expert.trajectory import Trajectory, trajectory_meta_path
 
@@ -52,10 +53,7 @@ class ExpertReport:
 
 
 def _select(all_tasks: list[Task], max_tasks: int | None, seed: int) -> list[Task]:
-    if max_tasks is None or max_tasks >= len(all_tasks):
-        return all_tasks
-    idx = np.sort(np.random.default_rng(seed).choice(len(all_tasks), size=max_tasks, replace=False))
-    return [all_tasks[i] for i in idx]
+    return stratified_sample(all_tasks, max_tasks, lambda t: t.scene, seed=seed)
 
 
 def generate(

@@ -186,8 +186,10 @@ def _expert(out: Path, p: Profile, strategy: str) -> dict:
     path = out / "expert" / f"{strategy}.jsonl"
     write_trajectories(path, report.trajectories)
     write_trajectory_meta(path, train, report, 1.0)
+    from aod_lerobot.expert.sample import stratified_sample
+
     ordered = sorted(report.trajectories, key=lambda t: sample_key(t.scene, t.start, t.target))
-    sample = ordered if p.dataset_episodes is None else ordered[: p.dataset_episodes]
+    sample = stratified_sample(ordered, p.dataset_episodes, lambda t: t.scene, order=lambda t: sample_key(t.scene, t.start, t.target))
     write_trajectories(path.with_name(f"{strategy}_sample.jsonl"), sample)
     write_trajectory_meta(path.with_name(f"{strategy}_sample.jsonl"), train, report, 1.0)
     s = report.summary()

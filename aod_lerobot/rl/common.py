@@ -31,7 +31,7 @@ from aod_lerobot.eval.agents import policy_resolution
 from aod_lerobot.policies.image_features import DEFAULT_CACHE, scan_features
 from aod_lerobot.rl.checkpoint import save_checkpoint
 from aod_lerobot.rl.configs import RLTrainConfig
-from aod_lerobot.rl.envs import env_scans, make_env
+from aod_lerobot.rl.envs import EnvReward, env_scans, make_env, resolve_backend
 from aod_lerobot.rl.logging import MetricsLog
 from aod_lerobot.rl.validation import validation_point
 
@@ -74,16 +74,29 @@ def cmg_config_of(policy: object) -> CMGConfig | None:
     return CMGConfig(gfe=cfg.gfe_config())
 
 
-def env_factory(cfg: RLTrainConfig, policy: object, features: dict | None, *, pixels: bool | str, wrap: object = None, lstm_hidden: int | None = None):  # noqa: ANN201
-    """A picklable function building the full transformed env (for collector worker processes too)."""
-    return partial(
-        _full_env, cfg.env, cfg.collector.num_envs, cfg.collector.parallel, cfg.collector.max_steps, pixels, cmg_config_of(policy), features, wrap,
-        lstm_hidden,
-    )  # fmt: skip
+def resolve_sizes(cfg: RLTrainConfig, from_features: bool) -> str:
+    """The run's backend (`--env.backend`, or batched on per-image features), the collector's sizes for
+    it, and `--steps` from `--collector.total_frames` when a frame budget is given."""
+    backend = resolve_backend(cfg.env, from_features)
+    cfg.env.backend = backend
+    cfg.collector.resolve(backend)
+    cfg.collector.validate()
+    if cfg.collector.total_frames is not None:
+        cfg.steps = -(-cfg.collector.total_frames // cfg.collector.frames_per_batch)
+    return backend
 
 
-def _full_env(env_cfg, num_envs, parallel, max_steps, pixels, cmg, features, wrap, lstm_hidden):  # noqa: ANN001, ANN202
-    env = make_env(env_cfg, num_envs=num_envs, parallel=parallel, max_steps=max_steps, pixels=pixels, cmg=cmg, image_features=features, wrap=wrap)
+def env_factory(cfg: RLTrainConfig, policy: object, features: dict | None, *, pixels: bool | str, reward: EnvReward | None = None,
+                lstm_hidden: int | None = None, oracle: bool = False):  # noqa: ANN201 # fmt: skip
+    """A picklable function building the full transformed env (for collector worker processes too);
+    `oracle`: the batched env also gives the exact expert's action of every state (`expert_action`)."""
+    c = cfg.collector
+    return partial(_full_env, cfg.env, c.num_envs, c.parallel, c.max_steps, pixels, cmg_config_of(policy), features, reward, lstm_hidden, cfg.seed, oracle)
+
+
+def _full_env(env_cfg, num_envs, parallel, max_steps, pixels, cmg, features, reward, lstm_hidden, seed, oracle=False):  # noqa: ANN001, ANN202
+    env = make_env(env_cfg, num_envs=num_envs, parallel=parallel, max_steps=max_steps, pixels=pixels, cmg=cmg, image_features=features, reward=reward,
+                   backend=env_cfg.backend or "gym", seed=seed, oracle=oracle)  # fmt: skip
     if lstm_hidden:
         from torchrl.modules import LSTMModule
 
@@ -148,9 +161,9 @@ class OnlineRun(NamedTuple):
     from_features: bool
 
 
-def setup_online(cfg: RLTrainConfig, command: str, policy_type: str, hint: str, wrap: Callable[[object], object]) -> OnlineRun:
+def setup_online(cfg: RLTrainConfig, command: str, policy_type: str, hint: str, reward: Callable[[object], EnvReward]) -> OnlineRun:
     """The policy (fresh or `--policy.path`), its processors, the train scans and the env of `aod train <command>`;
-    `wrap(policy)` gives the reward wrapper. A frozen encoder runs once per scan image, not per frame."""
+    `reward(policy)` gives the env's reward. A frozen encoder runs once per scan image, not per frame."""
     cfg.validate()
     if cfg.policy.type != policy_type:
         raise AODInputError(f"aod train {command} trains an {policy_type} policy, got {cfg.policy.type!r} (pass {hint})")
@@ -160,8 +173,9 @@ def setup_online(cfg: RLTrainConfig, command: str, policy_type: str, hint: str, 
     run = setup_run(cfg, policy)
     policy.train()
     from_features = bool(policy.config.freeze_backbone)
+    resolve_sizes(cfg, from_features)
     features = policy_image_features(policy, run.scans, run.resolution, cfg.feature_cache_dir) if from_features else None
-    env_fn = env_factory(cfg, policy, features, pixels=False if from_features else "uint8", wrap=wrap(policy))
+    env_fn = env_factory(cfg, policy, features, pixels=False if from_features else "uint8", reward=reward(policy))
     return OnlineRun(policy, preprocessor, postprocessor, run, env_fn, env_fn(), from_features)
 
 

@@ -22,23 +22,47 @@ from aod_lerobot.errors import AODInputError
 GAIL_REWARDS = ("gail", "airl", "log_d", "env")
 
 
+ENV_BACKENDS = ("batched", "gym")
+BATCHED_NUM_ENVS = 256
+BATCHED_STEPS_PER_ENV = 16
+GYM_NUM_ENVS = 4
+GYM_FRAMES_PER_BATCH = 128
+
+
 @dataclass
 class CollectorConfig:
     """How rollouts are gathered (torchrl collectors over the train scans)."""
 
-    num_envs: int = 4  # environments per collector; env i runs the train scans i, i + num_envs, ...
-    parallel: bool = True  # torchrl ParallelEnv (one process per env) or SerialEnv (one process)
-    frames_per_batch: int = 128  # frames per iteration, over all envs of all collector workers
+    # Environments per collector (None: 256 on the batched backend, 4 on the gym one); env i runs the
+    # train scans i, i + num_envs, ... (scan i mod the number of scans when there are more envs than scans).
+    num_envs: int | None = None
+    parallel: bool = True  # gym backend: torchrl ParallelEnv (one process per env) or SerialEnv (one process)
+    # Frames per iteration, over all envs of all collector workers (None: 16 steps of every env on the
+    # batched backend, 128 on the gym one).
+    frames_per_batch: int | None = None
+    # The run's frame budget (torchrl's name): --steps follows from it, ceil(total_frames / frames_per_batch).
+    total_frames: int | None = None
     num_workers: int = 1  # > 1: torchrl MultiSyncCollector with this many collector processes
-    distributed: str | None = None  # "ray": torchrl's RayCollector (past one machine; needs `pip install ray`)
+    distributed: str | None = None  # "ray": torchrl's RayCollector (past one machine; the `ray` extra)
     max_steps: int = 40  # an episode is truncated after this many moves during training
 
+    def resolve(self, backend: str) -> None:
+        """Fill the sizes left to the backend's defaults."""
+        if self.num_envs is None:
+            self.num_envs = BATCHED_NUM_ENVS if backend == "batched" else GYM_NUM_ENVS
+        if self.frames_per_batch is None:
+            per = self.num_envs * self.num_workers
+            self.frames_per_batch = per * BATCHED_STEPS_PER_ENV if backend == "batched" else max(per, GYM_FRAMES_PER_BATCH // per * per)
+
     def validate(self) -> None:
-        if self.num_envs < 1 or self.num_workers < 1:
+        if self.num_envs is not None and self.num_envs < 1 or self.num_workers < 1:
             raise AODInputError("collector: num_envs and num_workers must be >= 1")
-        per = self.num_envs * self.num_workers
-        if self.frames_per_batch < per or self.frames_per_batch % per:
-            raise AODInputError(f"collector: frames_per_batch ({self.frames_per_batch}) must be a positive multiple of num_envs x num_workers ({per})")
+        if self.num_envs is not None and self.frames_per_batch is not None:
+            per = self.num_envs * self.num_workers
+            if self.frames_per_batch < per or self.frames_per_batch % per:
+                raise AODInputError(f"collector: frames_per_batch ({self.frames_per_batch}) must be a positive multiple of num_envs x num_workers ({per})")
+        if self.total_frames is not None and self.total_frames < 1:
+            raise AODInputError(f"collector: total_frames must be >= 1, got {self.total_frames}")
         if self.distributed not in (None, "ray"):
             raise AODInputError(f"collector: distributed must be null or 'ray', got {self.distributed!r}")
 
@@ -53,31 +77,53 @@ class A2CConfig:
     critic_coeff: float = 0.5
     loss_critic_type: str = "smooth_l1"
     max_grad_norm: float = 1.0
-    # The first iterations train the critic only: a random critic's advantages would undo a warm start.
+    # The first iterations train the critic only (and warm D up): a random critic's advantages would
+    # undo a warm start. Each of them takes critic_warmup_updates steps of the critic on its batch,
+    # so that its loss has fallen before the actor moves.
     critic_warmup: int = 10
+    critic_warmup_updates: int = 20
+    critic_lr: float = 1e-3  # the critic head's own learning rate (the generator's is gail.generator_lr)
     # True: the critic learns on top of the actor's features (the shared LSTM trains on the policy loss only).
     separate_losses: bool = True
+    # False: the actor's gradient goes through one LSTM step from the recurrent state stored at
+    # collection (the same forward values, no sequential unroll); True: torchrl's recurrent mode,
+    # back-propagating through each env's sequence of the batch.
+    recurrent: bool = False
+
+
+GAIL_OFFSETS = ("absorbing", "centred", "none")
 
 
 @dataclass
 class GAILConfig:
-    """The adversarial part (torchrl `GAILLoss`) and the reward it gives the generator."""
+    """The adversarial part (torchrl `GAILLoss`), the reward it gives the generator, and the warm start."""
 
     # gail: r = -log(1 - D(s, a)) (the paper's, always positive); airl: log D - log(1 - D); log_d: log D;
     # env: no discriminator, the env's sparse success reward alone (DRL-style training, for comparison).
     reward: str = "gail"
+    # How the reward's per-step offset is removed, since episodes end (on `done` or a failure) and a
+    # positive per-step reward makes ending look worse than going on: "absorbing" (DAC, Kostrikov et al.
+    # 2019: an ended episode goes on in an absorbing state whose reward D learns, its value added to the
+    # terminal step), "centred" (the batch's mean reward subtracted), or "none" (the raw reward).
+    offset: str = "absorbing"
     success_reward_weight: float = 0.0  # mix in the env's success reward; 0 = pure imitation
     # Behaviour cloning kept alongside the adversarial objective (cross-entropy on expert windows of the
     # dataset, weighted so), which keeps the generator near the expert while the critic and D settle.
     bc_weight: float = 1.0
     bc_batch_size: int = 16
-    # The generator's Adam learning rate. None: 3e-5 when fine-tuning a warm start (--policy.path; the
-    # paper's 3e-4 undoes a behaviour-cloning warm start within 30 iterations, see BENCHMARKS.md), the
-    # policy's own optimizer_lr (3e-4, the paper's) from scratch.
+    # The behaviour-cloning warm start inside `aod train gail` (steps of `warm_start_batch_size`
+    # in-memory expert windows, before iteration 1; --steps=0 writes it alone as a checkpoint).
+    warm_start_steps: int = 0
+    warm_start_batch_size: int = 64
+    warm_start_lr: float | None = None  # None: the policy's optimizer_lr (3e-4), as lerobot-train's preset
+    # The generator's Adam learning rate. None: 3e-5 when fine-tuning a warm start (--policy.path or a
+    # warm start in this run; the paper's 3e-4 undoes a behaviour-cloning warm start within 30
+    # iterations, see BENCHMARKS.md), the policy's own optimizer_lr (3e-4, the paper's) from scratch.
     generator_lr: float | None = None
     discriminator_lr: float = 3e-4
-    discriminator_batch_size: int = 128  # expert frames (and as many collected ones) per update
-    discriminator_updates: int = 1
+    discriminator_batch_size: int = 128  # expert transitions (and as many collected ones) per update
+    discriminator_updates: int = 1  # per iteration after the warm-up
+    discriminator_warmup_updates: int = 300  # spread over the critic's warm-up iterations
     use_grad_penalty: bool = False
     gp_lambda: float = 10.0
     # False: the image encoder stays as the warm start left it, and rollouts read its per-image features
@@ -87,6 +133,10 @@ class GAILConfig:
     def validate(self) -> None:
         if self.reward not in GAIL_REWARDS:
             raise AODInputError(f"gail.reward must be one of {', '.join(GAIL_REWARDS)}, got {self.reward!r}")
+        if self.offset not in GAIL_OFFSETS:
+            raise AODInputError(f"gail.offset must be one of {', '.join(GAIL_OFFSETS)}, got {self.offset!r}")
+        if self.warm_start_steps < 0:
+            raise AODInputError(f"gail.warm_start_steps must be >= 0, got {self.warm_start_steps}")
 
 
 @dataclass
@@ -113,8 +163,8 @@ class RLTrainConfig(TrainPipelineConfig):
         if self.policy is None:
             raise AODInputError("no policy: pass --policy.type=<name> (from scratch) or --policy.path=DIR (a saved policy to start from)")
         self.collector.validate()
-        if self.steps < 1:
-            raise AODInputError(f"--steps must be >= 1, got {self.steps}")
+        if self.steps < self.min_steps:
+            raise AODInputError(f"--steps must be >= {self.min_steps}, got {self.steps}")
         if not self.job_name:
             self.job_name = f"aod_{self.policy.type}"
         if not self.resume and isinstance(self.output_dir, Path) and self.output_dir.is_dir():
@@ -131,6 +181,10 @@ class RLTrainConfig(TrainPipelineConfig):
     def needs_dataset(self) -> bool:
         return False
 
+    @property
+    def min_steps(self) -> int:
+        return 1
+
 
 @dataclass
 class GAILTrainConfig(RLTrainConfig):
@@ -140,10 +194,16 @@ class GAILTrainConfig(RLTrainConfig):
     gail: GAILConfig = field(default_factory=GAILConfig)
 
     def validate(self) -> None:
+        self.gail.validate()
         super().validate()
         if self.dataset is None:
             raise AODInputError("aod train gail needs the expert data: --dataset.repo_id=... --dataset.root=DIR (a dataset of `aod dataset export`)")
-        self.gail.validate()
+        if self.gail.offset == "absorbing" and self.gail.reward != "env" and not getattr(self.policy, "discriminator_absorbing", True):
+            raise AODInputError("--gail.offset=absorbing needs a discriminator with the absorbing-state input (--policy.discriminator_absorbing=true)")
+
+    @property
+    def min_steps(self) -> int:
+        return 0 if self.gail.warm_start_steps > 0 else 1
 
     @property
     def needs_dataset(self) -> bool:

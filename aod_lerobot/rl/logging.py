@@ -77,3 +77,42 @@ def plot_learning_curves(output_dir: Path, title: str = "") -> list[Path]:
         fig.savefig(out[-1], dpi=110)
         plt.close(fig)
     return out
+
+
+GAUGES = (("d_auc", "D AUC, expert vs policy"), ("d_rank_auc", "D AUC, optimal vs other actions"), ("agreement", "agreement with the expert"),
+          ("p_done_goal", "P(done) at goal states"), ("reward", "mean reward"), ("loss_critic", "critic loss"))  # fmt: skip
+
+
+def plot_gail_gauges(output_dir: Path, title: str = "") -> Path | None:
+    """`gauges.png`: validation SR (Fig. 7's shape) beside the discriminator's gauges, against frames."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = read_metrics(output_dir)
+    train = [r for r in rows if r.get("kind") == "train"]
+    val = [r for r in rows if r.get("kind") == "val"]
+    if not train:
+        return None
+    fig, axes = plt.subplots(1, len(GAUGES) + 1, figsize=(3.1 * (len(GAUGES) + 1), 2.8))
+    ax = axes[0]
+    ax.plot([r["frames"] for r in val], [r["sr"] for r in val], "-o", ms=3, color="tab:green")
+    ax.set_ylim(0, 1)
+    ax.set_title("validation SR", fontsize=9)
+    for ax, (key, label) in zip(axes[1:], GAUGES, strict=True):
+        pts = [(r["frames"], r[key]) for r in train if r.get(key) is not None]
+        if pts:
+            ax.plot(*zip(*pts, strict=True), lw=1)
+        if key in ("d_auc", "d_rank_auc"):
+            ax.axhline(0.5, color="grey", lw=0.6, ls="--")
+        ax.set_title(label, fontsize=9)
+    for ax in axes:
+        ax.set_xlabel("frames", fontsize=8)
+        ax.tick_params(labelsize=7)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    path = Path(output_dir) / "gauges.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

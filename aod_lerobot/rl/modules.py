@@ -38,7 +38,8 @@ def generator_trunk(policy: GAILAODPolicy, from_features: bool) -> tuple[Seq, LS
 
 
 def actor_critic(policy: GAILAODPolicy, action_spec: object, from_features: bool) -> tuple[ProbabilisticActor, Seq, LSTMModule]:
-    """(actor, critic, lstm): the actor samples from Categorical(logits) and returns its log-prob."""
+    """(actor, critic, lstm): the actor samples from Categorical(logits) and returns its log-prob; the
+    critic writes the trunk's "features" beside "state_value"."""
     trunk, lstm = generator_trunk(policy, from_features)
     actor = ProbabilisticActor(
         Seq(trunk, Mod(policy.actor, in_keys=["features", OBS_STATE], out_keys=["logits"])),
@@ -46,6 +47,11 @@ def actor_critic(policy: GAILAODPolicy, action_spec: object, from_features: bool
     )  # fmt: skip
     critic = Seq(trunk, Mod(policy.critic, in_keys=["features"], out_keys=["state_value"]))
     return actor, critic, lstm
+
+
+def critic_head(policy: GAILAODPolicy) -> Mod:
+    """The critic head alone, over the trunk's features already in the tensordict."""
+    return Mod(policy.critic, in_keys=["features"], out_keys=["state_value"])
 
 
 def discriminator_module(policy: GAILAODPolicy) -> Mod:

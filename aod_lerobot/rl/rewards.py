@@ -1,5 +1,5 @@
-"""The reward of a deep-RL baseline's run: the wrapper and, for the classification reward, its
-instance classifier (the one given, or one trained first into the run's folder)."""
+"""The reward of a deep-RL baseline's run: its config and, for the classification reward, its
+instance classifier (the one given, or one trained first into the run's folder), for either backend."""
 
 from __future__ import annotations
 
@@ -7,10 +7,11 @@ import logging
 from dataclasses import replace
 from pathlib import Path
 
-from aod_lerobot.envs.rewards import RewardConfig, reward_wrapper
+from aod_lerobot.envs.rewards import RewardConfig
+from aod_lerobot.rl.envs import EnvReward
 
 
-def run_reward(cfg: object, kind: str):  # noqa: ANN201 - an env -> env wrapper
+def run_reward(cfg: object, kind: str) -> EnvReward:
     """`kind` (box | classification) with `cfg.reward`'s coefficients; trains the classifier when the
     classification reward has none (`--reward.classifier_path`)."""
     reward: RewardConfig = replace(cfg.reward, kind=kind)
@@ -31,4 +32,4 @@ def run_reward(cfg: object, kind: str):  # noqa: ANN201 - an env -> env wrapper
             reward = replace(reward, classifier_path=str(path))
             cfg.reward = reward
         classifier = InstanceClassifier.from_pretrained(path)
-    return reward_wrapper(reward, classifier)
+    return EnvReward(reward, classifier)

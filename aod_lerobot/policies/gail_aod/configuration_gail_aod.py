@@ -13,7 +13,7 @@ from aod_lerobot.errors import AODInputError
 from aod_lerobot.policies.encoders import check_encoder_name
 
 ACTION_SELECTIONS = ("argmax", "sample")
-DISCRIMINATOR_INPUTS = ("state", "state+image")
+DISCRIMINATOR_INPUTS = ("state", "state+image", "transition")
 OBS_IMAGE = "observation.image"
 # Not "observation.image_features": lerobot's statistics treat every key containing "image" as an image.
 OBS_IMAGE_FEATURES = "observation.view_features"
@@ -42,7 +42,11 @@ class GAILAODConfig(PreTrainedConfig):
       dataset has it; `gfe_*` are its settings (they must match the dataset's).
     - `discriminator_input` (`state`): what the discriminator sees besides the one-hot action:
       `state` = the target box and the feasible-action mask (cheap, independent of the generator's
-      encoder, the default); `state+image` adds the frozen image features (needs a frozen encoder).
+      encoder, the default); `state+image` adds the frozen image features (needs a frozen encoder);
+      `transition` = the box, the mask and the target's distance now and after the action, and
+      whether the action ended the episode — what the action did, not only where it was taken.
+      `discriminator_absorbing` (True) gives D one more input, the absorbing state of episodes that
+      ended (Kostrikov et al.'s DAC), which the zero-offset reward of `aod train gail` reads.
     - `use_pose` (False): also feed the scan-frame pose of `observation.state`; `use_distance` (False):
       the target's distance from the depth image (`observation.state[14:16]`); `use_identity` (False):
       an embedding of the target's instance (from the task string in lerobot batches,
@@ -75,6 +79,7 @@ class GAILAODConfig(PreTrainedConfig):
     head_hidden_dim: int = 256
     discriminator_input: str = "state"
     discriminator_hidden_dim: int = 256
+    discriminator_absorbing: bool = True
     mask_infeasible_actions: bool = False
     gfe_n_step: int = 3
     gfe_time_unit: str = "task"

@@ -21,7 +21,7 @@ import torch.nn.functional as F  # noqa: N812
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor, nn
 
-from aod_lerobot.avdb.state import FEASIBLE, state_inputs
+from aod_lerobot.avdb.state import BOX, DISTANCE, FEASIBLE, state_inputs
 from aod_lerobot.cmg.features import GFE_DIM
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.policies.checks import check_dataset
@@ -29,6 +29,8 @@ from aod_lerobot.policies.encoders import ImageEncoder, ObservationFusion, build
 from aod_lerobot.policies.gail_aod.configuration_gail_aod import OBS_CMG, OBS_IMAGE, OBS_IMAGE_FEATURES, OBS_STATE, GAILAODConfig
 
 ACTION = "action"
+# What a transition discriminator reads of the state before and after the action: box, mask, distance.
+TRANSITION_STATE = [*range(BOX.start, FEASIBLE.stop), *range(DISTANCE.start, DISTANCE.stop)]
 
 
 class Fusion(nn.Module):
@@ -109,8 +111,12 @@ class GAILAODPolicy(PreTrainedPolicy):
         n = config.lstm_hidden_size + cmg_dim
         self.actor = ActorHead(n, config.head_hidden_dim, config.n_actions, config.mask_infeasible_actions)
         self.critic = CriticHead(n, config.head_hidden_dim)
-        d_obs = len(self.state_index) + (img_dim if config.discriminator_input == "state+image" else 0)
-        self.discriminator = Discriminator(d_obs, config.n_actions, config.discriminator_hidden_dim)
+        self.register_buffer("transition_index", torch.tensor(TRANSITION_STATE, dtype=torch.long), persistent=False)
+        if config.discriminator_input == "transition":
+            d_obs = 2 * len(TRANSITION_STATE) + 1
+        else:
+            d_obs = len(self.state_index) + (img_dim if config.discriminator_input == "state+image" else 0)
+        self.discriminator = Discriminator(d_obs + int(config.discriminator_absorbing), config.n_actions, config.discriminator_hidden_dim)
         if dataset_meta is not None:
             check_dataset(self, dataset_meta)
         self.reset()
@@ -192,12 +198,34 @@ class GAILAODPolicy(PreTrainedPolicy):
             raise AODInputError(f"{self.name} takes the CMG feature ({OBS_CMG}): run it wrapped in the CMG (aod eval --cmg)")
         return self.actor(self.fusion(n1[:, 0], cmg), state)
 
-    def discriminator_observation(self, state: Tensor, image_features: Tensor | None = None) -> Tensor:
-        """What the discriminator sees besides the action (`discriminator_input`)."""
-        obs = state.index_select(-1, self.step_input.state_index)
-        if self.config.discriminator_input == "state+image":
-            obs = torch.cat([obs, image_features.detach()], dim=-1)
+    def discriminator_observation(
+        self, state: Tensor, image_features: Tensor | None = None, next_state: Tensor | None = None, end: Tensor | None = None
+    ) -> Tensor:  # fmt: skip
+        """What the discriminator sees besides the action (`discriminator_input`): the state, with the
+        image features, or the transition to `next_state` with its `end` flag; then a 0 in the
+        absorbing-state column when D has one."""
+        kind = self.config.discriminator_input
+        if kind == "transition":
+            if next_state is None or end is None:
+                raise AODInputError(f"{self.name}: discriminator_input='transition' needs the next state and the end flag")
+            idx = self.transition_index
+            obs = torch.cat([state.index_select(-1, idx), next_state.index_select(-1, idx), end.to(state.dtype).reshape(*state.shape[:-1], 1)], dim=-1)
+        else:
+            obs = state.index_select(-1, self.step_input.state_index)
+            if kind == "state+image":
+                obs = torch.cat([obs, image_features.detach()], dim=-1)
+        if self.config.discriminator_absorbing:
+            obs = torch.cat([obs, torch.zeros_like(obs[..., :1])], dim=-1)
         return obs
+
+    def absorbing_observation(self, n: int) -> tuple[Tensor, Tensor]:
+        """`n` copies of the absorbing state (zeros, its flag set) with the null action D pairs it with."""
+        if not self.config.discriminator_absorbing:
+            raise AODInputError(f"{self.name}: the discriminator has no absorbing-state input (discriminator_absorbing=false)")
+        d_in = self.discriminator.net[0].in_features - self.config.n_actions
+        obs = torch.zeros(n, d_in)
+        obs[:, -1] = 1.0
+        return obs, torch.zeros(n, self.config.n_actions)
 
 
 def onehot(action: Tensor, n: int) -> Tensor:
