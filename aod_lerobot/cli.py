@@ -335,8 +335,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.set_defaults(func=_cmd_eval)
 
     tr = sub.add_parser("train", help="train a policy with torchrl (lerobot-style flags: aod train gail --help)", add_help=False)
-    tr.add_argument("algorithm", choices=["gail", "dqn", "reinforce", "classifier"],
-                    help="gail: GAIL-AOD's adversarial phase; dqn: DQN / D3QN (-C); reinforce: REINFORCE; classifier: the -C rewards' classifier")  # fmt: skip
+    tr.add_argument("algorithm", choices=["gail", "dqn", "reinforce", "dagger", "classifier"],
+                    help="gail: GAIL-AOD (warm start + adversarial phase); dqn: DQN / D3QN (-C); reinforce: REINFORCE; dagger: DAgger with the "
+                         "exact expert; classifier: the -C rewards' classifier")  # fmt: skip
     tr.add_argument("flags", nargs=argparse.REMAINDER, help="--policy.type/--policy.path, --dataset.*, --env.*, --steps, --output_dir, ...")
     tr.set_defaults(func=_cmd_train)
 

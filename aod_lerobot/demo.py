@@ -99,7 +99,7 @@ def _expert_dataset(cfg: DemoConfig, train: list[Path]) -> Path:
 def dataset_recipe(cfg: DemoConfig, report: object) -> dict:
     """What the demo dataset is made of: reused only when all of it matches."""
     return {"split": str(cfg.split), "episodes": cfg.dataset_episodes, "trajectories": len(report.trajectories), "strategy": report.strategy,
-            "resolution": list(cfg.resolution)}  # fmt: skip
+            "resolution": list(cfg.resolution), "sample": "stratified by scan", "seed": cfg.seed}  # fmt: skip
 
 
 def _recipe_path(artefact: Path) -> Path:

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
 # Creates .venv and installs the locked stack plus this package, only when something changed.
+# `bootstrap.sh ray` also installs the ray extra (requirements-ray.lock), which the test suite uses.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-}
@@ -10,10 +11,12 @@ if [ -z "$PY" ]; then
 fi
 [ -n "$PY" ] || { echo "bootstrap: Python 3.12 is required (set PYTHON=/path/to/python3.12)" >&2; exit 1; }
 stamp=.venv/.aod-installed
-want=$(cat requirements.lock pyproject.toml | sha256sum | cut -d' ' -f1)
+locks=(requirements.lock)
+for extra in "$@"; do locks+=("requirements-$extra.lock"); done
+want=$(cat "${locks[@]}" pyproject.toml | sha256sum | cut -d' ' -f1)
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ] && [ -x .venv/bin/aod ]; then exit 0; fi
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 echo "bootstrap: installing the locked environment into .venv (first run takes a few minutes)" >&2
-.venv/bin/python -m pip install --quiet --disable-pip-version-check -r requirements.lock
+for lock in "${locks[@]}"; do .venv/bin/python -m pip install --quiet --disable-pip-version-check -r "$lock"; done
 .venv/bin/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
 echo "$want" > "$stamp"

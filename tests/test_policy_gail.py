@@ -283,14 +283,14 @@ def test_bad_input_fails_before_training(gail_dataset: Path, bc_dataset: Path, s
     assert not any((tmp_path / f"x{i}" / "checkpoints").exists() for i in range(1, 5))
 
 
-@pytest.mark.skipif(__import__("importlib").util.find_spec("ray") is None, reason="ray is an optional extra (pip install ray)")
 def test_ray_collector(gail_dataset: Path, synth_root: Path, tmp_path: Path) -> None:
-    import ray
+    import ray  # the ray extra, which the README's test command installs (scripts/bootstrap.sh ray)
 
+    # A local Ray cluster of two collector workers over the batched env.
     ray.init(num_cpus=2, include_dashboard=False, ignore_reinit_error=True)
     try:
         ckpt = _train([*_gail_args(gail_dataset, synth_root, tmp_path / "cache", steps=2), "--policy.type=gail_aod", "--policy.push_to_hub=false", *SMALL,
-                       "--collector.distributed=ray", "--collector.num_workers=1"], tmp_path / "ray")  # fmt: skip
+                       "--collector.distributed=ray", "--collector.num_workers=2", "--env.backend=batched"], tmp_path / "ray")  # fmt: skip
         assert (ckpt / "model.safetensors").is_file()
     finally:
         ray.shutdown()

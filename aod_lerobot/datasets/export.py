@@ -94,9 +94,6 @@ def export_dataset(
     root = Path(root)
     if root.exists() and not overwrite:
         raise FileExistsError(f"{root} exists (pass overwrite to replace it)")
-    # A killed export leaves its hidden temporary folder; the next export of the same root removes it.
-    for stale in root.parent.glob(f".{root.name}.*.tmp") if root.parent.is_dir() else ():
-        shutil.rmtree(stale, ignore_errors=True)
     scans, side = _scan_paths(traj_file, scenes)
     trajs = list(read_trajectories(traj_file))
     if not trajs:
@@ -114,19 +111,32 @@ def export_dataset(
     if not images:
         frames.images.clear()
     feats = features(resolution, cmg_feature, feature_info["dim"] if feature_info else None, images)
+    meta = {
+        "aod_lerobot_version": __version__, "actions": list(ACTIONS), "state_names": STATE_NAMES,
+        "strategy": side.get("strategy", "unknown"), "generator": side.get("generator"), "generator_seed": side.get("generator_seed"),
+        "goal_distance": side.get("goal_distance"), "scans": sorted({t.scene for t in trajs}), "resolution": list(resolution),
+        "episodes": len(trajs), "frames": frames.num_frames, "cmg_feature": cmg_feature,
+        "gfe": gfe.to_json() if cmg_feature else None, "cmg_sequence_length": cmg_sequence_length if cmg_feature else None,
+        "image_features": feature_info, "images": images, "writer": writer,
+    }  # fmt: skip
+    write_dataset(root, repo_id, feats, frames, meta, writer)
+    seconds = time.perf_counter() - t0
+    size = sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
+    return {"episodes": len(trajs), "frames": frames.num_frames, "seconds": seconds, "bytes": size, "root": str(root)}
+
+
+def write_dataset(root: Path, repo_id: str, feats: dict, frames: EpisodeColumns, meta: dict, writer: str = "fast") -> Path:
+    """The dataset of `frames` with its `meta/aod_lerobot.json` and card, built in a hidden temporary folder
+    beside `root` and renamed into place: an interrupted write leaves nothing that looks like a dataset,
+    and the stale temporary folder of a killed one is removed here first."""
+    root = Path(root)
     root.parent.mkdir(parents=True, exist_ok=True)
+    for stale in root.parent.glob(f".{root.name}.*.tmp"):
+        shutil.rmtree(stale, ignore_errors=True)
     tmp_parent = Path(tempfile.mkdtemp(prefix=f".{root.name}.", suffix=".tmp", dir=root.parent))
     try:
         out = tmp_parent / "dataset"
         (write_lerobot_dataset if writer == "fast" else _write_with_lerobot)(out, repo_id, FPS, feats, frames)
-        meta = {
-            "aod_lerobot_version": __version__, "actions": list(ACTIONS), "state_names": STATE_NAMES,
-            "strategy": side.get("strategy", "unknown"), "generator": side.get("generator"), "generator_seed": side.get("generator_seed"),
-            "goal_distance": side.get("goal_distance"), "scans": sorted({t.scene for t in trajs}), "resolution": list(resolution),
-            "episodes": len(trajs), "frames": frames.num_frames, "cmg_feature": cmg_feature,
-            "gfe": gfe.to_json() if cmg_feature else None, "cmg_sequence_length": cmg_sequence_length if cmg_feature else None,
-            "image_features": feature_info, "images": images, "writer": writer,
-        }  # fmt: skip
         (out / AOD_META_FILE).write_text(json.dumps(meta, indent=2))
         _write_card(out, repo_id, meta)
         if root.exists():
@@ -134,9 +144,7 @@ def export_dataset(
         out.rename(root)
     finally:
         shutil.rmtree(tmp_parent, ignore_errors=True)
-    seconds = time.perf_counter() - t0
-    size = sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
-    return {"episodes": len(trajs), "frames": frames.num_frames, "seconds": seconds, "bytes": size, "root": str(root)}
+    return root
 
 
 WRITERS = ("fast", "lerobot")

@@ -63,8 +63,9 @@ class ScanTables:
     cmg_views: np.ndarray | None = None  # (images, VIEW_FEATURE_DIM) float32: what a CMG node stores
     confidence: np.ndarray | None = None  # (targets, images) float32: the "-C" rewards' classifier confidence
     # (targets, images) int64: the exact expert's action (`optimal` strategy) from every state, -1 where
-    # no goal of the target is reachable.
+    # no goal of the target is reachable; and whether its best path from there loses the target.
     expert_action: np.ndarray | None = None
+    expert_loses_view: np.ndarray | None = None
 
     @property
     def name(self) -> str:
@@ -101,14 +102,16 @@ def state_table(tasks: SceneTasks, targets: Sequence[int]) -> np.ndarray:
     return out
 
 
-def expert_action_table(scene: Scene, tasks: SceneTasks, targets: Sequence[int]) -> np.ndarray:
-    """(targets, images) the optimal expert's action from every image for every target: the first move of
-    an optimal path under the lexicographic cost (fewest states without the target, then fewest steps),
-    `done` at a goal, -1 where no goal is reachable at all."""
+def expert_action_table(scene: Scene, tasks: SceneTasks, targets: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+    """(targets, images) the optimal expert's action from every image for every target — the first move
+    of an optimal path under the lexicographic cost (fewest states without the target, then fewest
+    steps), `done` at a goal, -1 where no goal is reachable at all — and whether that path loses the
+    target on the way (the goal is reachable only out of view)."""
     from aod_lerobot.expert.strategies import ExpertPlanner
 
     planner = ExpertPlanner(tasks)
     out = np.full((len(targets), len(scene)), -1, dtype=np.int64)
+    loses = np.zeros((len(targets), len(scene)), dtype=bool)
     for k, t in enumerate(targets):
         cost, nxt = planner.optimal_tables(int(t))
         goal = tasks.goals(int(t))
@@ -116,7 +119,8 @@ def expert_action_table(scene: Scene, tasks: SceneTasks, targets: Sequence[int])
         has = moves.any(axis=1)
         out[k, has] = moves[has].argmax(axis=1)
         out[k, goal] = DONE
-    return out
+        loses[k] = np.isfinite(cost) & (cost > len(scene))  # the cost's out-of-view weight is images + 1
+    return out, loses
 
 
 def scan_tables(
@@ -147,7 +151,8 @@ def scan_tables(
     return ScanTables(
         scene, nxt, odo, targets, state_table(tasks, targets), in_view, goal, np.asarray(task_list, dtype=np.int64).reshape(-1, 2),
         None if view_features is None else np.asarray(view_features, dtype=np.float32), pixels,
-        None if cmg_views is None else np.asarray(cmg_views, dtype=np.float32), conf, expert_action_table(scene, tasks, targets) if oracle else None,
+        None if cmg_views is None else np.asarray(cmg_views, dtype=np.float32), conf,
+        *(expert_action_table(scene, tasks, targets) if oracle else (None, None)),
     )  # fmt: skip
 
 
@@ -191,7 +196,8 @@ class BatchedAODEnv(EnvBase):
     Observation keys are the ones the policies read, as the gym path's transforms name them:
     `observation.state` (16,), `observation.target_id` (1,), `observation.view_features` (D,) with
     per-image features, `pixels` (H, W, 3) uint8 with pixels, `observation.cmg` (150,) with `cmg`,
-    `expert_action` (1,) with tables built with the oracle (the exact expert's action, -1: none);
+    `expert_action` (1,), `expert_loses_view` (1,) and `image_index` (1,) with tables built with the
+    oracle (the exact expert's action, -1: none; whether its path loses the target; the global image);
     `is_success` and `failure` (an index into `FAILURES`) say how a step ended. `reward` is the
     success reward (1 for a correct `done`), or the deep-RL rewards of `reward` (`envs.rewards`).
 
@@ -237,6 +243,7 @@ class BatchedAODEnv(EnvBase):
         self.pixels = self._stack("pixels", torch.uint8)
         has_oracle = [t.expert_action is not None for t in self.tables]
         self.expert_action = torch.as_tensor(np.concatenate([t.expert_action.reshape(-1) for t in self.tables])) if all(has_oracle) else None
+        self.expert_loses_view = torch.as_tensor(np.concatenate([t.expert_loses_view.reshape(-1) for t in self.tables])) if all(has_oracle) else None
         self.reward_fn = reward
         if reward is not None:
             reward.bind(self)
@@ -291,6 +298,8 @@ class BatchedAODEnv(EnvBase):
             obs["observation.cmg"] = self.cmg.spec(n)
         if self.expert_action is not None:
             obs["expert_action"] = Bounded(-1, len(ACTIONS) - 1, shape=(*n, 1), dtype=torch.int64)
+            obs["expert_loses_view"] = Categorical(2, shape=(*n, 1), dtype=torch.bool)
+            obs["image_index"] = Bounded(0, len(self.next_image) - 1, shape=(*n, 1), dtype=torch.int64)
         self.observation_spec = Composite(obs, shape=n)
         self.action_spec = Categorical(len(ACTIONS), shape=n, dtype=torch.int64)
         self.reward_spec = Unbounded(shape=(*n, 1), dtype=torch.float32)
@@ -343,6 +352,8 @@ class BatchedAODEnv(EnvBase):
             out.set("pixels", self.pixels[self._image])
         if self.expert_action is not None:
             out.set("expert_action", self.expert_action[pair].unsqueeze(-1))
+            out.set("expert_loses_view", self.expert_loses_view[pair].unsqueeze(-1))
+            out.set("image_index", self._image.unsqueeze(-1))
         return out
 
     # -- torchrl API ----------------------------------------------------------------------------

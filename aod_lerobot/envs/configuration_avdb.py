@@ -11,8 +11,6 @@ from lerobot.envs.configs import EnvConfig
 from aod_lerobot import CMG_ENV_ID, ENV_ID
 from aod_lerobot.avdb.state import STATE_DIM
 
-CMG_DIM = 150  # cmg.features.GFE_DIM, kept literal so that this config imports without numpy-heavy modules
-
 
 @EnvConfig.register_subclass("avdb")
 @dataclass
@@ -53,9 +51,7 @@ class AVDBEnvConfig(EnvConfig):
             "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(STATE_DIM,)),
             "pixels": PolicyFeature(type=FeatureType.VISUAL, shape=(self.observation_height, self.observation_width, 3)),
         }
-        if self.cmg_feature:
-            self.features["environment_state"] = PolicyFeature(type=FeatureType.ENV, shape=(CMG_DIM,))
-            self.features_map.setdefault("environment_state", "observation.cmg")
+
 
     @property
     def package_name(self) -> str:

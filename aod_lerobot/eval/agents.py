@@ -122,6 +122,7 @@ class LeRobotAgent:
         # BC-G and its kin take the CMG's graph feature: the CMG wrapper puts it in obs["cmg"], computed
         # with the settings the policy was trained with.
         self.uses_cmg_feature = "observation.cmg" in cfg.input_features
+        self.reads_view_features = "observation.view_features" in cfg.input_features
         self.gfe_config = gfe_config_of(cfg)
 
     def reset_scan(self, env: AODEnv) -> None:
@@ -136,6 +137,8 @@ class LeRobotAgent:
 
         batch = preprocess_observation({"pixels": obs["pixels"][None], "agent_pos": obs["agent_pos"][None]})
         batch["task"] = [env.task_description]
+        if self.reads_view_features and "view_features" in obs:  # the frozen encoder's output on these pixels, computed once per image
+            batch["observation.view_features"] = torch.from_numpy(obs["view_features"])[None].float()
         if self.uses_cmg_feature:
             if "cmg" not in obs:
                 raise AODInputError(f"{self.name} takes the CMG feature: run it wrapped in the CMG (aod eval --cmg)")

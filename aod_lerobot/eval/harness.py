@@ -113,14 +113,25 @@ def task_sequence(env: AODEnv, n: int | str, seed: int) -> list:
 
 def run_long_term(
     agent: Agent, scan_paths: list[Path], *, tasks_per_scene: int | str = 50, seed: int = 0, resolution: tuple[int, int] = (160, 90),
-    max_steps: int = 100, goal_distance: float = 1.0, progress: bool = True,
+    max_steps: int = 100, goal_distance: float = 1.0, progress: bool = True, envs: dict[str, AODEnv] | None = None,
+    image_features: dict[str, np.ndarray] | None = None,
 ) -> tuple[dict, list[TaskResult]]:  # fmt: skip
+    """Each scan's task sequence, in order (see the module docstring). `envs`: a cache of the scans' envs
+    kept by the caller across calls (validation during training evaluates the same scans again and
+    again); `image_features`: per scan, a frozen encoder's per-image features, handed to a policy that
+    reads them in place of running its encoder on the pixels."""
     results: list[TaskResult] = []
     per_scan = {}
     bar = tqdm(total=None if tasks_per_scene == ALL_TASKS else tasks_per_scene * len(scan_paths), desc=f"eval {agent.name}", unit="task",
                disable=not progress)  # fmt: skip
     for scan in scan_paths:
-        env = AODEnv([scan], resolution=resolution, max_steps=max_steps, goal_distance=goal_distance)
+        key = f"{Path(scan).resolve()}|{resolution}|{max_steps}|{goal_distance}"
+        env = envs.get(key) if envs is not None else None
+        if env is None:
+            feats = None if image_features is None else {Path(scan).name: image_features[Path(scan).name]}
+            env = AODEnv([scan], resolution=resolution, max_steps=max_steps, goal_distance=goal_distance, image_features=feats)
+            if envs is not None:
+                envs[key] = env
         env.reset(seed=seed)  # loads the scan; the tasks below are set explicitly
         agent.reset_scan(env)
         planner = ExpertPlanner(env.scene_tasks)

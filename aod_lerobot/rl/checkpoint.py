@@ -12,19 +12,22 @@ from __future__ import annotations
 
 import os
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 from lerobot.common.train_utils import get_step_checkpoint_dir, load_training_state, save_training_state
 from lerobot.configs.train import TrainPipelineConfig
 from lerobot.policies.pretrained import PreTrainedPolicy
-from lerobot.utils.constants import LAST_CHECKPOINT_LINK, PRETRAINED_MODEL_DIR
+from lerobot.utils.constants import LAST_CHECKPOINT_LINK, PRETRAINED_MODEL_DIR, TRAINING_STATE_DIR
 from torch.optim import Optimizer
 
 
 def save_checkpoint(
     cfg: TrainPipelineConfig, step: int, policy: PreTrainedPolicy, optimizers: dict[str, Optimizer], preprocessor: object = None,
-    postprocessor: object = None,
+    postprocessor: object = None, extra_state: dict[str, Callable[[Path], None]] | None = None,
 ) -> Path:  # fmt: skip
+    """`extra_state`: file name -> a writer of what else the loop needs to resume exactly (written into
+    `training_state/` before the checkpoint is renamed into place)."""
     final = get_step_checkpoint_dir(Path(cfg.output_dir), cfg.steps, step)
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = final.with_name(f".{final.name}.tmp")
@@ -37,6 +40,8 @@ def save_checkpoint(
             if proc is not None:
                 proc.save_pretrained(model_dir)
         save_training_state(tmp, step, optimizer=optimizers)
+        for name, write in (extra_state or {}).items():
+            write(tmp / TRAINING_STATE_DIR / name)
         if final.exists():  # the same step written again (a resumed run): replace it whole
             shutil.rmtree(final)
         tmp.rename(final)

@@ -159,6 +159,7 @@ class OnlineRun(NamedTuple):
     env_fn: object
     env: object
     from_features: bool
+    features: dict | None
 
 
 def setup_online(cfg: RLTrainConfig, command: str, policy_type: str, hint: str, reward: Callable[[object], EnvReward]) -> OnlineRun:
@@ -176,25 +177,31 @@ def setup_online(cfg: RLTrainConfig, command: str, policy_type: str, hint: str, 
     resolve_sizes(cfg, from_features)
     features = policy_image_features(policy, run.scans, run.resolution, cfg.feature_cache_dir) if from_features else None
     env_fn = env_factory(cfg, policy, features, pixels=False if from_features else "uint8", reward=reward(policy))
-    return OnlineRun(policy, preprocessor, postprocessor, run, env_fn, env_fn(), from_features)
+    return OnlineRun(policy, preprocessor, postprocessor, run, env_fn, env_fn(), from_features, features)
 
 
 class IterationLog:
     """An `aod train` loop's metrics, validation and checkpoints at lerobot-train's frequencies (`log_freq`,
     `env_eval_freq`, `save_freq`, and always at the last step); `last` is the latest checkpoint written."""
 
-    def __init__(self, cfg: RLTrainConfig, policy: object, processors: tuple[object, object], scans: list[Path], optimizers: dict, start: int) -> None:
+    def __init__(
+        self, cfg: RLTrainConfig, policy: object, processors: tuple[object, object], scans: list[Path], optimizers: dict, start: int,
+        image_features: dict | None = None, extra_state: dict | None = None,
+    ) -> None:  # fmt: skip
         self.cfg, self.policy, self.processors, self.scans, self.optimizers = cfg, policy, processors, scans, optimizers
+        self.extra_state = extra_state
         self.log = MetricsLog(cfg.output_dir, resume=cfg.resume)
         self.last: Path | None = None
+        # Validation evaluates the same scans every time: they stay loaded, and a frozen encoder's features are read, not recomputed.
+        self.val = {"envs": {}, "image_features": image_features}
         if cfg.env_eval_freq > 0 and start == 0:  # the curve starts where the warm start (or a random policy) stands
-            validation_point(self.log, policy, *processors, scans, cfg, 0, 0.0)
+            validation_point(self.log, policy, *processors, scans, cfg, 0, 0.0, **self.val)
 
     def end_iteration(self, step: int, metrics: dict) -> None:
         cfg = self.cfg
         if step % cfg.log_freq == 0 or step == cfg.steps:
             self.log.write(metrics)
         if cfg.env_eval_freq > 0 and (step % cfg.env_eval_freq == 0 or step == cfg.steps):
-            validation_point(self.log, self.policy, *self.processors, self.scans, cfg, step, metrics["seconds"])
+            validation_point(self.log, self.policy, *self.processors, self.scans, cfg, step, metrics["seconds"], **self.val)
         if cfg.save_checkpoint and (step % cfg.save_freq == 0 or step == cfg.steps):
-            self.last = save_checkpoint(cfg, step, self.policy, self.optimizers, *self.processors)
+            self.last = save_checkpoint(cfg, step, self.policy, self.optimizers, *self.processors, extra_state=self.extra_state)

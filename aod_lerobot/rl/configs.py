@@ -249,3 +249,41 @@ class ReinforceTrainConfig(RLTrainConfig):
 
     reinforce: ReinforceConfig = field(default_factory=ReinforceConfig)
     reward: RewardConfig = field(default_factory=lambda: RewardConfig(kind="classification"))
+
+
+@dataclass
+class DAggerConfig:
+    """DAgger (Ross et al. 2011) with the exact expert: roll out a mixture of the policy and the expert,
+    label every visited state with the expert's action, aggregate, retrain."""
+
+    # The share of steps the expert's action is executed at iteration i: beta_start * beta_decay^(i - 1).
+    beta_start: float = 0.5
+    beta_decay: float = 0.7
+    updates_per_iteration: int = 100  # cross-entropy steps on the aggregate after each iteration's rollouts
+    batch_size: int = 64
+    lr: float | None = None  # None: the policy's optimizer_lr
+    max_grad_norm: float = 10.0
+    # The expert frames of --dataset (when given) stay in the aggregate, sampled by their share of it.
+    use_expert_data: bool = True
+    export_root: Path | None = None  # write the aggregated rollouts as a LeRobot dataset here at the end
+    export_repo_id: str = "local/aod_dagger"
+
+    def validate(self) -> None:
+        if not 0.0 <= self.beta_start <= 1.0 or not 0.0 <= self.beta_decay <= 1.0:
+            raise AODInputError(f"dagger: beta_start and beta_decay must be in [0, 1], got {self.beta_start}, {self.beta_decay}")
+        if self.updates_per_iteration < 0 or self.batch_size < 1:
+            raise AODInputError("dagger: updates_per_iteration must be >= 0 and batch_size >= 1")
+
+    def beta(self, step: int) -> float:
+        return self.beta_start * self.beta_decay ** (step - 1)
+
+
+@dataclass
+class DAggerTrainConfig(RLTrainConfig):
+    """`aod train dagger`: `aod_bc` or `gail_aod` trained on its own states, labelled by the exact expert."""
+
+    dagger: DAggerConfig = field(default_factory=DAggerConfig)
+
+    def validate(self) -> None:
+        self.dagger.validate()
+        super().validate()

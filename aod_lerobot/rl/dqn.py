@@ -35,7 +35,8 @@ from aod_lerobot.rl.rewards import run_reward
 
 def train_dqn(cfg: DQNTrainConfig) -> Path:
     hint = "--policy.type=aod_dqn --policy.variant=..."
-    policy, preprocessor, postprocessor, run, env_fn, env, from_features = setup_online(cfg, "dqn", "aod_dqn", hint, lambda p: run_reward(cfg, p.config.reward))
+    reward = lambda p: run_reward(cfg, p.config.reward)  # noqa: E731
+    policy, preprocessor, postprocessor, run, env_fn, env, from_features, features = setup_online(cfg, "dqn", "aod_dqn", hint, reward)
     qnet = q_value_actor(policy, env.action_spec_unbatched, from_features)
     d = cfg.dqn
     greedy = EGreedyModule(spec=env.action_spec_unbatched, annealing_num_steps=d.annealing_frames, eps_init=d.eps_start, eps_end=d.eps_end)
@@ -49,14 +50,16 @@ def train_dqn(cfg: DQNTrainConfig) -> Path:
     start = load_checkpoint(cfg.checkpoint_path, optimizers) if cfg.resume else 0
     collector = collector_for(cfg, env, explore, env_fn)
     collector.update_policy_weights_()
-    book = IterationLog(cfg, policy, (preprocessor, postprocessor), run.scans, optimizers, start)
+    book = IterationLog(cfg, policy, (preprocessor, postprocessor), run.scans, optimizers, start, features)
     it = iter(collector)
     frames = start * cfg.collector.frames_per_batch
     t0 = time.perf_counter()
     try:
         for step in tqdm(range(start + 1, cfg.steps + 1), desc=f"{policy.config.variant} {cfg.job_name}", unit="it", initial=start, total=cfg.steps):
             iteration_seed(cfg.seed, step, collector)
+            t_collect = time.perf_counter()
             data = next(it)
+            t_update = time.perf_counter()
             frames += data.numel()
             greedy.step(data.numel())
             buffer.extend(data.reshape(-1))
@@ -73,8 +76,10 @@ def train_dqn(cfg: DQNTrainConfig) -> Path:
                     buffer.update_priority(sample["index"], sample["td_error"])
                     losses.append(out["loss"].item())
             collector.update_policy_weights_()
+            now = time.perf_counter()
             metrics = {
-                "kind": "train", "step": step, "frames": frames, "seconds": time.perf_counter() - t0, "q_loss": sum(losses) / len(losses) if losses else None,
+                "kind": "train", "step": step, "frames": frames, "seconds": now - t0, "collect_s": t_update - t_collect, "update_s": now - t_update,
+                "frames_per_s": data.numel() / (now - t_collect), "q_loss": sum(losses) / len(losses) if losses else None,
                 "epsilon": float(greedy.eps), "q_value": data["chosen_action_value"].mean().item(), **episode_metrics(data),
             }  # fmt: skip
             book.end_iteration(step, metrics)

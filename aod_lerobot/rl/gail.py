@@ -195,6 +195,7 @@ def train_gail(cfg: GAILTrainConfig) -> Path:
         for p in policy.encoder.parameters():
             p.requires_grad_(False)
     backend = resolve_sizes(cfg, from_features)
+    features = policy_image_features(policy, run.scans, run.resolution, cfg.feature_cache_dir) if from_features else None
     expert = ExpertData(dataset, policy, preprocessor)
     optimizers = {
         "policy": torch.optim.Adam(
@@ -208,12 +209,11 @@ def train_gail(cfg: GAILTrainConfig) -> Path:
         warm_start(policy, expert, cfg, MetricsLog(cfg.output_dir, resume=False))
         cfg.resume = True  # the metrics of the warm start stay in the run's log
     if cfg.steps == 0:
-        book = IterationLog(cfg, policy, (preprocessor, postprocessor), run.scans, optimizers, start)
+        book = IterationLog(cfg, policy, (preprocessor, postprocessor), run.scans, optimizers, start, features)
         last = save_checkpoint(cfg, 0, policy, optimizers, preprocessor, postprocessor)
         plot_learning_curves(cfg.output_dir, title=f"GAIL-AOD warm start ({cfg.job_name})")
         return last
 
-    features = policy_image_features(policy, run.scans, run.resolution, cfg.feature_cache_dir) if from_features else None
     env_fn = env_factory(cfg, policy, features, pixels=not from_features, lstm_hidden=policy.config.lstm_hidden_size, oracle=backend == "batched")
     env = env_fn()
     actor, value_net, _ = actor_critic(policy, env.action_spec, from_features)
@@ -228,7 +228,7 @@ def train_gail(cfg: GAILTrainConfig) -> Path:
 
     collector = collector_for(cfg, env, actor, env_fn)
     collector.update_policy_weights_()  # remote collectors start from these weights too
-    book = IterationLog(cfg, policy, (preprocessor, postprocessor), run.scans, optimizers, start)
+    book = IterationLog(cfg, policy, (preprocessor, postprocessor), run.scans, optimizers, start, features)
     it = iter(collector)
     bar = tqdm(range(start + 1, cfg.steps + 1), desc=f"gail {cfg.job_name}", unit="it", initial=start, total=cfg.steps)
     t0 = time.perf_counter()

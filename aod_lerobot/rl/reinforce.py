@@ -22,7 +22,7 @@ from aod_lerobot.rl.rewards import run_reward
 
 def train_reinforce(cfg: ReinforceTrainConfig) -> Path:
     hint, reward = "--policy.type=aod_reinforce", lambda _: run_reward(cfg, cfg.reward.kind)
-    policy, preprocessor, postprocessor, run, env_fn, env, from_features = setup_online(cfg, "reinforce", "aod_reinforce", hint, reward)
+    policy, preprocessor, postprocessor, run, env_fn, env, from_features, features = setup_online(cfg, "reinforce", "aod_reinforce", hint, reward)
     actor, critic = policy_and_baseline(policy, env.action_spec, from_features)
     loss = ReinforceLoss(actor, critic)
     loss.make_value_estimator(ValueEstimators.TDLambda, gamma=cfg.reinforce.gamma, lmbda=1.0)
@@ -30,13 +30,15 @@ def train_reinforce(cfg: ReinforceTrainConfig) -> Path:
     start = load_checkpoint(cfg.checkpoint_path, optimizers) if cfg.resume else 0
     collector = collector_for(cfg, env, actor, env_fn)
     collector.update_policy_weights_()
-    book = IterationLog(cfg, policy, (preprocessor, postprocessor), run.scans, optimizers, start)
+    book = IterationLog(cfg, policy, (preprocessor, postprocessor), run.scans, optimizers, start, features)
     it = iter(collector)
     t0 = time.perf_counter()
     try:
         for step in tqdm(range(start + 1, cfg.steps + 1), desc=f"reinforce {cfg.job_name}", unit="it", initial=start, total=cfg.steps):
             iteration_seed(cfg.seed, step, collector)
+            t_collect = time.perf_counter()
             data = next(it)
+            t_update = time.perf_counter()
             out = loss(data)
             total = out["loss_actor"] + cfg.reinforce.critic_coeff * out["loss_value"]
             optimizers["policy"].zero_grad(set_to_none=True)
@@ -44,8 +46,10 @@ def train_reinforce(cfg: ReinforceTrainConfig) -> Path:
             grad_norm = torch.nn.utils.clip_grad_norm_(policy.get_optim_params(), cfg.reinforce.max_grad_norm)
             optimizers["policy"].step()
             collector.update_policy_weights_()
+            now = time.perf_counter()
             metrics = {
-                "kind": "train", "step": step, "frames": step * cfg.collector.frames_per_batch, "seconds": time.perf_counter() - t0,
+                "kind": "train", "step": step, "frames": step * cfg.collector.frames_per_batch, "seconds": now - t0, "collect_s": t_update - t_collect,
+                "update_s": now - t_update, "frames_per_s": data.numel() / (now - t_collect),
                 "loss_actor": out["loss_actor"].item(), "loss_value": out["loss_value"].item(), "grad_norm": float(grad_norm),
                 "reward": data["next", "reward"].mean().item(), **episode_metrics(data),
             }  # fmt: skip

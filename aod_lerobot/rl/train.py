@@ -11,7 +11,7 @@ from pathlib import Path
 from lerobot.configs import parser
 
 from aod_lerobot.rl.classifier import ClassifierTrainConfig
-from aod_lerobot.rl.configs import DQNTrainConfig, GAILTrainConfig, ReinforceTrainConfig
+from aod_lerobot.rl.configs import DAggerTrainConfig, DQNTrainConfig, GAILTrainConfig, ReinforceTrainConfig
 
 
 @parser.wrap()
@@ -36,13 +36,20 @@ def reinforce(cfg: ReinforceTrainConfig) -> Path:
 
 
 @parser.wrap()
+def dagger(cfg: DAggerTrainConfig) -> Path:
+    from aod_lerobot.rl.dagger import train_dagger
+
+    return train_dagger(cfg)
+
+
+@parser.wrap()
 def classifier(cfg: ClassifierTrainConfig) -> Path:
     from aod_lerobot.rl.classifier import train_classifier
 
     return train_classifier(cfg)
 
 
-ALGORITHMS = {"gail": gail, "dqn": dqn, "reinforce": reinforce, "classifier": classifier}
+ALGORITHMS = {"gail": gail, "dqn": dqn, "reinforce": reinforce, "dagger": dagger, "classifier": classifier}
 
 
 def main(algorithm: str, argv: list[str]) -> Path:

@@ -11,9 +11,14 @@ from aod_lerobot.eval.harness import run_long_term
 VALIDATION_SEED_OFFSET = 10_000  # validation task sequences differ from the test evaluation's (seed 0)
 
 
-def validate(policy: object, preprocessor: object, postprocessor: object, scans: list[Path], tasks_per_scene: int, seed: int) -> dict:
+def validate(
+    policy: object, preprocessor: object, postprocessor: object, scans: list[Path], tasks_per_scene: int, seed: int, *, envs: dict | None = None,
+    image_features: dict | None = None,
+) -> dict:  # fmt: skip
     """SR, APL, ... of `policy` on `tasks_per_scene` seeded tasks of each scan (its CMG feature, if it
-    takes one, from the live memory; memory decisions off: this is the policy's own SR)."""
+    takes one, from the live memory; memory decisions off: this is the policy's own SR). `envs` keeps
+    the scans loaded between validation points; `image_features`, the frozen encoder's per-image
+    features, spare running the encoder on every frame."""
     agent = LeRobotAgent.from_policy(policy, preprocessor, postprocessor)
     was_training = policy.training
     try:
@@ -23,18 +28,21 @@ def validate(policy: object, preprocessor: object, postprocessor: object, scans:
 
             runner = CMGAgent(agent, use_memory=False)
         summary, _ = run_long_term(runner, scans, tasks_per_scene=tasks_per_scene, seed=seed + VALIDATION_SEED_OFFSET, resolution=agent.resolution,
-                                   progress=False)  # fmt: skip
+                                   progress=False, envs=envs, image_features=image_features)  # fmt: skip
     finally:
         policy.train(was_training)
         policy.reset()
     return summary
 
 
-def validation_point(log: object, policy: object, pre: object, post: object, scans: list[Path], cfg: object, step: int, seconds: float) -> dict:
+def validation_point(
+    log: object, policy: object, pre: object, post: object, scans: list[Path], cfg: object, step: int, seconds: float, *, envs: dict | None = None,
+    image_features: dict | None = None,
+) -> dict:  # fmt: skip
     """Validate and write the point of the learning curve (a "val" line of the run's metrics)."""
     import logging
 
-    v = validate(policy, pre, post, scans, cfg.eval_tasks_per_scene, cfg.seed)
+    v = validate(policy, pre, post, scans, cfg.eval_tasks_per_scene, cfg.seed, envs=envs, image_features=image_features)
     log.write({"kind": "val", "step": step, "frames": step * cfg.collector.frames_per_batch, "seconds": seconds, "sr": v["sr"], "spl": v["spl"],
                "apl": v["apl"], "failures": v["failures"]})  # fmt: skip
     logging.info("step %d: validation SR %.3f", step, v["sr"])
