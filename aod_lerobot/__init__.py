@@ -5,7 +5,28 @@ packages do), so `gymnasium.make("aod_lerobot:aod_lerobot/AOD-v0", scene_dirs=[.
 imports neither torch nor lerobot.
 """
 
+import logging as _logging
+
 import gymnasium as _gym
+
+
+class _TorchcodecNotice(_logging.Filter):
+    """lerobot logs a page-long traceback when torchcodec finds no FFmpeg; this project's datasets hold no
+    videos, so one short line says it instead (wherever the project imports lerobot: CLI, scripts, notebooks)."""
+
+    shown = False
+
+    def filter(self, record: _logging.LogRecord) -> bool:
+        if "torchcodec" not in str(record.msg):
+            return True
+        if self.shown:
+            return False
+        self.shown = True
+        record.msg, record.args = "torchcodec cannot be loaded (no FFmpeg): lerobot decodes videos with pyav (aod_lerobot's datasets hold none)", ()
+        return True
+
+
+_logging.getLogger("lerobot.utils.import_utils").addFilter(_TorchcodecNotice())
 
 __version__ = "0.1.0"
 ENV_ID = "aod_lerobot/AOD-v0"

@@ -184,6 +184,11 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from aod_lerobot.eval import make_agent, markdown_table, run_long_term, write_results
 
     scans = find_scans(args.scenes) if args.scenes else split_scans(args.split_file, args.split, args.scenes_root)
+    if args.memory_dir is not None and not args.memory_continue:
+        held = [args.memory_dir / f"{p.name}.cmg.json" for p in scans if (args.memory_dir / f"{p.name}.cmg.json").is_file()]
+        if held:
+            raise AODInputError(f"--memory-dir {args.memory_dir} already holds the memory of {', '.join(p.name for p in held)} (an earlier or a killed "
+                                "run's): this task sequence would start from it. Pass --memory-continue if meant, or an empty --memory-dir")  # fmt: skip
     agent = make_agent(args.policy, seed=args.seed)
     resolution = getattr(agent, "resolution", (160, 90))  # a learned policy sees what it was trained on
     if args.cmg or getattr(agent, "uses_cmg_feature", False):
@@ -329,6 +334,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--view-tol", type=float, default=None, help="also require the stored view to match within this mean difference (off by default)")
     _gfe_flags(ev)
     ev.add_argument("--memory-dir", type=Path, default=None, help="load and save each scan's CMG here (survives restarts)")
+    ev.add_argument("--memory-continue", action="store_true",
+                    help="start each scan's task sequence from the memory --memory-dir already holds (refused otherwise)")  # fmt: skip
     ev.add_argument("--memory-from", type=Path, default=None, metavar="DIR",
                     help="known-environment protocol (with --cmg): each scan starts from the CMG of its home's first scan, read from "
                          "DIR/<scan>.cmg.json or built by running this policy's task sequence in DIR/<scan>/ first")  # fmt: skip
@@ -354,8 +361,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--dataset-episodes", type=int, default=2000, help="episodes of the demo LeRobot dataset")
     demo.add_argument("--resolution", type=_resolution, default=DemoConfig.resolution, help="WxH the policies see")
     demo.add_argument("--train-steps", type=int, default=DemoConfig.train_steps, help="lerobot-train steps of the BC baseline")
-    demo.add_argument("--gail-warm-steps", type=int, default=DemoConfig.gail_warm_steps, help="lerobot-train steps of GAIL-AOD's warm start")
-    demo.add_argument("--gail-steps", type=int, default=DemoConfig.gail_steps, help="aod train gail iterations")
+    demo.add_argument("--gail-warm-steps", type=int, default=DemoConfig.gail_warm_steps, help="GAIL-AOD warm start: behaviour-cloning steps")
+    demo.add_argument("--gail-steps", type=int, default=DemoConfig.gail_steps, help="aod train gail iterations of the adversarial phase")
     demo.add_argument("--gail-lstm", type=int, default=DemoConfig.gail_lstm, help="GAIL-AOD's LSTM hidden size")
     demo.add_argument("--tasks-per-scene", type=int, default=50)
     demo.add_argument("--seed", type=int, default=0)
@@ -363,13 +370,21 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _check_output_paths(args: argparse.Namespace) -> None:
+    """An output path under a regular file cannot be created: say so before any work starts."""
+    for name in ("out", "root", "memory_dir"):
+        value = getattr(args, name, None)
+        if not isinstance(value, Path):
+            continue
+        for parent in value.parents:
+            if parent.exists() and not parent.is_dir():
+                raise AODInputError(f"--{name.replace('_', '-')} {value}: {parent} is a file, not a folder")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    import logging
-
-    # lerobot logs a full traceback when torchcodec finds no FFmpeg; our datasets hold no videos.
-    logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)
     try:
+        _check_output_paths(args)
         return int(args.func(args) or 0)
     except (AODInputError, FileNotFoundError, FileExistsError) as exc:
         # The project's own input errors end with one line naming the file, record and field; anything

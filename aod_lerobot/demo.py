@@ -1,10 +1,10 @@
 """The main job on the embedded default, end to end:
 
 synthetic split -> optimal expert data -> LeRobot dataset (images + the CMG feature) -> stock
-`lerobot-train` of `aod_bc` -> the same data with the BC encoder's per-image features -> stock
-`lerobot-train` of `gail_aod` (behaviour-cloning warm start) -> `aod train gail` (the adversarial
-phase) -> `aod eval` of Random, Forward, Expert, BC, GAIL-AOD and Ours (GAIL-AOD + CMG) on KE and UE
--> the results table, with the time of every stage.
+`lerobot-train` of `aod_bc` -> the same data with the BC encoder's per-image features -> `aod train
+gail`'s behaviour-cloning warm start (in-memory expert windows) -> `aod train gail`'s adversarial phase
+(the batched env) -> `aod eval` of Random, Forward, Expert, BC, GAIL-AOD's warm start, GAIL-AOD and Ours
+(GAIL-AOD + CMG) on KE and UE -> the results table, with the time of every stage.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from pathlib import Path
 from aod_lerobot.avdb.scene import load_scene
 from aod_lerobot.avdb.synth import make_split
 from aod_lerobot.avdb.viz import draw_map, draw_view
+from aod_lerobot.procs import die_with_parent
 
 
 @dataclass
@@ -33,8 +34,8 @@ class DemoConfig:
     resolution: tuple[int, int] = (80, 45)  # chosen by the resolution study in BENCHMARKS.md
     train_steps: int = 2000  # lerobot-train steps of aod_bc
     batch_size: int = 64
-    gail_warm_steps: int = 300  # lerobot-train steps of gail_aod (behaviour-cloning warm start on the BC encoder's features)
-    gail_steps: int = 40  # aod train gail iterations
+    gail_warm_steps: int = 2000  # behaviour-cloning steps of gail_aod's warm start (in-memory windows of the BC encoder's features)
+    gail_steps: int = 40  # aod train gail iterations (4,096 frames each on the batched env)
     gail_lstm: int = 256
     tasks_per_scene: int = 50
     seed: int = 0
@@ -137,7 +138,7 @@ def lerobot_train_command(
 def _run_logged(cmd: list[str], log: Path, what: str) -> None:
     print(f"{what}:", " ".join(cmd))
     with log.open("w") as fh:
-        proc = subprocess.run(cmd, stdout=fh, stderr=subprocess.STDOUT)
+        proc = subprocess.run(cmd, stdout=fh, stderr=subprocess.STDOUT, preexec_fn=die_with_parent)
     if proc.returncode != 0:
         raise RuntimeError(f"{what} failed (exit {proc.returncode}); see {log}")
 
@@ -179,32 +180,36 @@ def _feature_dataset(cfg: DemoConfig, bc: Path) -> Path:
     return root
 
 
-def _train_gail(cfg: DemoConfig, features: Path, bc: Path) -> Path:
-    recipe = {"features": _read_recipe(features), "warm_steps": cfg.gail_warm_steps, "lstm": cfg.gail_lstm, "seed": cfg.seed}
-    cmd = lerobot_train_command("gail_aod", features, "local/aod_optimal_demo_features", cfg.out / "gail_warm", cfg.gail_warm_steps, cfg.batch_size, cfg.seed,
-                                [f"--policy.pretrained_backbone_weights={bc}", f"--policy.lstm_hidden_size={cfg.gail_lstm}"])  # fmt: skip
-    warm = _trained(cfg.out / "gail_warm", recipe, cmd, cfg.out / "gail_warm.log", "GAIL-AOD warm start (stock lerobot-train, behaviour cloning)")
-    recipe = {**recipe, "gail_steps": cfg.gail_steps}
+def _train_gail(cfg: DemoConfig, features: Path, bc: Path) -> tuple[Path, Path]:
+    """GAIL-AOD's warm start (`aod train gail --steps=0`: behaviour cloning alone, written as a checkpoint)
+    and its adversarial phase from that checkpoint."""
     from aod_lerobot.avdb.synth.generate import load_split
 
     split = load_split(cfg.split)
     scans = json.dumps([str(cfg.out / "scenes" / s) for s in split["train"]])
-    cmd = [
-        str(Path(sys.executable).with_name("aod")), "train", "gail", f"--policy.path={warm}", "--dataset.repo_id=local/aod_optimal_demo_features",
-        f"--dataset.root={features}", f"--env.scene_dirs={scans}", f"--steps={cfg.gail_steps}", f"--save_freq={cfg.gail_steps}",
-        f"--env_eval_freq={max(1, cfg.gail_steps // 4)}", f"--output_dir={cfg.out / 'gail'}", f"--seed={cfg.seed}",
-        f"--feature_cache_dir={cfg.out / 'feature_cache'}",
-    ]  # fmt: skip
-    return _trained(cfg.out / "gail", recipe, cmd, cfg.out / "gail_train.log", "GAIL-AOD adversarial phase (aod train gail)")
+    aod = str(Path(sys.executable).with_name("aod"))
+    common = ["--dataset.repo_id=local/aod_optimal_demo_features", f"--dataset.root={features}", f"--env.scene_dirs={scans}", f"--seed={cfg.seed}",
+              f"--feature_cache_dir={cfg.out / 'feature_cache'}"]  # fmt: skip
+    recipe = {"features": _read_recipe(features), "warm_steps": cfg.gail_warm_steps, "lstm": cfg.gail_lstm, "seed": cfg.seed, "warm_start": "aod train gail"}
+    cmd = [aod, "train", "gail", "--policy.type=gail_aod", f"--policy.pretrained_backbone_weights={bc}", f"--policy.lstm_hidden_size={cfg.gail_lstm}",
+           "--policy.push_to_hub=false", f"--gail.warm_start_steps={cfg.gail_warm_steps}", "--steps=0", "--env_eval_freq=1",
+           f"--output_dir={cfg.out / 'gail_warm'}", *common]  # fmt: skip
+    warm = _trained(cfg.out / "gail_warm", recipe, cmd, cfg.out / "gail_warm.log", "GAIL-AOD warm start (aod train gail, behaviour cloning)")
+    recipe = {**recipe, "gail_steps": cfg.gail_steps}
+    cmd = [aod, "train", "gail", f"--policy.path={warm}", f"--steps={cfg.gail_steps}", f"--save_freq={cfg.gail_steps}",
+           f"--env_eval_freq={max(1, cfg.gail_steps // 4)}", f"--output_dir={cfg.out / 'gail'}", *common]  # fmt: skip
+    gail = _trained(cfg.out / "gail", recipe, cmd, cfg.out / "gail_train.log", "GAIL-AOD adversarial phase (aod train gail)")
+    return warm, gail
 
 
-def _evaluate(cfg: DemoConfig, parts: dict[str, list[Path]], bc: Path, gail: Path) -> list[dict]:
+def _evaluate(cfg: DemoConfig, parts: dict[str, list[Path]], bc: Path, warm: Path, gail: Path) -> list[dict]:
     from aod_lerobot.eval import run_long_term, write_results
     from aod_lerobot.eval.agents import make_eval_agent
 
     rows = []
     methods = (("Random", "random", "random", False), ("Forward", "forward", "forward", False), ("Expert", "expert", "expert", False),
-               ("BC", str(bc), "bc", False), ("GAIL-AOD", str(gail), "gail_aod", False), ("Ours (GAIL-AOD + CMG)", str(gail), "ours", True))  # fmt: skip
+               ("BC", str(bc), "bc", False), ("GAIL-AOD (warm start)", str(warm), "gail_aod_warm", False), ("GAIL-AOD", str(gail), "gail_aod", False),
+               ("Ours (GAIL-AOD + CMG)", str(gail), "ours", True))  # fmt: skip
     for label, spec, name, cmg in methods:
         row = {"method": label}
         for part, key in (("KE", "ke_test"), ("UE", "ue_test")):
@@ -243,8 +248,8 @@ def run_demo(cfg: DemoConfig) -> list[dict]:
     dataset = timed("expert data + LeRobot dataset", _expert_dataset, cfg, parts["train"])
     bc = timed("BC (lerobot-train)", _train_bc, cfg, dataset)
     features = timed("feature dataset (BC encoder)", _feature_dataset, cfg, bc)
-    gail = timed("GAIL-AOD (warm start + adversarial)", _train_gail, cfg, features, bc)
-    rows = timed("evaluation", _evaluate, cfg, parts, bc, gail)
+    warm, gail = timed("GAIL-AOD (warm start + adversarial)", _train_gail, cfg, features, bc)
+    rows = timed("evaluation", _evaluate, cfg, parts, bc, warm, gail)
     table = results_markdown(rows)
     (cfg.out / "results.md").write_text(table)
     (cfg.out / "results.json").write_text(json.dumps(rows, indent=2))

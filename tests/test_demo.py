@@ -16,16 +16,18 @@ def test_main_job_end_to_end_on_a_tiny_split(tmp_path: Path) -> None:
                      gail_warm_steps=10, gail_steps=4, gail_lstm=32, tasks_per_scene=6)  # fmt: skip
     rows = run_demo(cfg)
     by = {r["method"]: r for r in rows}
-    assert set(by) == {"Random", "Forward", "Expert", "BC", "GAIL-AOD", "Ours (GAIL-AOD + CMG)"}
+    assert set(by) == {"Random", "Forward", "Expert", "BC", "GAIL-AOD (warm start)", "GAIL-AOD", "Ours (GAIL-AOD + CMG)"}
     assert by["Expert"]["KE SR"] == 1.0 and by["Expert"]["UE SR"] == 1.0
     out = cfg.out
     assert (out / "results.md").read_text().startswith("| method | KE SR |")
-    for name in ("random_ke", "forward_ue", "expert_ke", "bc_ue", "gail_aod_ke", "ours_ue"):
+    for name in ("random_ke", "forward_ue", "expert_ke", "bc_ue", "gail_aod_warm_ke", "gail_aod_ke", "ours_ue"):
         assert (out / "eval" / name / "results.json").is_file() and (out / "eval" / name / "path_lengths.png").is_file()
     assert json.loads((out / "eval" / "ours_ke" / "results.json").read_text())["policy"].endswith("+cmg")
     for run in ("bc", "gail_warm", "gail"):
         assert (out / run / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
-    assert (out / "gail" / "val_sr.png").is_file()
+    assert (out / "gail" / "val_sr.png").is_file() and (out / "gail" / "gauges.png").is_file()
+    warm = [json.loads(x) for x in (out / "gail_warm" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in warm if r["kind"] == "warm"][-1] == cfg.gail_warm_steps and [r["kind"] for r in warm][-1] == "val"
     meta = json.loads((out / "lerobot" / "aod_optimal_demo_features" / "meta" / "aod_lerobot.json").read_text())
     assert meta["image_features"]["weights"] == str(out / "bc" / "checkpoints" / "last" / "pretrained_model") and meta["cmg_feature"]
     assert set(json.loads((out / "stage_times.json").read_text())) >= {"scenes", "BC (lerobot-train)", "evaluation"}

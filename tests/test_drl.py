@@ -184,7 +184,9 @@ def test_dqn_and_reinforce_end_to_end(synth_root: Path, tmp_path: Path) -> None:
     runs = {
         "d3qn_c": ["train", "dqn", "--policy.type=aod_dqn", "--policy.variant=d3qn_c", "--dqn.init_random_frames=32", "--dqn.batch_size=16",
                    f"--reward.classifier_path={tmp_path / 'cls'}", *common],
-        "dqn": ["train", "dqn", "--policy.type=aod_dqn", "--policy.variant=dqn", "--dqn.init_random_frames=32", "--dqn.batch_size=16", *common],
+        # The baseline's own encoder on pixels (the gym path), and the frozen classifier trunk (the batched env) below.
+        "dqn": ["train", "dqn", "--policy.type=aod_dqn", "--policy.variant=dqn", "--dqn.init_random_frames=32", "--dqn.batch_size=16", "--policy.encoder=cnn",
+                "--policy.freeze_backbone=false", *common],
         "reinforce": ["train", "reinforce", "--policy.type=aod_reinforce", f"--reward.classifier_path={tmp_path / 'cls'}", *common],
     }  # fmt: skip
     for name, args in runs.items():

@@ -227,8 +227,9 @@ def test_resume_takes_the_same_next_step(gail_dataset: Path, synth_root: Path, t
 
     from safetensors.torch import load_file
 
+    # The default gail_aod reads the CMG feature: the rollouts' CMGs are saved with the checkpoint and go on after the resume.
     args = [*_gail_args(gail_dataset, synth_root, tmp_path / "cache", steps=2), "--policy.type=gail_aod", "--policy.push_to_hub=false", *SMALL,
-            "--policy.use_cmg_feature=false", "--save_freq=1"]  # fmt: skip
+            "--save_freq=1", "--env_eval_freq=1", "--eval_tasks_per_scene=2"]  # fmt: skip
     _train(args, tmp_path / "a")
     shutil.copytree(tmp_path / "a", tmp_path / "b", symlinks=True)
     shutil.rmtree(tmp_path / "b" / "checkpoints" / "000002")
@@ -245,6 +246,11 @@ def test_resume_takes_the_same_next_step(gail_dataset: Path, synth_root: Path, t
     assert any(not torch.equal(w_a[k], w1[k]) for k in w_a)  # step 2 did change the weights
     for k in w_a:
         torch.testing.assert_close(w_a[k], w_b[k], msg=k)
+    assert (tmp_path / "a" / "checkpoints" / "000002" / "training_state" / "rollout_cmg.pt").is_file()
+    # The resumed run's log holds every step once, as the uninterrupted run's does (a kill between a
+    # step's metrics and its checkpoint would otherwise leave that step twice).
+    rows = lambda run: [(r["kind"], r["step"]) for r in map(json.loads, (tmp_path / run / "metrics.jsonl").read_text().splitlines())]  # noqa: E731
+    assert rows("b") == rows("a") == [("val", 0), ("train", 1), ("val", 1), ("train", 2), ("val", 2)]
 
 
 def test_warm_start_by_stock_lerobot_train(gail_dataset: Path, synth_root: Path, tmp_path: Path) -> None:

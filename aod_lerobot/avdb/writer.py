@@ -76,6 +76,9 @@ class ScanWriter:
             raise FileExistsError(f"{self.dest} exists (pass overwrite=True to replace it)")
         self.overwrite = overwrite
         self.unit_mm = unit_mm
+        # What a killed writer of this scan left behind (its half-written folder, an old copy mid-swap) goes first.
+        for stale in [*self.root.glob(f".{scan_name}.*.tmp"), self.root / f".{scan_name}.old"]:
+            shutil.rmtree(stale, ignore_errors=True)
         self.tmp = Path(tempfile.mkdtemp(prefix=f".{scan_name}.", suffix=".tmp", dir=self.root))
         (self.tmp / RGB_DIR).mkdir()
         (self.tmp / DEPTH_DIR).mkdir()

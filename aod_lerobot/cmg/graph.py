@@ -241,6 +241,12 @@ class ContextualizedMemoryGraph:
             data = json.loads(path.read_text())
         except (OSError, json.JSONDecodeError) as exc:
             raise CMGFileError(f"{path}: not a readable CMG file ({exc})") from exc
+        return cls.from_json(data, path, scene=scene)
+
+    @classmethod
+    def from_json(cls, data: dict, path: str | Path, *, scene: str | None = None) -> ContextualizedMemoryGraph:
+        """The graph `to_json` wrote (its features may be one (N, D) array), checked field by field;
+        `path` names where it came from in the errors."""
         if not isinstance(data, dict) or data.get("format") != FORMAT:
             raise CMGFileError(f"{path}: not a CMG file (field 'format' is not {FORMAT!r})")
         if data.get("version") != VERSION:
@@ -251,7 +257,7 @@ class ContextualizedMemoryGraph:
             view_tol = data["view_tol"]
             g = cls(float(data["d"]), float(data["alpha"]), data["scene"], float(data["pos_tol"]), None if view_tol is None else float(view_tol))
             g.poses = [(float(x), float(y), float(b)) for x, y, b in data["poses"]]
-            g.features = [np.asarray(f, dtype=np.float32) for f in data["features"]]
+            g.features = [np.asarray(f, dtype=np.float32) for f in data["features"]]  # a list of views, or the rows of one array
             g.created = [int(t) for t in data["created"]]
             g.created_task = [int(t) for t in data["created_task"]]
             edges = [(int(u), int(a), int(v)) for u, a, v in data["edges"]]

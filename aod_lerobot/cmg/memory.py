@@ -47,6 +47,9 @@ class LongTermMemory:
     def __init__(self, config: CMGConfig | None = None, *, memory_dir: str | Path | None = None) -> None:
         self.config = config or CMGConfig()
         self.memory_dir = Path(memory_dir) if memory_dir else None
+        if self.memory_dir is not None and self.memory_dir.is_dir():
+            for stale in self.memory_dir.glob(".*.cmg.json.*.tmp"):  # left by a save that a kill interrupted
+                stale.unlink(missing_ok=True)
         self.graphs: dict[str, ContextualizedMemoryGraph] = {}
         self.carried: dict[str, ContextualizedMemoryGraph] = {}  # scan -> the memory it starts from (another scan's)
         self._odometry: dict[str, Odometry] = {}
@@ -127,6 +130,24 @@ class LongTermMemory:
         path = self.memory_path(self.cmg.scene)
         if path is not None and changed:  # the memory survives a restart; the graph goes along with it
             self.cmg.save(path)
+
+    def state_dict(self) -> dict:
+        """Every scan's CMG and odometry stream, to resume a training run exactly (views as one tensor)."""
+        import torch
+
+        graphs = {}
+        for name, g in self.graphs.items():
+            data = g.to_json()
+            data["features"] = torch.from_numpy(np.stack(g.features)) if g.features else torch.zeros(0, 0)
+            graphs[name] = data
+        return {"graphs": graphs, "odometry": {name: o.rng.bit_generator.state for name, o in self._odometry.items()}}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.graphs = {name: ContextualizedMemoryGraph.from_json(data, f"training state, CMG of {name}") for name, data in state["graphs"].items()}
+        for name, rng_state in state["odometry"].items():
+            odo = Odometry(self.config.odometry, self.config.odometry_noise, seed=0)
+            odo.rng.bit_generator.state = rng_state
+            self._odometry[name] = odo
 
     def memory_path(self, scene: str) -> Path | None:
         return None if self.memory_dir is None else self.memory_dir / f"{scene}.cmg.json"

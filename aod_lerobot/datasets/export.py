@@ -191,6 +191,7 @@ def _image_feature_table(
     from aod_lerobot.policies.image_features import DEFAULT_CACHE, frozen_encoder, scan_features
 
     weights = source if source not in ("", "none") else None
+    _check_encoder_resolution(weights, resolution)
     enc = frozen_encoder(encoder, weights)
     tables = {}
     for name in dict.fromkeys(frames.values["scene"]):
@@ -201,6 +202,28 @@ def _image_feature_table(
         rows[i] = tables[scene][scene_index[scene][image]]
     info = {"fingerprint": fingerprint(enc, resolution), "encoder": encoder, "weights": weights, "dim": enc.dim}
     return info, rows
+
+
+def _check_encoder_resolution(weights: str | None, resolution: tuple[int, int]) -> None:
+    """A saved policy's encoder learned on images of one resolution: its features of another are not what it was trained to give."""
+    config = Path(weights) / "config.json" if weights else None
+    if config is None or not config.is_file():
+        return
+    saved = json.loads(config.read_text())
+    if "type" not in saved:
+        return
+    from lerobot.configs.policies import PreTrainedConfig
+
+    import aod_lerobot.policies  # noqa: F401 - registers the policy types
+    from aod_lerobot.policies.checks import policy_resolution
+
+    try:
+        trained = policy_resolution(PreTrainedConfig.from_pretrained(weights))
+    except AODInputError:
+        return  # a policy that records no resolution: nothing to compare
+    if tuple(trained) != tuple(resolution):
+        raise AODInputError(f"--image-features {weights}: that policy's encoder was trained at {trained[0]}x{trained[1]}, the export is at "
+                            f"{resolution[0]}x{resolution[1]} (pass --resolution {trained[0]}x{trained[1]})")  # fmt: skip
 
 
 def _write_with_lerobot(root: Path, repo_id: str, fps: int, feats: dict, frames: EpisodeColumns) -> None:

@@ -111,6 +111,16 @@ class BatchedCMG:
         self.memories = [LongTermMemory(self.config) for _ in range(env.num_envs)]
         self.features = np.zeros((env.num_envs, GFE_DIM), dtype=np.float32)
 
+    def state_dict(self) -> dict:
+        """Every robot's memory (its CMG per scan), so that a resumed training run goes on from the same graphs."""
+        return {"memories": [m.state_dict() for m in self.memories]}
+
+    def load_state_dict(self, state: dict) -> None:
+        if len(state["memories"]) != len(self.memories):
+            raise AODInputError(f"the saved CMGs are of {len(state['memories'])} envs, this env has {len(self.memories)}")
+        for memory, saved in zip(self.memories, state["memories"], strict=True):
+            memory.load_state_dict(saved)
+
     def spec(self, batch: tuple[int, ...]) -> Unbounded:
         return Unbounded(shape=(*batch, GFE_DIM), dtype=torch.float32)
 

@@ -17,6 +17,7 @@ from aod_lerobot.avdb.scene import ACTION_INDEX, DONE, MOVES
 from aod_lerobot.cmg.features import GFEConfig
 from aod_lerobot.envs.aod_env import AODEnv
 from aod_lerobot.errors import AODInputError
+from aod_lerobot.policies.checks import policy_resolution
 
 
 class Agent(Protocol):
@@ -146,19 +147,6 @@ class LeRobotAgent:
         with torch.inference_mode():
             action = self.post(self.policy.select_action(self.pre(batch)))
         return int(action.reshape(-1)[0])
-
-
-def policy_resolution(policy_config: object) -> tuple[int, int]:
-    """(W, H) of the images a policy was trained on: its image input, or the resolution its per-image
-    features were computed at (recorded by the export in the dataset, read at training)."""
-    images = getattr(policy_config, "image_features", {})
-    if images:
-        image = next(iter(images.values()))
-        return int(image.shape[2]), int(image.shape[1])  # (W, H) from (C, H, W)
-    res = getattr(policy_config, "image_resolution", None)
-    if res:
-        return int(res[0]), int(res[1])
-    raise AODInputError(f"{policy_config.type}: cannot tell the image resolution the policy was trained on")
 
 
 def gfe_config_of(policy_config: object) -> GFEConfig:

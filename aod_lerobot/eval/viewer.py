@@ -25,6 +25,9 @@ STRIP = 8  # frames in the PNG's strip: the first, the last and evenly spaced on
 
 def read_task(tasks_file: Path, index: int) -> dict:
     """The record on line `index` (0-based) of an evaluation's `tasks.jsonl`, checked."""
+    if not Path(tasks_file).is_file():
+        hint = f" (the file is {Path(tasks_file) / 'tasks.jsonl'})" if (Path(tasks_file) / "tasks.jsonl").is_file() else ""
+        raise AODInputError(f"--tasks {tasks_file}: not a file; pass an aod eval run's tasks.jsonl{hint}")
     lines = Path(tasks_file).read_text().splitlines()
     if not 0 <= index < len(lines):
         raise AODInputError(f"{tasks_file}: has {len(lines)} tasks (lines), no index {index}")

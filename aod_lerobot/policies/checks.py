@@ -63,3 +63,16 @@ def _check_state(policy: object, state: dict | None, root: object) -> None:
             f"{policy.name}: {OBS_STATE} of the dataset at {root} has entries {names}; the policy reads {wanted} and finds "
             f"{lacking} missing or out of place: re-export the dataset with this version (aod dataset export)"
         )
+
+
+def policy_resolution(policy_config: object) -> tuple[int, int]:
+    """(W, H) of the images a policy was trained on: its image input, or the resolution its per-image
+    features were computed at (recorded by the export in the dataset, read at training)."""
+    images = getattr(policy_config, "image_features", {})
+    if images:
+        image = next(iter(images.values()))
+        return int(image.shape[2]), int(image.shape[1])  # (W, H) from (C, H, W)
+    res = getattr(policy_config, "image_resolution", None)
+    if res:
+        return int(res[0]), int(res[1])
+    raise AODInputError(f"{policy_config.type}: cannot tell the image resolution the policy was trained on")

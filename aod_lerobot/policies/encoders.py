@@ -1,6 +1,9 @@
 """Image encoders every policy of the project shares: `cnn` (a small CNN trained from scratch; works
 offline), `torchvision:<name>` and `timm:<name>` (e.g. `timm:seresnet50`, the paper's SE-ResNet50),
-optionally with the user's own weights and frozen.
+optionally with the user's own weights and frozen, and `classifier` (the convolutional trunk of the
+project's instance classifier, `aod train classifier`, trained on instance labels of box crops: the
+counterpart here of an ImageNet-pretrained backbone, read from its folder in
+`pretrained_backbone_weights`).
 
 Weights are never downloaded by this module: `pretrained_backbone_weights` is a local file (.pt,
 .pth, .bin, .safetensors), a saved lerobot policy folder of this project (its encoder is taken: "a
@@ -28,7 +31,7 @@ from aod_lerobot.errors import AODInputError
 OBS_TARGET_ID = "observation.target_id"
 NUM_INSTANCE_IDS = max(AVDB_INSTANCES.values()) + 1
 
-ENCODER_KINDS = ("cnn", "torchvision", "timm")
+ENCODER_KINDS = ("cnn", "torchvision", "timm", "classifier")
 WEIGHT_SUFFIXES = (".pt", ".pth", ".safetensors", ".bin")
 # Where this project's policies keep their image encoder in their state dicts.
 POLICY_ENCODER_PREFIXES = (
@@ -40,8 +43,8 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 
 def check_encoder_name(encoder: str) -> None:
     kind = encoder.split(":", 1)[0]
-    if kind not in ENCODER_KINDS or (kind != "cnn" and not encoder.partition(":")[2]):
-        raise AODInputError(f"encoder must be 'cnn', 'torchvision:<name>' or 'timm:<name>', got {encoder!r}")
+    if kind not in ENCODER_KINDS or (kind not in ("cnn", "classifier") and not encoder.partition(":")[2]):
+        raise AODInputError(f"encoder must be 'cnn', 'classifier', 'torchvision:<name>' or 'timm:<name>', got {encoder!r}")
 
 
 class SmallCNN(nn.Module):
@@ -123,7 +126,9 @@ def build_encoder(encoder: str, out_dim: int, weights: str | None = None, freeze
             raise AODInputError(f"backbone weights {weights}: that policy's encoder is {saved['encoder']!r}, not {encoder!r}")
         out_dim = int(saved.get("image_feature_dim", out_dim))
     kind, _, name = encoder.partition(":")
-    if kind == "cnn":
+    if kind == "classifier":
+        model, dim = classifier_trunk(weights)
+    elif kind == "cnn":
         model: nn.Module = SmallCNN(out_dim)
         dim = out_dim
         if weights:
@@ -154,6 +159,40 @@ def build_encoder(encoder: str, out_dim: int, weights: str | None = None, freeze
     if freeze:
         model = Frozen(model)
     return model, dim
+
+
+class ClassifierTrunk(nn.Module):
+    """The instance classifier's convolutional trunk and global pooling (its last layer dropped), on whole
+    images: the input arrives ImageNet-normalised (`ImageEncoder`) and is brought to the classifier's own
+    scaling, (x - 0.5) / 0.25, first."""
+
+    def __init__(self, net: nn.Sequential) -> None:
+        super().__init__()
+        self.net = net
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(3, 1, 1), persistent=False)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.net((x * self.std + self.mean - 0.5) / 0.25)
+
+
+def classifier_trunk(weights: str | None) -> tuple[nn.Module, int]:
+    """The trunk of a saved `InstanceClassifier` (`aod train classifier`'s folder), and its feature width."""
+    if not weights:
+        raise AODInputError("encoder 'classifier' needs --policy.pretrained_backbone_weights: a folder of `aod train classifier`")
+    folder = Path(weights)
+    cfg_file = folder / "config.json"
+    if not cfg_file.is_file():
+        raise AODInputError(f"encoder 'classifier': {folder} is not a saved classifier (no config.json)")
+    import json
+
+    if "n_classes" not in json.loads(cfg_file.read_text()):
+        raise AODInputError(f"encoder 'classifier': {folder} is not a folder of `aod train classifier` (its config.json has no n_classes)")
+    from aod_lerobot.envs.classifier import InstanceClassifier
+
+    clf = InstanceClassifier.from_pretrained(folder)
+    width = clf.net[-1].in_features
+    return ClassifierTrunk(nn.Sequential(*list(clf.net)[:-1])), width
 
 
 class Frozen(nn.Module):

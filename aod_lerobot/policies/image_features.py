@@ -13,8 +13,10 @@ it; a file whose recorded fingerprint, resolution or images differ from what is 
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 import tempfile
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +31,10 @@ DEFAULT_CACHE = Path(os.environ.get("AOD_FEATURE_CACHE", Path.home() / ".cache" 
 
 class FeatureCacheError(AODInputError):
     pass
+
+
+class UnreadableCacheError(FeatureCacheError):
+    """A cache file that cannot be read at all (torn by a kill, empty): recomputed, not trusted."""
 
 
 def frozen_encoder(encoder: str, weights: str | None, image_feature_dim: int = 128) -> ImageEncoder:
@@ -61,8 +67,8 @@ def load_features(path: str | Path, scene: Scene, key: str, resolution: tuple[in
     try:
         with np.load(path, allow_pickle=False) as z:
             got = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as exc:
-        raise FeatureCacheError(f"{path}: not a readable feature cache ({exc})") from exc
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as exc:
+        raise UnreadableCacheError(f"{path}: not a readable feature cache ({type(exc).__name__}: {exc})") from exc
     for field, want in (("fingerprint", key), ("resolution", f"{resolution[0]}x{resolution[1]}"), ("images", _images_digest(scene))):
         have = str(got.get(field, np.array("")).item()) if field in got else None
         if have != want:
@@ -81,7 +87,11 @@ def scan_features(
     key = fingerprint(encoder, resolution)
     path = cache_path(cache_dir, scene, key) if cache_dir is not None else None
     if path is not None and path.is_file():
-        return load_features(path, scene, key, resolution)
+        try:
+            return load_features(path, scene, key, resolution)
+        except UnreadableCacheError as exc:
+            logging.getLogger(__name__).warning("%s; computing the features again", exc)
+            path.unlink(missing_ok=True)
     if pixels is None:
         pixels = np.stack([scene.rgb_resized(n, resolution) for n in scene.image_names])
     feats = encode_pixels(encoder, pixels)

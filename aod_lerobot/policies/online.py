@@ -29,9 +29,12 @@ class OnlineRLConfig(PreTrainedConfig):
     n_obs_steps: int = 1
     n_actions: int = len(ACTIONS)
     use_pose: bool = False
-    encoder: str = "cnn"
+    # The fair default: the frozen trunk of the project's instance classifier (trained on instance labels,
+    # never on the expert's actions; `aod train` trains one first when no weights are given). `cnn` with
+    # freeze_backbone=false: the baseline's own encoder, trained end to end on pixels.
+    encoder: str = "classifier"
     pretrained_backbone_weights: str | None = None
-    freeze_backbone: bool = False
+    freeze_backbone: bool = True
     image_feature_dim: int = 128
     image_features_fingerprint: str | None = None
     image_resolution: list[int] | None = None

@@ -21,6 +21,8 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import LAST_CHECKPOINT_LINK, PRETRAINED_MODEL_DIR, TRAINING_STATE_DIR
 from torch.optim import Optimizer
 
+from aod_lerobot.errors import AODInputError
+
 
 def save_checkpoint(
     cfg: TrainPipelineConfig, step: int, policy: PreTrainedPolicy, optimizers: dict[str, Optimizer], preprocessor: object = None,
@@ -58,9 +60,32 @@ def save_checkpoint(
 
 def load_checkpoint(checkpoint_dir: Path, optimizers: dict[str, Optimizer]) -> int:
     """Restore optimisers and RNG states of `checkpoint_dir` (its policy is loaded by `--policy.path`
-    / resume); returns the step it was written at."""
-    step, _, _ = load_training_state(Path(checkpoint_dir), optimizers, None)
+    / resume); returns the step it was written at. A damaged file is an error naming it."""
+    state = Path(checkpoint_dir) / TRAINING_STATE_DIR
+    for f in sorted(state.rglob("*")) if state.is_dir() else []:
+        check_state_file(f)
+    try:
+        step, _, _ = load_training_state(Path(checkpoint_dir), optimizers, None)
+    except (OSError, ValueError, KeyError, RuntimeError) as exc:
+        raise AODInputError(f"{state}: the training state cannot be restored ({type(exc).__name__}: {exc})") from exc
     return step
+
+
+def check_state_file(path: Path) -> None:
+    """A checkpoint file that is torn or not what its name says is an `AODInputError` naming it."""
+    import json
+
+    from safetensors import safe_open
+
+    try:
+        if path.suffix == ".safetensors":
+            with safe_open(str(path), framework="pt") as fh:
+                for key in fh.keys():
+                    fh.get_slice(key)
+        elif path.suffix == ".json":
+            json.loads(path.read_text())
+    except Exception as exc:  # noqa: BLE001 - safetensors raises its own error type for a torn file
+        raise AODInputError(f"{path}: a damaged checkpoint file ({type(exc).__name__}: {exc}); resume from an earlier checkpoint") from exc
 
 
 def last_checkpoint(output_dir: Path) -> Path:

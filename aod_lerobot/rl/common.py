@@ -6,8 +6,10 @@ and the torch generator is reseeded the same way, so an iteration depends only o
 optimisers and the step: a run resumed from its checkpoint at step k computes exactly the step
 k + 1 an uninterrupted run computes (single-process collector; with `--collector.num_workers > 1`
 the workers' own streams are seeded once at the start). Episodes longer than a batch are cut there
-and bootstrapped by the critic. The CMG of a policy that takes the CMG feature lives in the env
-processes and is rebuilt after a resume.
+and bootstrapped by the critic. The CMG of a policy that takes the CMG feature lives beside the batched
+env, in the training process, and is saved with each checkpoint (`rollout_cmg_state`), so that a resumed
+run goes on from the same graphs; on the gym backend it lives in the env processes and is rebuilt after a
+resume (that run is exact only without the CMG feature).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from lerobot.utils.random_utils import set_seed
 from aod_lerobot.avdb.scene import load_scene
 from aod_lerobot.cmg.memory import CMGConfig
 from aod_lerobot.errors import AODInputError
-from aod_lerobot.eval.agents import policy_resolution
+from aod_lerobot.policies.checks import policy_resolution
 from aod_lerobot.policies.image_features import DEFAULT_CACHE, scan_features
 from aod_lerobot.rl.checkpoint import save_checkpoint
 from aod_lerobot.rl.configs import RLTrainConfig
@@ -44,7 +46,6 @@ class Run:
 
 def setup_run(cfg: RLTrainConfig, policy: object | None = None) -> Run:
     """The train scans, and the resolution: a warm-started policy's own (the env is set to it)."""
-    logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)
     if policy is not None and getattr(policy.config, "pretrained_path", None):
         w, h = policy_resolution(policy.config)
         if (w, h) != (cfg.env.observation_width, cfg.env.observation_height):
@@ -91,12 +92,13 @@ def env_factory(cfg: RLTrainConfig, policy: object, features: dict | None, *, pi
     """A picklable function building the full transformed env (for collector worker processes too);
     `oracle`: the batched env also gives the exact expert's action of every state (`expert_action`)."""
     c = cfg.collector
-    return partial(_full_env, cfg.env, c.num_envs, c.parallel, c.max_steps, pixels, cmg_config_of(policy), features, reward, lstm_hidden, cfg.seed, oracle)
+    return partial(_full_env, cfg.env, c.num_envs, c.parallel, c.max_steps, pixels, cmg_config_of(policy), features, reward, lstm_hidden, cfg.seed, oracle,
+                   c.cmg_sequence_length)  # fmt: skip
 
 
-def _full_env(env_cfg, num_envs, parallel, max_steps, pixels, cmg, features, reward, lstm_hidden, seed, oracle=False):  # noqa: ANN001, ANN202
+def _full_env(env_cfg, num_envs, parallel, max_steps, pixels, cmg, features, reward, lstm_hidden, seed, oracle=False, cmg_sequence_length=None):  # noqa: ANN001, ANN202
     env = make_env(env_cfg, num_envs=num_envs, parallel=parallel, max_steps=max_steps, pixels=pixels, cmg=cmg, image_features=features, reward=reward,
-                   backend=env_cfg.backend or "gym", seed=seed, oracle=oracle)  # fmt: skip
+                   backend=env_cfg.backend or "gym", seed=seed, oracle=oracle, cmg_sequence_length=cmg_sequence_length)  # fmt: skip
     if lstm_hidden:
         from torchrl.modules import LSTMModule
 
@@ -104,6 +106,24 @@ def _full_env(env_cfg, num_envs, parallel, max_steps, pixels, cmg, features, rew
                                out_keys=["y", ("next", "recurrent_state_h"), ("next", "recurrent_state_c")])  # fmt: skip
         env.append_transform(primer_of.make_tensordict_primer())
     return env
+
+
+CMG_STATE_FILE = "rollout_cmg.pt"
+
+
+def rollout_cmg_state(env: object, checkpoint: Path | None) -> dict:
+    """The checkpoint writer of the batched env's rollout CMGs (for `IterationLog(extra_state=...)`), after
+    loading them from `checkpoint` when resuming; empty where the env keeps no CMG in this process."""
+    import torch
+
+    cmg = getattr(getattr(env, "base_env", None), "cmg", None)
+    if cmg is None:
+        return {}
+    if checkpoint is not None:
+        path = Path(checkpoint) / "training_state" / CMG_STATE_FILE
+        if path.is_file():
+            cmg.load_state_dict(torch.load(path, weights_only=True))
+    return {CMG_STATE_FILE: lambda path: torch.save(cmg.state_dict(), path)}
 
 
 def collector_for(cfg: RLTrainConfig, env: object, policy_module: object, env_fn: object = None):  # noqa: ANN201
@@ -169,6 +189,10 @@ def setup_online(cfg: RLTrainConfig, command: str, policy_type: str, hint: str, 
     if cfg.policy.type != policy_type:
         raise AODInputError(f"aod train {command} trains an {policy_type} policy, got {cfg.policy.type!r} (pass {hint})")
     set_seed(cfg.seed)
+    if cfg.policy.encoder == "classifier" and not cfg.policy.pretrained_backbone_weights and not cfg.policy.pretrained_path:
+        from aod_lerobot.rl.rewards import run_classifier
+
+        cfg.policy.pretrained_backbone_weights = run_classifier(cfg)  # the fair encoder: the instance classifier's trunk
     policy = make_policy(cfg.policy, env_cfg=cfg.env)
     preprocessor, postprocessor = make_pre_post_processors(cfg.policy, pretrained_path=cfg.policy.pretrained_path)
     run = setup_run(cfg, policy)
@@ -186,11 +210,12 @@ class IterationLog:
 
     def __init__(
         self, cfg: RLTrainConfig, policy: object, processors: tuple[object, object], scans: list[Path], optimizers: dict, start: int,
-        image_features: dict | None = None, extra_state: dict | None = None,
+        image_features: dict | None = None, extra_state: dict | None = None, append: bool = False,
     ) -> None:  # fmt: skip
+        """`append`: keep what this run already logged (its warm start) in a new run's metrics."""
         self.cfg, self.policy, self.processors, self.scans, self.optimizers = cfg, policy, processors, scans, optimizers
         self.extra_state = extra_state
-        self.log = MetricsLog(cfg.output_dir, resume=cfg.resume)
+        self.log = MetricsLog(cfg.output_dir, resume=cfg.resume or append, from_step=start if cfg.resume else None)
         self.last: Path | None = None
         # Validation evaluates the same scans every time: they stay loaded, and a frozen encoder's features are read, not recomputed.
         self.val = {"envs": {}, "image_features": image_features}

@@ -45,6 +45,9 @@ class CollectorConfig:
     num_workers: int = 1  # > 1: torchrl MultiSyncCollector with this many collector processes
     distributed: str | None = None  # "ray": torchrl's RayCollector (past one machine; the `ray` extra)
     max_steps: int = 40  # an episode is truncated after this many moves during training
+    # A policy that reads the CMG feature: each rollout robot's CMG of a scan starts afresh after this many
+    # episodes there, the length of the export's and the evaluation's task sequences (None: never).
+    cmg_sequence_length: int | None = 50
 
     def resolve(self, backend: str) -> None:
         """Fill the sizes left to the backend's defaults."""
@@ -157,11 +160,23 @@ class RLTrainConfig(TrainPipelineConfig):
     seed: int | None = 0
     batch_size: int = 0  # not used by the RL loops (kept from lerobot's config)
     num_workers: int = 0
+    # A resumed run must go on with the settings it was started with: any other change (the reward, the
+    # batch size, ...) is refused unless this says it is meant; it is then recorded in config_changes.jsonl.
+    allow_config_change: bool = False
 
     def validate(self) -> None:
+        if self.resume:
+            self._check_resume_source()
         self._resolve_pretrained_from_cli()
         if self.policy is None:
             raise AODInputError("no policy: pass --policy.type=<name> (from scratch) or --policy.path=DIR (a saved policy to start from)")
+        if self.policy.pretrained_path:
+            from aod_lerobot.rl.checkpoint import check_state_file
+
+            model = Path(self.policy.pretrained_path) / "model.safetensors"
+            if not model.is_file():
+                raise AODInputError(f"{self.policy.pretrained_path}: not a saved policy (no model.safetensors)")
+            check_state_file(model)
         self.collector.validate()
         if self.steps < self.min_steps:
             raise AODInputError(f"--steps must be >= {self.min_steps}, got {self.steps}")
@@ -176,6 +191,51 @@ class RLTrainConfig(TrainPipelineConfig):
             self.scheduler = self.policy.get_scheduler_preset()
         if self.seed is None:
             self.seed = 0
+        if self.resume:
+            self._check_resume_config()
+
+    def _check_resume_source(self) -> None:
+        """--resume=true needs --config_path naming a local checkpoint whose training state is there."""
+        from lerobot.configs import parser
+
+        config_path = parser.parse_arg("config_path")
+        if not config_path:
+            raise AODInputError("--resume=true needs --config_path=OUT/checkpoints/last/pretrained_model/train_config.json (the checkpoint to go on from)")
+        path = Path(config_path)
+        model_dir = path.parent if path.is_file() else path
+        if not model_dir.is_dir():
+            raise AODInputError(f"--config_path={config_path}: no such checkpoint (resume from OUT/checkpoints/<step>/pretrained_model/train_config.json)")
+        state = model_dir.parent / "training_state" / "training_step.json"
+        if not state.is_file():
+            raise AODInputError(f"--config_path={config_path}: {state} is missing, so {model_dir.parent} is not a checkpoint this run can resume from")
+
+    # Settings a resumed run may change: how long it goes on, how often it logs, saves and validates.
+    RESUMABLE_CHANGES = ("steps", "resume", "save_freq", "log_freq", "env_eval_freq", "eval_tasks_per_scene", "output_dir", "job_name",
+                         "collector.total_frames", "allow_config_change", "feature_cache_dir", "wandb.", "checkpoint_path")  # fmt: skip
+
+    def _check_resume_config(self) -> None:
+        """Refuse a resume whose settings differ from the checkpoint's train_config.json (but for
+        RESUMABLE_CHANGES) unless --allow_config_change=true, which records the changes."""
+        import json
+
+        import draccus
+
+        saved_file = Path(self.checkpoint_path) / "pretrained_model" / "train_config.json"
+        try:
+            saved = json.loads(saved_file.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise AODInputError(f"{saved_file}: not a readable training config ({exc})") from exc
+        now = json.loads(json.dumps(draccus.encode(self), default=str))
+        changes = {k: (a, b) for k, (a, b) in _diff(saved, now).items() if not k.startswith(self.RESUMABLE_CHANGES) and k != "policy.pretrained_path"}
+        if not changes:
+            return
+        listed = "; ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in sorted(changes.items()))
+        if not self.allow_config_change:
+            raise AODInputError(f"resuming {self.checkpoint_path} with other settings than it was trained with ({listed}): drop them, or pass "
+                                "--allow_config_change=true if the change is meant (it is then recorded in config_changes.jsonl)")  # fmt: skip
+        record = Path(self.output_dir) / "config_changes.jsonl"
+        with record.open("a") as fh:
+            fh.write(json.dumps({"from_checkpoint": str(self.checkpoint_path), "changes": {k: list(v) for k, v in changes.items()}}) + "\n")
 
     @property
     def needs_dataset(self) -> bool:
@@ -184,6 +244,26 @@ class RLTrainConfig(TrainPipelineConfig):
     @property
     def min_steps(self) -> int:
         return 1
+
+
+def check_dataset_root(dataset: DatasetConfig, command: str) -> None:
+    """A local dataset folder (`aod dataset pull` brings one from the Hub): lerobot would otherwise try the
+    Hub, which fails offline only after a long time-out."""
+    if dataset.root is None:
+        raise AODInputError(f"{command}: --dataset.root=DIR is needed (a LeRobot dataset folder of `aod dataset export`, or `aod dataset pull` "
+                            f"to fetch {dataset.repo_id!r} first)")  # fmt: skip
+    if not (Path(dataset.root) / "meta" / "info.json").is_file():
+        raise AODInputError(f"--dataset.root={dataset.root}: not a LeRobot dataset (no meta/info.json)")
+
+
+def _diff(a: object, b: object, prefix: str = "") -> dict[str, tuple]:
+    """Leaves that differ between two JSON-like trees, by dotted key."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = {}
+        for k in set(a) | set(b):
+            out.update(_diff(a.get(k), b.get(k), f"{prefix}{k}."))
+        return out
+    return {} if a == b else {prefix.rstrip("."): (a, b)}
 
 
 @dataclass
@@ -198,6 +278,7 @@ class GAILTrainConfig(RLTrainConfig):
         super().validate()
         if self.dataset is None:
             raise AODInputError("aod train gail needs the expert data: --dataset.repo_id=... --dataset.root=DIR (a dataset of `aod dataset export`)")
+        check_dataset_root(self.dataset, "aod train gail")
         if self.gail.offset == "absorbing" and self.gail.reward != "env" and not getattr(self.policy, "discriminator_absorbing", True):
             raise AODInputError("--gail.offset=absorbing needs a discriminator with the absorbing-state input (--policy.discriminator_absorbing=true)")
 
@@ -212,20 +293,25 @@ class GAILTrainConfig(RLTrainConfig):
 
 @dataclass
 class DQNConfig:
-    """Q-learning (torchrl `DQNLoss` over a prioritized replay buffer, a delayed target network)."""
+    """Q-learning (torchrl `DQNLoss` over a prioritized replay buffer, a delayed target network), sized in
+    frames as torchrl's sota-implementations/dqn: updates per batch from the update-to-data ratio,
+    epsilon annealed over frames, the target network copied every so many frames."""
 
-    buffer_size: int = 20_000
-    batch_size: int = 64
-    updates_per_iteration: int = 4
-    init_random_frames: int = 512  # random actions before the first update
+    buffer_size: int = 200_000
+    batch_size: int = 256
+    utd_ratio: float = 1.0  # sampled transitions per collected frame: updates per batch = utd_ratio x frames / batch_size
+    init_random_frames: int = 20_000  # random actions (and no update) before this many frames
     eps_start: float = 1.0
     eps_end: float = 0.05
-    annealing_frames: int = 10_000
+    annealing_frames: int = 400_000
     gamma: float = 0.95
-    target_update_interval: int = 200  # updates between hard copies to the target network
+    target_update_frames: int = 40_000  # frames between hard copies to the target network
     prioritized_alpha: float = 0.6
     prioritized_beta: float = 0.4
     max_grad_norm: float = 10.0
+
+    def updates(self, frames_per_batch: int) -> int:
+        return max(1, round(self.utd_ratio * frames_per_batch / self.batch_size))
 
 
 @dataclass
@@ -287,3 +373,5 @@ class DAggerTrainConfig(RLTrainConfig):
     def validate(self) -> None:
         self.dagger.validate()
         super().validate()
+        if self.dataset is not None:
+            check_dataset_root(self.dataset, "aod train dagger")

@@ -26,11 +26,24 @@ from tqdm.auto import tqdm
 
 from aod_lerobot.rl.checkpoint import load_checkpoint
 from aod_lerobot.rl.common import IterationLog, collector_for, episode_metrics, iteration_seed, setup_online
-from aod_lerobot.rl.configs import DQNTrainConfig
+from aod_lerobot.rl.configs import DQNConfig, DQNTrainConfig
 from aod_lerobot.rl.logging import plot_learning_curves
 from aod_lerobot.rl.modules import q_value_actor
 from aod_lerobot.rl.replay import ProportionalPrioritizedSampler
 from aod_lerobot.rl.rewards import run_reward
+
+
+def q_loss(policy: object, qnet: object, d: DQNConfig) -> DQNLoss:
+    """torchrl's DQNLoss with a delayed target network; double Q-learning for the D3QN variants."""
+    loss = DQNLoss(qnet, loss_function="l2", delay_value=True, double_dqn=policy.config.double_dqn)
+    loss.make_value_estimator(gamma=d.gamma)
+    return loss
+
+
+def replay_buffer(d: DQNConfig) -> TensorDictReplayBuffer:
+    """The proportional prioritized replay of DQN [9] (priorities from the TD errors)."""
+    sampler = ProportionalPrioritizedSampler(d.buffer_size, alpha=d.prioritized_alpha, beta=d.prioritized_beta)
+    return TensorDictReplayBuffer(storage=LazyTensorStorage(d.buffer_size), sampler=sampler, batch_size=d.batch_size, priority_key="td_error")
 
 
 def train_dqn(cfg: DQNTrainConfig) -> Path:
@@ -41,11 +54,10 @@ def train_dqn(cfg: DQNTrainConfig) -> Path:
     d = cfg.dqn
     greedy = EGreedyModule(spec=env.action_spec_unbatched, annealing_num_steps=d.annealing_frames, eps_init=d.eps_start, eps_end=d.eps_end)
     explore = Seq(qnet, greedy)
-    loss = DQNLoss(qnet, loss_function="l2", delay_value=True, double_dqn=policy.config.double_dqn)
-    loss.make_value_estimator(gamma=d.gamma)
-    target = HardUpdate(loss, value_network_update_interval=d.target_update_interval)
-    sampler = ProportionalPrioritizedSampler(d.buffer_size, alpha=d.prioritized_alpha, beta=d.prioritized_beta)
-    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(d.buffer_size), sampler=sampler, batch_size=d.batch_size, priority_key="td_error")
+    loss = q_loss(policy, qnet, d)
+    updates = d.updates(cfg.collector.frames_per_batch)
+    target = HardUpdate(loss, value_network_update_interval=max(1, round(d.target_update_frames / cfg.collector.frames_per_batch * updates)))
+    buffer = replay_buffer(d)
     optimizers = {"policy": torch.optim.Adam(policy.get_optim_params(), lr=cfg.optimizer.lr)}
     start = load_checkpoint(cfg.checkpoint_path, optimizers) if cfg.resume else 0
     collector = collector_for(cfg, env, explore, env_fn)
@@ -65,7 +77,7 @@ def train_dqn(cfg: DQNTrainConfig) -> Path:
             buffer.extend(data.reshape(-1))
             losses = []
             if frames >= d.init_random_frames:
-                for _ in range(d.updates_per_iteration):
+                for _ in range(updates):
                     sample = buffer.sample()
                     out = loss(sample)
                     optimizers["policy"].zero_grad(set_to_none=True)

@@ -48,7 +48,7 @@ def resolve_backend(env_cfg: AVDBEnvConfig, from_features: bool) -> str:
 
 def gym_env(
     scans: list[Path], env_cfg: AVDBEnvConfig, *, max_steps: int, cmg: CMGConfig | None = None, image_features: Mapping[str, np.ndarray] | None = None,
-    wrap: Callable[[gym.Env], gym.Env] | None = None,
+    wrap: Callable[[gym.Env], gym.Env] | None = None, cmg_sequence_length: int | None = None,
 ) -> gym.Env:  # fmt: skip
     """One gymnasium env over `scans`: AODEnv, the CMG feature when the policy takes it, a reward wrapper."""
     env: gym.Env = AODEnv(
@@ -58,7 +58,7 @@ def gym_env(
     if cmg is not None:
         from aod_lerobot.envs.wrappers import CMGObservation
 
-        env = CMGObservation(env, cmg)
+        env = CMGObservation(env, cmg, sequence_length=cmg_sequence_length)
     return wrap(env) if wrap is not None else env
 
 
@@ -125,6 +125,7 @@ def make_env(
     backend: str = "gym",
     seed: int = 0,
     oracle: bool = False,
+    cmg_sequence_length: int | None = None,
 ):  # noqa: ANN201 - a torchrl TransformedEnv
     """The batched, transformed torchrl env of a training loop (see the module docstring). `pixels`:
     True -> float `observation.image`; "uint8" -> the raw `pixels` (replay buffers keep them so);
@@ -154,7 +155,7 @@ def make_env(
         if cmg is not None:
             from aod_lerobot.envs.wrappers import BatchedCMG
 
-            cmg_obs = BatchedCMG(cmg)
+            cmg_obs = BatchedCMG(cmg, sequence_length=cmg_sequence_length)
         tables = load_tables(
             scans, resolution=(env_cfg.observation_width, env_cfg.observation_height), goal_distance=env_cfg.goal_distance,
             keep_in_view=env_cfg.keep_in_view, view_features=image_features, pixels=bool(pixels), cmg_views=cmg is not None,
@@ -164,7 +165,8 @@ def make_env(
                              cmg=cmg_obs, seed=seed)  # fmt: skip
     elif backend == "gym":
         groups = [scans[i::num_envs] or [scans[i % len(scans)]] for i in range(num_envs)]
-        kwargs = {"max_steps": max_steps, "cmg": cmg, "image_features": image_features, "wrap": None if reward is None else reward.wrapper()}
+        kwargs = {"max_steps": max_steps, "cmg": cmg, "image_features": image_features, "wrap": None if reward is None else reward.wrapper(),
+                  "cmg_sequence_length": cmg_sequence_length}  # fmt: skip
         factories = [partial(_torchrl_env, g, env_cfg, kwargs) for g in groups]
         base = ParallelEnv(num_envs, factories, mp_start_method="fork") if parallel and num_envs > 1 else SerialEnv(num_envs, factories)
         keys = [k for k in RENAMES if k != "cmg" or cmg is not None]

@@ -46,6 +46,7 @@ from aod_lerobot.rl.common import (
     iteration_seed,
     policy_image_features,
     resolve_sizes,
+    rollout_cmg_state,
     setup_run,
 )
 from aod_lerobot.rl.configs import GAILConfig, GAILTrainConfig
@@ -86,6 +87,11 @@ def imitation_reward(
         r_abs = gail_reward(d_absorbing, cfg.reward).reshape(())
         return r + terminated.to(r.dtype) * gamma * r_abs / (1 - gamma)
     return r
+
+
+def advantage_module(cfg: GAILTrainConfig) -> GAE:
+    """GAE at the config's gamma and lambda, on the values `store_values` puts in the batch."""
+    return GAE(gamma=cfg.a2c.gamma, lmbda=cfg.a2c.gae_lambda, value_network=None, average_gae=True)
 
 
 def generator_lr(cfg: GAILTrainConfig) -> float:
@@ -205,11 +211,11 @@ def train_gail(cfg: GAILTrainConfig) -> Path:
         "discriminator": torch.optim.Adam(policy.discriminator.parameters(), lr=cfg.gail.discriminator_lr),
     }
     start = load_checkpoint(cfg.checkpoint_path, optimizers) if cfg.resume else 0
-    if start == 0 and cfg.gail.warm_start_steps > 0:
+    warmed = start == 0 and cfg.gail.warm_start_steps > 0
+    if warmed:
         warm_start(policy, expert, cfg, MetricsLog(cfg.output_dir, resume=False))
-        cfg.resume = True  # the metrics of the warm start stay in the run's log
     if cfg.steps == 0:
-        book = IterationLog(cfg, policy, (preprocessor, postprocessor), run.scans, optimizers, start, features)
+        book = IterationLog(cfg, policy, (preprocessor, postprocessor), run.scans, optimizers, start, features, append=warmed)
         last = save_checkpoint(cfg, 0, policy, optimizers, preprocessor, postprocessor)
         plot_learning_curves(cfg.output_dir, title=f"GAIL-AOD warm start ({cfg.job_name})")
         return last
@@ -220,7 +226,7 @@ def train_gail(cfg: GAILTrainConfig) -> Path:
     critic = critic_head(policy) if cfg.a2c.separate_losses else value_net
     d_data = DiscriminatorData(policy, expert) if cfg.gail.reward != "env" else None
     d_loss = GAILLoss(discriminator_module(policy), use_grad_penalty=cfg.gail.use_grad_penalty, gp_lambda=cfg.gail.gp_lambda)
-    adv = GAE(gamma=cfg.a2c.gamma, lmbda=cfg.a2c.gae_lambda, value_network=None, average_gae=True)
+    adv = advantage_module(cfg)
     # The critic head reads the features the value pass stored (detached): it trains the head only, as
     # separate_losses=True asks, without a second pass through the LSTM.
     a2c = A2CLoss(actor, critic, entropy_coeff=cfg.a2c.entropy_coeff, critic_coeff=cfg.a2c.critic_coeff, loss_critic_type=cfg.a2c.loss_critic_type,
@@ -228,7 +234,8 @@ def train_gail(cfg: GAILTrainConfig) -> Path:
 
     collector = collector_for(cfg, env, actor, env_fn)
     collector.update_policy_weights_()  # remote collectors start from these weights too
-    book = IterationLog(cfg, policy, (preprocessor, postprocessor), run.scans, optimizers, start, features)
+    extra = rollout_cmg_state(env, cfg.checkpoint_path if cfg.resume and start > 0 else None)
+    book = IterationLog(cfg, policy, (preprocessor, postprocessor), run.scans, optimizers, start, features, extra_state=extra, append=warmed)
     it = iter(collector)
     bar = tqdm(range(start + 1, cfg.steps + 1), desc=f"gail {cfg.job_name}", unit="it", initial=start, total=cfg.steps)
     t0 = time.perf_counter()
@@ -244,8 +251,8 @@ def train_gail(cfg: GAILTrainConfig) -> Path:
             frames = step * cfg.collector.frames_per_batch
             metrics.update(kind="train", step=step, frames=frames, seconds=now - t0, collect_s=t_update - t_collect, update_s=now - t_update,
                            frames_per_s=data.numel() / (now - t_collect))  # fmt: skip
-            bar.set_postfix(d=f"{metrics['d_expert']:.2f}/{metrics['d_policy']:.2f}", succ=f"{metrics['rollout_success']:.2f}",
-                            fps=f"{metrics['frames_per_s']:.0f}")  # fmt: skip
+            shown = {"d": f"{metrics['d_expert']:.2f}/{metrics['d_policy']:.2f}"} if "d_expert" in metrics else {}
+            bar.set_postfix(**shown, succ=f"{metrics['rollout_success']:.2f}", fps=f"{metrics['frames_per_s']:.0f}")
             book.end_iteration(step, metrics)
     finally:
         collector.shutdown()

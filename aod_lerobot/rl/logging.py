@@ -12,16 +12,32 @@ METRICS_FILE = "metrics.jsonl"
 
 
 class MetricsLog:
-    def __init__(self, output_dir: Path, resume: bool = False) -> None:
+    """`metrics.jsonl`: a new run starts it afresh; a resumed one keeps the lines up to the step it resumes
+    from and drops the later ones (a kill between a step's metrics and its checkpoint wrote them, and
+    the resumed run writes them again), so every step appears once."""
+
+    def __init__(self, output_dir: Path, resume: bool = False, from_step: int | None = None) -> None:
         self.path = Path(output_dir) / METRICS_FILE
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if not resume and self.path.exists():
             self.path.unlink()
+        elif resume and from_step is not None and self.path.exists():
+            kept = [line for line in self.path.read_text().splitlines() if line.strip() and _step_of(line) <= from_step]
+            tmp = self.path.with_name(f".{METRICS_FILE}.tmp")
+            tmp.write_text("".join(f"{line}\n" for line in kept))
+            tmp.replace(self.path)
 
     def write(self, record: dict) -> None:
         with self.path.open("a") as fh:
             fh.write(json.dumps({k: _plain(v) for k, v in record.items()}) + "\n")
             fh.flush()
+
+
+def _step_of(line: str) -> int:
+    try:
+        return int(json.loads(line).get("step", 0))
+    except (json.JSONDecodeError, TypeError, ValueError, AttributeError):
+        return 2**62  # the torn last line of a killed run: dropped with the later steps
 
 
 def _plain(v: object) -> object:

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from lerobot.configs import parser
 
+from aod_lerobot.errors import AODInputError
 from aod_lerobot.rl.classifier import ClassifierTrainConfig
 from aod_lerobot.rl.configs import DAggerTrainConfig, DQNTrainConfig, GAILTrainConfig, ReinforceTrainConfig
 
@@ -50,6 +51,17 @@ def classifier(cfg: ClassifierTrainConfig) -> Path:
 
 
 ALGORITHMS = {"gail": gail, "dqn": dqn, "reinforce": reinforce, "dagger": dagger, "classifier": classifier}
+# The policy each command trains when the flags name none (`aod train dqn --policy.variant=d3qn`).
+DEFAULT_POLICY = {"gail": "gail_aod", "dqn": "aod_dqn", "reinforce": "aod_reinforce", "dagger": "aod_bc"}
+
+
+def _check_config_file(path: Path) -> None:
+    import json
+
+    try:
+        json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise AODInputError(f"--config_path={path}: not a readable training config ({exc})") from exc
 
 
 def main(algorithm: str, argv: list[str]) -> Path:
@@ -58,8 +70,16 @@ def main(algorithm: str, argv: list[str]) -> Path:
     import aod_lerobot.policies  # noqa: F401 - registers the policy types
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
-    logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)
+    for a in argv:  # draccus reads --config_path before any check of ours: say plainly what is missing
+        if a.startswith("--config_path="):
+            path = Path(a.split("=", 1)[1])
+            if not path.is_file():
+                raise AODInputError(f"--config_path={path}: no such checkpoint config (resume from OUT/checkpoints/<step>/pretrained_model/train_config.json)")
+            _check_config_file(path)
     saved = sys.argv
+    named = any(a.startswith(("--policy.type", "--policy.path", "--config_path", "-h", "--help")) for a in argv)
+    if algorithm in DEFAULT_POLICY and not named:
+        argv = [f"--policy.type={DEFAULT_POLICY[algorithm]}", *argv]
     sys.argv = [f"aod train {algorithm}", *argv]
     try:
         return ALGORITHMS[algorithm]()

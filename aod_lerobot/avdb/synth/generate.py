@@ -134,7 +134,11 @@ def build_pointers(layout: HomeLayout, grid: Grid, cfg: SynthConfig) -> np.ndarr
 _WORKER: dict = {}
 
 
-def _init_worker(layout_json: dict, resolution: tuple[int, int], textured: bool = True) -> None:
+def _init_worker(layout_json: dict, resolution: tuple[int, int], textured: bool = True, worker: bool = False) -> None:
+    if worker:
+        from aod_lerobot.procs import die_with_parent
+
+        die_with_parent()
     _WORKER["renderer"] = Renderer(HomeLayout.from_json(layout_json), Camera(*resolution), textured=textured)
 
 
@@ -180,7 +184,7 @@ def generate_scan(
         else:
             import multiprocessing as mp
 
-            init = (layout.to_json(), cfg.resolution, cfg.textured)
+            init = (layout.to_json(), cfg.resolution, cfg.textured, True)
             with ProcessPoolExecutor(workers, mp_context=mp.get_context("fork"), initializer=_init_worker, initargs=init) as ex:
                 for res in ex.map(_render_chunk, chunks):
                     boxes.update(res)
