@@ -114,7 +114,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from aod_lerobot.reproduce import load_profile
-    from aod_lerobot.reproduce.pipeline import run_reproduce
+    from aod_lerobot.reproduce.run import run_reproduce
 
     profile = load_profile(args.profile)
     command = "aod reproduce " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["reproduce"] else f"aod reproduce --out {args.out} --profile {args.profile}"

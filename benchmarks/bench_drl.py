@@ -21,7 +21,7 @@ from pathlib import Path
 from common import aod, demo_scans, evaluate, mean_std
 
 from aod_lerobot.eval.cost import decision_cost
-from aod_lerobot.reproduce.pipeline import DRL
+from aod_lerobot.reproduce.rows import DRL
 
 CONVERGED = 0.95  # Min-Epochs: the first checkpoint whose mean KE/UE SR reaches 95% of the run's best
 

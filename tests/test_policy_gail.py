@@ -132,8 +132,9 @@ def test_gail_identity_and_distance_agree_between_torchrl_and_lerobot(gail_datas
     from aod_lerobot.avdb.instances import AVDB_INSTANCES
 
     names = {v: k for k, v in AVDB_INSTANCES.items()}
-    policy = _policy(gail_dataset, use_identity=True, use_distance=True).eval()
+    policy = _policy(gail_dataset, use_identity=True, use_distance=True, discriminator_input="state").eval()
     assert policy.discriminator.net[0].in_features == 12 + 1 + 7  # box, mask, pose-free distance; the absorbing flag; the action
+    assert _policy(gail_dataset).discriminator.net[0].in_features == 2 * 12 + 1 + 1 + 7  # a transition: before, after, end flag
     td, _ = _rollout(policy, synth_root, 20)
     starts = td["is_init"].squeeze(-1)
     logits = []

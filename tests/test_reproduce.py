@@ -10,8 +10,9 @@ import pytest
 
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.reproduce import load_profile
-from aod_lerobot.reproduce.pipeline import DRL, build_plan, evaluations, run_reproduce
-from aod_lerobot.reproduce.report import TABLE_III_ROWS
+from aod_lerobot.reproduce.pipeline import build_plan
+from aod_lerobot.reproduce.rows import BEYOND_ROWS, DRL, TABLE_III_ROWS, evaluations
+from aod_lerobot.reproduce.run import run_reproduce
 
 
 def test_tiny_profile_end_to_end_and_resumable(tmp_path: Path) -> None:
@@ -19,20 +20,23 @@ def test_tiny_profile_end_to_end_and_resumable(tmp_path: Path) -> None:
     profile = load_profile("tiny")
     report = run_reproduce(out, profile, progress=False, command="aod reproduce --profile tiny")
     text = report.read_text()
-    for section in ("## Split `tiny`", "## Table III", "## Table IV", "## Table V", "## Table VI", "## Table VII", "## Fig. 7", "## Fig. 8",
-                    "## Fig. 10", "## The paper's orderings", "## The project's goal", "## Fig. 9"):  # fmt: skip
+    assert text.splitlines()[0] == "# Reproduction report: profile `tiny`" and text.split("\n## ")[1].startswith("Summary")
+    for section in ("## Split `tiny`", "## Table III", "## Table III on every task", "## Table IV", "## Table V", "## Table VI", "## Table VII",
+                    "## Fig. 7", "## Fig. 8", "## Fig. 10", "## The paper's orderings", "## The project's goal", "## Why tasks failed", "## Fig. 9"):  # fmt: skip
         assert section in text, section
-    table_iii = text.split("## Table III")[1].split("## Table IV")[0]
-    for row in (*TABLE_III_ROWS, "Expert"):
+    table_iii = text.split("## Table III: every method")[1].split("## Table III on every task")[0]
+    for row in (*TABLE_III_ROWS, *BEYOND_ROWS, "Expert"):
         assert f"| {row} |" in table_iii, row
+    assert str(tmp_path) not in text and "/root/" not in text and "commit " in text  # no machine's absolute path; the code it ran
     assert "(0.907)" in table_iii  # the paper's column beside ours
     for fig in ("fig7_validation_sr.png", "fig8_path_lengths.png", "fig10_n_step.png", "episode_Ours.png", "episode_BC.png"):
         assert (out / "figures" / fig).is_file(), fig
     # Every row really ran: a results file per evaluation, a checkpoint per training.
-    for label, row in evaluations(profile).items():
+    for label, row in evaluations(profile, 0).items():
         for part in row["parts"]:
             marker = json.loads((out / "steps" / "seed0" / "eval" / label / f"{part}.json").read_text())
-            assert marker["result"]["tasks"] == 6 * 1, (label, part)
+            assert marker["result"]["tasks"] == (6 if not part.endswith("_all") else marker["result"]["tasks"]) and marker["result"]["tasks"] >= 6, (label, part)
+    assert json.loads((out / "steps" / "seed0" / "eval" / "Ours" / "ke_all.json").read_text())["result"]["tasks"] > 6  # every task of the scan
     expert = json.loads((out / "steps" / "seed0" / "eval" / "Expert" / "ke.json").read_text())["result"]
     assert expert["sr"] == 1.0
     for method in DRL:
@@ -59,8 +63,64 @@ def test_profile_errors_name_the_file_and_field(tmp_path: Path) -> None:
     bad.write_text(json.dumps({**data, "bc_stepz": 3}))
     with pytest.raises(AODInputError, match=r"bad.json: unknown field\(s\) \['bc_stepz'\]"):
         load_profile(bad)
-    bad.write_text(json.dumps({**data, "gail_steps": 0}))
-    with pytest.raises(AODInputError, match="bad.json: field 'gail_steps' must be a positive integer"):
-        load_profile(bad)
+    for field, value, message in (("gail_frames", 0, "must be a positive integer"), ("resolution", "64x36", "must be \\[width, height\\]"),
+                                  ("u_th", [0.5, 7.0], "must be a non-empty list of thresholds in \\[0, 1\\]"), ("strategies", ["optimal", "greedy"], "must be a list of paper"),
+                                  ("split", "nowhere", "must name a split"), ("all_tasks_rows", ["Bogus"], "must be a list of rows"),
+                                  ("variant_seeds", 5, "must be at most 'seeds'")):  # fmt: skip
+        bad.write_text(json.dumps({**data, field: value}))
+        with pytest.raises(AODInputError, match=f"bad.json: field '{field}' {message}"):
+            load_profile(bad)
     with pytest.raises(AODInputError, match="profiles: full, quick, tiny"):
         load_profile("huge")
+
+
+def test_step_keys_move_with_every_setting_that_changes_a_steps_output(tmp_path: Path) -> None:
+    """Each profile field, changed alone: the steps it acts on get new keys, and so does everything that reads
+    them, and nothing else."""
+    base = json.loads(Path(load_profile("tiny").source).read_text())
+
+    def plan_of(data: dict):  # noqa: ANN202
+        path = tmp_path / f"{len(list(tmp_path.iterdir()))}.json"
+        path.write_text(json.dumps(data))
+        return build_plan(tmp_path / "out", load_profile(path), [0])
+
+    ref_plan = plan_of(base)
+    ref = {name: ref_plan.key(name) for name in ref_plan.steps}
+
+    def downstream(direct: set[str]) -> set[str]:
+        out, grew = set(direct), True
+        while grew:
+            more = {n for n, st in ref_plan.steps.items() if n not in out and any(d in out for d in st.deps)}
+            out |= more
+            grew = bool(more)
+        return out
+
+    def named(*parts: str, not_: tuple[str, ...] = ()) -> set[str]:
+        return {n for n in ref if any(p in n for p in parts) and not any(x in n for x in not_)}
+
+    trainings = ("/gail_warm/", "/gail/", "/dagger/", "/drl/")
+    direct = {
+        "resolution": ({"dataset/images"} | named("/features/", "/drl/"), [48, 27]),
+        "dataset_episodes": (named("expert/"), 30),
+        "bc_steps": (named("seed0/bc"), 21),
+        "batch_size": (named("seed0/bc"), 8),
+        "gail_warm_steps": (named("/gail_warm/"), 11),
+        "gail_lstm": (named("/gail_warm/"), 16),
+        "gail_frames": ({"seed0/gail/optimal", "seed0/gail/dagger"}, 4096 * 3),
+        "variant_frames": (named("/gail/", not_=("/gail/optimal", "/gail/dagger")), 4096 * 2),
+        "dagger_iterations": (named("/dagger/"), 3),
+        "dagger_updates": (named("/dagger/"), 7),
+        "classifier_steps": ({"classifier"}, 21),
+        "drl_frames": (named("/drl/"), 4096 * 3),
+        "val_tasks_per_scene": (named(*trainings), 4),
+        "tasks_per_scene": ({n for n in ref if "/eval/" in n and not n.endswith("_all")}, 5),
+        "profile": (set(), "tiny2"),
+        "description": (set(), "other"),
+    }
+    assert set(direct) | {"split", "strategies", "all_tasks_rows", "n_steps", "u_th", "seeds", "variant_seeds"} == set(base)  # every field
+    for field, (acted_on, value) in direct.items():
+        new = plan_of({**base, field: value})
+        moved = {n for n in ref if new.key(n) != ref[n]}
+        assert moved == downstream(acted_on), (field, sorted(moved ^ downstream(acted_on))[:8])
+    # The fields left out above change which steps there are, not their keys: a split or seed count plans other steps.
+    assert set(plan_of({**base, "n_steps": [3]}).steps) < set(ref_plan.steps)

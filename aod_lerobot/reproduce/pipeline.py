@@ -1,11 +1,11 @@
 """The paper's experiments as one plan: scans -> expert data (four strategies) -> LeRobot datasets ->
-every training (BC and BC-G and GAIL-AOD's warm starts by stock `lerobot-train`; GAIL-AOD's
-adversarial phase, the deep-RL baselines and the -C rewards' classifier by `aod train`) -> every
-evaluation (the long-term harness) -> the report.
+every training (BC and BC-G by stock `lerobot-train`; GAIL-AOD's warm starts, its adversarial phases on
+the batched env, DAgger, the deep-RL baselines and the instance classifier by `aod train`) -> every
+evaluation (the long-term harness). The report (`reproduce/report.py`) reads the results; the rows
+both use live in `reproduce/rows.py`.
 
-Per seed: Table III's learned rows; Table V's GAIL-AOD per expert strategy; Table VI's GAIL-AOD without
-the graph feature (with and without Algorithm 1); Fig. 10's GAIL-AOD per sub-CMG radius n; Table VII's
-u_th sweep on KE, within a scan and with the memory carried from scan 1 (`eval.known_env`).
+Each step's settings name every profile field and input that changes what it writes, so that its key
+moves exactly when its output would (`tests/test_reproduce.py` changes each field and checks).
 """
 
 from __future__ import annotations
@@ -23,77 +23,10 @@ from pathlib import Path
 from aod_lerobot.avdb.synth.generate import load_split, make_split
 from aod_lerobot.demo import lerobot_train_command
 from aod_lerobot.reproduce.plan import Plan
-from aod_lerobot.reproduce.profile import DEFAULT_N, Profile
+from aod_lerobot.reproduce.profile import Profile
+from aod_lerobot.reproduce.rows import DRL, DRL_REWARD, evaluations, gail_variants
 
-DRL: dict[str, list[str]] = {
-    "REINFORCE": ["reinforce", "--policy.type=aod_reinforce"],
-    "DQN": ["dqn", "--policy.type=aod_dqn", "--policy.variant=dqn"],
-    "DQN-C": ["dqn", "--policy.type=aod_dqn", "--policy.variant=dqn_c"],
-    "D3QN": ["dqn", "--policy.type=aod_dqn", "--policy.variant=d3qn"],
-    "D3QN-C": ["dqn", "--policy.type=aod_dqn", "--policy.variant=d3qn_c"],
-}
-DEFAULT_U_TH = 0.5  # eq. (7)'s threshold the main rows use (the paper's best)
 CHECKPOINT = Path("checkpoints") / "last" / "pretrained_model"
-
-
-def gail_variants(p: Profile) -> dict[str, tuple[str, int, bool]]:
-    """GAIL-AOD trainings of one seed: name -> (expert strategy, sub-CMG radius n, graph feature input)."""
-    out = {s: (s, DEFAULT_N, True) for s in p.strategies}
-    out["no_gfe"] = ("optimal", DEFAULT_N, False)  # Table VI, rows without the state input
-    out.update({f"n{n}": ("optimal", n, True) for n in p.n_steps if n != DEFAULT_N})
-    return out
-
-
-def strategy_label(strategy: str) -> str:
-    """The row of GAIL-AOD + CMG trained on `strategy`'s expert data (Table V)."""
-    return "Ours" if strategy == "optimal" else f"Ours [{strategy} expert]"
-
-
-def n_label(n: int) -> str:
-    """The row of GAIL-AOD + CMG trained and evaluated at sub-CMG radius `n` (Fig. 10)."""
-    return "Ours" if n == DEFAULT_N else f"Ours n={n}"
-
-
-def u_label(u: float) -> str:
-    """The row of GAIL-AOD + CMG at threshold `u` with a fresh CMG per scan (Table VII)."""
-    return "Ours" if u == DEFAULT_U_TH else f"Ours u_th={u}"
-
-
-def carried_label(u: float) -> str:
-    """The KE row at threshold `u` whose CMG is carried from scan 1 (Table VII, `eval.known_env`)."""
-    return f"Ours u_th={u}, memory from scan 1"
-
-
-def evaluations(p: Profile) -> dict[str, dict]:
-    """Every evaluated row of one seed: label -> what runs (a policy spec key), whether Algorithm 1
-    decides (`memory`), its u_th, the parts it runs on and whether KE carries scan 1's memory."""
-    rows: dict[str, dict] = {}
-
-    def add(label: str, policy: str, memory: bool = False, u_th: float = DEFAULT_U_TH, parts: tuple[str, ...] = ("ke", "ue"), carried: bool = False) -> None:
-        rows[label] = {"policy": policy, "memory": memory, "u_th": u_th, "parts": parts, "carried": carried}
-
-    add("Expert", "expert")
-    add("Random", "random")
-    add("Forward", "forward")
-    for m in DRL:
-        add(m, f"drl/{m}")
-    add("BC", "bc")
-    add("GAIL-AOD", "gail/optimal")
-    add("BC-G", "bcg", memory=True)
-    add("Ours", "gail/optimal", memory=True)
-    for s in p.strategies:
-        if s != "optimal":
-            add(strategy_label(s), f"gail/{s}", memory=True)
-    add("GAIL-AOD without GFE", "gail/no_gfe")
-    add("GAIL-AOD without GFE + Algorithm 1", "gail/no_gfe", memory=True)
-    for n in p.n_steps:
-        if n != DEFAULT_N:
-            add(n_label(n), f"gail/n{n}", memory=True)
-    for u in p.u_th:
-        if u != DEFAULT_U_TH:
-            add(u_label(u), "gail/optimal", memory=True, u_th=u)
-        add(carried_label(u), "gail/optimal", memory=True, u_th=u, parts=("ke",), carried=True)
-    return rows
 
 
 def sample_key(scene: str, start: str, target: str) -> int:
@@ -116,48 +49,63 @@ def build_plan(out: Path, p: Profile, seeds: list[int]) -> Plan:
 
 def _plan_seed(plan: Plan, out: Path, p: Profile, seed: int) -> None:
     d = out / f"seed{seed}"
-    lerobot = {"batch": p.batch_size, "seed": seed}
+    res = {"resolution": p.resolution}
+    lerobot = {"batch": p.batch_size, "seed": seed, "steps": p.bc_steps}
     images = out / "lerobot" / "optimal_images"
-    plan.add(f"seed{seed}/bc", {**lerobot, "steps": p.bc_steps}, ["dataset/images"],
+    plan.add(f"seed{seed}/bc", lerobot, ["dataset/images"],
              partial(_lerobot_train, "aod_bc", images, d / "bc", p.bc_steps, p.batch_size, seed, ["--policy.use_cmg_feature=false"]))  # fmt: skip
-    plan.add(f"seed{seed}/bcg", {**lerobot, "steps": p.bc_steps}, ["dataset/images"],
-             partial(_lerobot_train, "aod_bc", images, d / "bcg", p.bc_steps, p.batch_size, seed, []))  # fmt: skip
+    plan.add(f"seed{seed}/bcg", lerobot, ["dataset/images"], partial(_lerobot_train, "aod_bc", images, d / "bcg", p.bc_steps, p.batch_size, seed, []))
     bc = d / "bc" / CHECKPOINT
-    variants, rows = gail_variants(p), evaluations(p)
-    for variant, (strategy, n, use_gfe) in variants.items():
+    cache = f"--feature_cache_dir={out / 'feature_cache'}"
+    train_run = {"val_tasks": p.val_tasks_per_scene, "seed": seed}
+    for variant, (strategy, n, use_gfe) in gail_variants(p, seed).items():
         feats = f"seed{seed}/features/{strategy}_n{n}"
-        if feats not in plan.steps:
-            plan.add(feats, {"n_step": n, "resolution": p.resolution}, [f"expert/{strategy}", f"seed{seed}/bc"],
-                     partial(_feature_dataset, out, p, strategy, n, bc, d / "lerobot" / f"features_{strategy}_n{n}"))  # fmt: skip
         root = d / "lerobot" / f"features_{strategy}_n{n}"
-        extra = [f"--policy.pretrained_backbone_weights={bc}", f"--policy.lstm_hidden_size={p.gail_lstm}", f"--policy.gfe_n_step={n}",
-                 f"--policy.use_cmg_feature={str(use_gfe).lower()}"]  # fmt: skip
-        plan.add(f"seed{seed}/gail_warm/{variant}", {**lerobot, "steps": p.gail_warm_steps, "lstm": p.gail_lstm, "gfe": use_gfe}, [feats],
-                 partial(_lerobot_train, "gail_aod", root, d / "gail_warm" / variant, p.gail_warm_steps, p.batch_size, seed, extra))  # fmt: skip
-        flags = [f"--policy.path={d / 'gail_warm' / variant / CHECKPOINT}", "--dataset.repo_id=local/features", f"--dataset.root={root}",
-                 f"--feature_cache_dir={out / 'feature_cache'}"]  # fmt: skip
-        plan.add(f"seed{seed}/gail/{variant}", {"steps": p.gail_steps, "seed": seed}, [f"seed{seed}/gail_warm/{variant}"],
-                 partial(_aod_train, out, p, "gail", flags, d / "gail" / variant, p.gail_steps, seed))  # fmt: skip
-    w, h = p.resolution
+        if feats not in plan.steps:
+            plan.add(feats, {"n_step": n, **res}, [f"expert/{strategy}", f"seed{seed}/bc"], partial(_feature_dataset, out, p, strategy, n, bc, root))
+        data = ["--dataset.repo_id=local/features", f"--dataset.root={root}", cache]
+        policy = [f"--policy.pretrained_backbone_weights={bc}", f"--policy.lstm_hidden_size={p.gail_lstm}", f"--policy.gfe_n_step={n}",
+                  f"--policy.use_cmg_feature={str(use_gfe).lower()}", "--policy.push_to_hub=false"]  # fmt: skip
+        warm = ["--policy.type=gail_aod", *policy, *data, f"--gail.warm_start_steps={p.gail_warm_steps}"]
+        plan.add(f"seed{seed}/gail_warm/{variant}", {"steps": p.gail_warm_steps, "lstm": p.gail_lstm, "gfe": use_gfe, **train_run}, [feats],
+                 partial(_aod_train, out, p, "gail", warm, d / "gail_warm" / variant, 0, seed))  # fmt: skip
+        frames = p.gail_frames if variant == "optimal" else p.variant_frames
+        adv = [f"--policy.path={d / 'gail_warm' / variant / CHECKPOINT}", *data]
+        plan.add(f"seed{seed}/gail/{variant}", {"frames": frames, **train_run}, [f"seed{seed}/gail_warm/{variant}"],
+                 partial(_aod_train, out, p, "gail", adv, d / "gail" / variant, None, seed, frames=frames))  # fmt: skip
+    # DAgger with the exact expert: BC + DAgger, and GAIL-AOD from a DAgger warm start.
+    feats = d / "lerobot" / "features_optimal_n3"
+    dagger = {"iterations": p.dagger_iterations, "updates": p.dagger_updates, **train_run}
+    updates = f"--dagger.updates_per_iteration={p.dagger_updates}"
+    plan.add(f"seed{seed}/dagger/bc", dagger, [f"seed{seed}/bc"],
+             partial(_aod_train, out, p, "dagger", [f"--policy.path={bc}", cache, updates], d / "dagger" / "bc", p.dagger_iterations, seed))  # fmt: skip
+    flags = [f"--policy.path={d / 'gail_warm' / 'optimal' / CHECKPOINT}", "--dataset.repo_id=local/features", f"--dataset.root={feats}", cache, updates]
+    plan.add(f"seed{seed}/dagger/gail_warm", dagger, [f"seed{seed}/gail_warm/optimal"],
+             partial(_aod_train, out, p, "dagger", flags, d / "dagger" / "gail_warm", p.dagger_iterations, seed))  # fmt: skip
+    flags = [f"--policy.path={d / 'dagger' / 'gail_warm' / CHECKPOINT}", "--dataset.repo_id=local/features", f"--dataset.root={feats}", cache]
+    plan.add(f"seed{seed}/gail/dagger", {"frames": p.gail_frames, **train_run}, [f"seed{seed}/dagger/gail_warm"],
+             partial(_aod_train, out, p, "gail", flags, d / "gail" / "dagger", None, seed, frames=p.gail_frames))  # fmt: skip
     for method, (algo, *flags) in DRL.items():
-        flags = [*flags, "--policy.push_to_hub=false", "--policy.device=cpu", f"--env.observation_width={w}", f"--env.observation_height={h}",
-                 f"--reward.classifier_path={out / 'classifier'}"]  # fmt: skip
-        plan.add(f"seed{seed}/drl/{method}", {"steps": p.drl_steps, "seed": seed}, ["scenes", "classifier"],
-                 partial(_aod_train, out, p, algo, flags, d / "drl" / method, p.drl_steps, seed))  # fmt: skip
-    checkpoints = {"bc": f"seed{seed}/bc", "bcg": f"seed{seed}/bcg", **{f"gail/{v}": f"seed{seed}/gail/{v}" for v in variants},
-                   **{f"drl/{m}": f"seed{seed}/drl/{m}" for m in DRL}}  # fmt: skip
-    for label, row in rows.items():
+        flags = [*flags, "--policy.push_to_hub=false", "--policy.device=cpu", f"--reward.classifier_path={out / 'classifier'}",
+                 f"--policy.pretrained_backbone_weights={out / 'classifier'}", cache]  # fmt: skip
+        if algo == "reinforce":
+            flags.append(f"--reward.kind={DRL_REWARD[method]}")
+        plan.add(f"seed{seed}/drl/{method}", {"frames": p.drl_frames, **res, **train_run}, ["scenes", "classifier"],
+                 partial(_aod_train, out, p, algo, flags, d / "drl" / method, None, seed, frames=p.drl_frames))  # fmt: skip
+    trainings = [name.split("/", 1)[1] for name in plan.steps if name.startswith(f"seed{seed}/") and "/eval/" not in name]
+    for label, row in evaluations(p, seed).items():
         policy = row["policy"]
         spec = policy if policy in ("expert", "random", "forward") else str(d / policy / CHECKPOINT)
-        deps = [checkpoints[policy]] if policy in checkpoints else ["scenes"]
+        deps = [f"seed{seed}/{policy}"] if policy in trainings else ["scenes"]
         for part in row["parts"]:
-            name = f"seed{seed}/eval/{label}/{part}"
-            settings = {"tasks": p.tasks_per_scene, "memory": row["memory"], "u_th": row["u_th"], "carried": row["carried"], "seed": seed}
-            plan.add(name, settings, deps, partial(_evaluate, out, p, spec, part, row, seed, d / "eval" / _slug(label) / part))
+            tasks = "all" if part.endswith("_all") else p.tasks_per_scene
+            settings = {"tasks": tasks, "memory": row["memory"], "u_th": row["u_th"], "carried": row["carried"], "seed": seed}
+            plan.add(f"seed{seed}/eval/{label}/{part}", settings, deps, partial(_evaluate, out, p, spec, part, row, seed, d / "eval" / _slug(label) / part))
     if seed == 0:  # Table IV: one seed's networks
+        rows = evaluations(p, seed)
         for method in ("REINFORCE", "DQN", "D3QN", "BC", "BC-G", "GAIL-AOD"):
             policy = rows[method]["policy"]
-            plan.add(f"seed0/cost/{method}", {}, [checkpoints[policy]], partial(_cost, d / policy / CHECKPOINT))
+            plan.add(f"seed0/cost/{method}", {}, [f"seed0/{policy}"], partial(_cost, d / policy / CHECKPOINT))
 
 
 def _slug(label: str) -> str:
@@ -165,7 +113,7 @@ def _slug(label: str) -> str:
 
 
 def _scans(out: Path, p: Profile, part: str) -> list[Path]:
-    key = {"ke": "ke_test", "ue": "ue_test", "train": "train"}[part]
+    key = {"ke": "ke_test", "ue": "ue_test", "train": "train"}[part.removesuffix("_all")]
     return [out / "scenes" / s for s in load_split(p.split)[key]]
 
 
@@ -255,22 +203,36 @@ def _lerobot_train(policy_type: str, dataset: Path, run: Path, steps: int, batch
             lerobot_train.train()
         finally:
             sys.argv = saved
-    return {"checkpoint": str(run / CHECKPOINT)}
+    return {"checkpoint": f"{run.parent.name}/{run.name}/{CHECKPOINT}"}
 
 
-def _aod_train(out: Path, p: Profile, algo: str, flags: list[str], run: Path, steps: int, seed: int) -> dict:
-    """`aod train <algo>` with these flags, in this process."""
+def _aod_train(out: Path, p: Profile, algo: str, flags: list[str], run: Path, steps: int | None, seed: int, *, frames: int | None = None) -> dict:
+    """`aod train <algo>` with these flags, in this process: `steps` iterations, or a frame budget."""
     from aod_lerobot.rl.logging import read_metrics
     from aod_lerobot.rl.train import main as train_main
 
     _fresh(run)
     scans = json.dumps([str(x) for x in _scans(out, p, "train")])
-    argv = [*flags, f"--env.scene_dirs={scans}", f"--steps={steps}", f"--save_freq={steps}", f"--env_eval_freq={max(1, steps // 4)}",
-            f"--eval_tasks_per_scene={p.val_tasks_per_scene}", f"--output_dir={run}", f"--seed={seed}"]  # fmt: skip
+    w, h = p.resolution
+    length = [f"--collector.total_frames={frames}"] if frames is not None else [f"--steps={steps}"]
+    budget = frames // 4096 if frames is not None else steps
+    argv = [*flags, f"--env.scene_dirs={scans}", f"--env.observation_width={w}", f"--env.observation_height={h}", *length,
+            f"--save_freq={max(1, budget or 1)}", f"--env_eval_freq={max(1, (budget or 4) // 8)}", f"--eval_tasks_per_scene={p.val_tasks_per_scene}",
+            f"--output_dir={run}", f"--seed={seed}"]  # fmt: skip
     with _logged(run.with_name(run.name + ".log"), ["aod", "train", algo, *argv]):
         train_main(algo, argv)
-    val = [(r["step"], r["sr"]) for r in read_metrics(run) if r.get("kind") == "val"]
-    return {"checkpoint": str(run / CHECKPOINT), "val_sr": val}
+    rows = read_metrics(run)
+    val = [(r["step"], r["frames"], r["seconds"], r["sr"]) for r in rows if r.get("kind") == "val"]
+    train = [r for r in rows if r.get("kind") == "train"]
+    return {"checkpoint": str((run / CHECKPOINT).relative_to(out)), "val_sr": val, "frames": train[-1]["frames"] if train else 0,
+            "seconds": train[-1]["seconds"] if train else 0.0, "failures": _rollout_failures(train)}  # fmt: skip
+
+
+def _rollout_failures(train: list[dict]) -> dict:
+    """Why the last iterations' rollouts ended in failure (the batched env's failure codes)."""
+    keys = sorted({k for r in train for k in r if k.startswith("fail_")})
+    tail = train[-max(1, len(train) // 10) :]
+    return {k.removeprefix("fail_"): sum(r.get(k, 0) for r in tail) for k in keys}
 
 
 def _classifier(out: Path, p: Profile) -> dict:
@@ -298,12 +260,13 @@ def _evaluate(out: Path, p: Profile, spec: str, part: str, row: dict, seed: int,
     if row["carried"]:
         carried = carry_memories(agent, scans, out / "scenes", tasks_per_scene=p.tasks_per_scene, seed=seed, resolution=resolution,
                                  save_to=dest / "memory_from", progress=False)  # fmt: skip
-    summary, results = run_long_term(agent, scans, tasks_per_scene=p.tasks_per_scene, seed=seed, resolution=resolution, progress=False)
+    tasks = "all" if part.endswith("_all") else p.tasks_per_scene
+    summary, results = run_long_term(agent, scans, tasks_per_scene=tasks, seed=seed, resolution=resolution, progress=False)
     if carried is not None:
         summary["memory_from"] = carried
     write_results(dest, summary, results)
     keep = ("sr", "spl", "apl", "adt", "tasks", "successes", "failures", "path_length_bins", "memory_share", "branch_share")
-    return {**{k: summary[k] for k in keep}, "tasks_file": str(dest / "tasks.jsonl"), "optimal_apl": _optimal_apl(results),
+    return {**{k: summary[k] for k in keep}, "tasks_file": str((dest / "tasks.jsonl").relative_to(out)), "optimal_apl": _optimal_apl(results),
             "divergence": first_divergences(results, scans)}  # fmt: skip
 
 
@@ -317,17 +280,3 @@ def _cost(checkpoint: Path) -> dict:
     from aod_lerobot.eval.cost import decision_cost
 
     return decision_cost(checkpoint)
-
-
-def run_reproduce(out: Path, p: Profile, seeds: int | None = None, *, progress: bool = True, command: str = "") -> Path:
-    """Run (or resume) the whole plan under `out` and write `out/REPORT.md`; returns its path."""
-    import time
-
-    from aod_lerobot.reproduce.report import write_report
-
-    out.mkdir(parents=True, exist_ok=True)
-    seed_list = list(range(seeds or p.seeds))
-    plan = build_plan(out, p, seed_list)
-    t0 = time.perf_counter()
-    plan.run(progress=progress)
-    return write_report(out, p, plan, seed_list, command=command, wall_s=time.perf_counter() - t0)

@@ -1,5 +1,6 @@
 """Reproduction profiles (`configs/reproduce/<name>.json`): which split, how much data, how long each
-training runs and how many tasks each evaluation has."""
+training runs (in steps or frames) and how many tasks each evaluation has. A profile is checked whole,
+field by field, before any work starts."""
 
 from __future__ import annotations
 
@@ -19,24 +20,33 @@ class Profile:
     description: str
     split: str  # a split of configs/splits (or a path)
     resolution: tuple[int, int]  # what the policies see
-    dataset_episodes: int | None  # expert episodes per dataset; None: every trajectory of the train scans
+    dataset_episodes: int | None  # expert episodes per dataset, stratified by scan; None: every trajectory of the train scans
     strategies: tuple[str, ...]  # expert strategies of Table V; "optimal" trains the main rows
-    bc_steps: int
+    bc_steps: int  # lerobot-train steps of BC and BC-G
     batch_size: int
-    gail_warm_steps: int
-    gail_steps: int
+    gail_warm_steps: int  # behaviour-cloning steps of each GAIL-AOD warm start (in-memory windows)
+    gail_frames: int  # env frames of the main GAIL-AOD adversarial phases
+    variant_frames: int  # env frames of the Table V / VI and Fig. 10 variants' adversarial phases
     gail_lstm: int
-    classifier_steps: int  # the -C rewards' instance classifier
-    drl_steps: int  # iterations of 128 env frames, every deep-RL baseline the same
+    dagger_iterations: int  # DAgger iterations (4,096 frames each) of BC + DAgger and GAIL-AOD's DAgger warm start
+    dagger_updates: int  # cross-entropy steps on the aggregate per DAgger iteration
+    classifier_steps: int  # the -C rewards' and the deep-RL encoders' instance classifier
+    drl_frames: int  # env frames of every deep-RL baseline
     val_tasks_per_scene: int
     tasks_per_scene: int | str
+    all_tasks_rows: tuple[str, ...]  # rows also evaluated on every task of the test scans
     n_steps: tuple[int, ...]  # Fig. 10: one GAIL-AOD training per sub-CMG radius
     u_th: tuple[float, ...]  # Table VII
     seeds: int
+    variant_seeds: int  # seeds that also train the variants of Tables V, VI, VII and Fig. 10
     source: str = ""
 
     def settings(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("description", "source")}
+
+
+POSITIVE = ("bc_steps", "batch_size", "gail_warm_steps", "gail_frames", "variant_frames", "gail_lstm", "dagger_iterations", "dagger_updates", "classifier_steps",
+            "drl_frames", "val_tasks_per_scene", "seeds", "variant_seeds")  # fmt: skip
 
 
 def load_profile(name_or_path: str | Path) -> Profile:
@@ -52,20 +62,67 @@ def load_profile(name_or_path: str | Path) -> Profile:
         data = json.loads(path.read_text())
     except json.JSONDecodeError as exc:
         raise AODInputError(f"{path}: not valid JSON ({exc})") from exc
+    if not isinstance(data, dict):
+        raise AODInputError(f"{path}: a profile is a JSON object")
     names = {f.name for f in fields(Profile)} - {"source"}
     unknown = sorted(set(data) - names)
     missing = sorted(names - set(data))
     if unknown or missing:
         raise AODInputError(f"{path}: " + "; ".join(x for x in (unknown and f"unknown field(s) {unknown}", missing and f"missing field(s) {missing}") if x))
-    for key in ("bc_steps", "batch_size", "gail_warm_steps", "gail_steps", "gail_lstm", "classifier_steps", "drl_steps", "val_tasks_per_scene", "seeds"):
-        if not isinstance(data[key], int) or data[key] < 1:
-            raise AODInputError(f"{path}: field {key!r} must be a positive integer, got {data[key]!r}")
-    tasks = data["tasks_per_scene"]
-    if not (tasks == "all" or (isinstance(tasks, int) and tasks >= 1)):
-        raise AODInputError(f"{path}: field 'tasks_per_scene' must be a positive integer or 'all', got {tasks!r}")
-    if "optimal" not in data["strategies"]:
-        raise AODInputError(f"{path}: field 'strategies' must include 'optimal' (the main rows train on it)")
-    if DEFAULT_N not in data["n_steps"]:
-        raise AODInputError(f"{path}: field 'n_steps' must include {DEFAULT_N} (the default radius the main rows use)")
+    _check(path, data)
     return Profile(**{**data, "resolution": tuple(data["resolution"]), "strategies": tuple(data["strategies"]), "n_steps": tuple(data["n_steps"]),
-                      "u_th": tuple(float(u) for u in data["u_th"]), "source": str(path)})  # fmt: skip
+                      "u_th": tuple(float(u) for u in data["u_th"]), "all_tasks_rows": tuple(data["all_tasks_rows"]), "source": str(path)})  # fmt: skip
+
+
+def _positive_int(x: object) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool) and x >= 1
+
+
+def _check(path: Path, data: dict) -> None:
+    def bad(field: str, what: str) -> AODInputError:
+        return AODInputError(f"{path}: field {field!r} {what}, got {data[field]!r}")
+
+    for key in ("profile", "description", "split"):
+        if not isinstance(data[key], str) or not data[key]:
+            raise bad(key, "must be a non-empty string")
+    for key in POSITIVE:
+        if not _positive_int(data[key]):
+            raise bad(key, "must be a positive integer")
+    res = data["resolution"]
+    if not (isinstance(res, list) and len(res) == 2 and all(_positive_int(v) for v in res)):
+        raise bad("resolution", "must be [width, height], two positive integers")
+    if data["dataset_episodes"] is not None and not _positive_int(data["dataset_episodes"]):
+        raise bad("dataset_episodes", "must be a positive integer or null (every trajectory)")
+    tasks = data["tasks_per_scene"]
+    if not (tasks == "all" or _positive_int(tasks)):
+        raise bad("tasks_per_scene", "must be a positive integer or 'all'")
+    from aod_lerobot.expert.strategies import STRATEGIES
+
+    strategies = data["strategies"]
+    if not (isinstance(strategies, list) and strategies and all(s in STRATEGIES for s in strategies)):
+        raise bad("strategies", f"must be a list of {', '.join(STRATEGIES)}")
+    if "optimal" not in strategies:
+        raise bad("strategies", "must include 'optimal' (the main rows train on it)")
+    n_steps = data["n_steps"]
+    if not (isinstance(n_steps, list) and all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in n_steps)):
+        raise bad("n_steps", "must be a list of sub-CMG radii (integers >= 0)")
+    if DEFAULT_N not in n_steps:
+        raise bad("n_steps", f"must include {DEFAULT_N} (the default radius the main rows use)")
+    u_th = data["u_th"]
+    if not (isinstance(u_th, list) and u_th and all(isinstance(u, (int, float)) and not isinstance(u, bool) and 0.0 <= u <= 1.0 for u in u_th)):
+        raise bad("u_th", "must be a non-empty list of thresholds in [0, 1]")
+    from aod_lerobot.reproduce.rows import ALL_ROWS, DEFAULT_U_TH
+
+    if DEFAULT_U_TH not in u_th:
+        raise bad("u_th", f"must include {DEFAULT_U_TH} (the threshold the main rows use)")
+    rows = data["all_tasks_rows"]
+    if not (isinstance(rows, list) and all(r in ALL_ROWS for r in rows)):
+        raise bad("all_tasks_rows", f"must be a list of rows among {', '.join(ALL_ROWS)}")
+    if data["variant_seeds"] > data["seeds"]:
+        raise bad("variant_seeds", f"must be at most 'seeds' ({data['seeds']})")
+    from aod_lerobot.avdb.synth.generate import load_split
+
+    try:
+        load_split(data["split"])
+    except (FileNotFoundError, json.JSONDecodeError) as exc:
+        raise bad("split", f"must name a split of configs/splits or a split file ({exc})") from exc

@@ -10,11 +10,23 @@ import time
 from pathlib import Path
 
 from aod_lerobot.reproduce import paper
-from aod_lerobot.reproduce.pipeline import DEFAULT_N, DEFAULT_U_TH, DRL, carried_label, n_label, strategy_label, u_label
 from aod_lerobot.reproduce.plan import Plan
-from aod_lerobot.reproduce.profile import Profile
+from aod_lerobot.reproduce.profile import DEFAULT_N, Profile
+from aod_lerobot.reproduce.rows import (
+    BEYOND_ROWS,
+    DAGGER_BC,
+    DAGGER_GAIL,
+    DEFAULT_U_TH,
+    DRL,
+    DRL_REWARD,
+    TABLE_III_ROWS,
+    WARM,
+    carried_label,
+    n_label,
+    strategy_label,
+    u_label,
+)
 
-TABLE_III_ROWS = ("Random", "Forward", *DRL, "BC", "GAIL-AOD", "BC-G", "Ours")
 GOAL_SR = {"ke": 0.95, "ue": 0.90}
 GOAL_APL_RATIO = 1.1
 
@@ -38,8 +50,29 @@ class Results:
     def cell(self, label: str, part: str, key: str, nd: int = 3, scale: float = 1.0) -> str:
         return mean_std(self.values(label, part, key, scale), nd)
 
-    def avg(self, label: str, key: str) -> float:
-        return (self.mean(label, "ke", key) + self.mean(label, "ue", key)) / 2
+    def avg(self, label: str, key: str, suffix: str = "") -> float:
+        return (self.mean(label, f"ke{suffix}", key) + self.mean(label, f"ue{suffix}", key)) / 2
+
+    def avg_per_seed(self, label: str, key: str, suffix: str = "") -> list[float]:
+        """The KE / UE average of each seed that has both."""
+        out = []
+        for s in self.seeds:
+            ke, ue = (self.r.get(f"seed{s}/eval/{label}/{part}{suffix}") for part in ("ke", "ue"))
+            if ke and ue and ke[key] == ke[key] and ue[key] == ue[key]:
+                out.append((ke[key] + ue[key]) / 2)
+        return out
+
+    def above(self, a: str, b: str, key: str = "sr", margin: float = 0.0, suffix: str = "") -> tuple[bool, bool, str]:
+        """(a's mean beats b's by `margin`, and does so outside the spread: a's mean - std above b's mean + std), and the numbers."""
+        xa, xb = self.avg_per_seed(a, key, suffix), self.avg_per_seed(b, key, suffix)
+        if not xa or not xb:
+            return False, False, "-"
+        ma, mb = statistics.mean(xa), statistics.mean(xb)
+        sa = statistics.stdev(xa) if len(xa) > 1 else 0.0
+        sb = statistics.stdev(xb) if len(xb) > 1 else 0.0
+        holds = ma - mb > margin
+        outside = holds and len(xa) > 1 and len(xb) > 1 and (ma - sa) - (mb + sb) > margin
+        return holds, outside, f"{a} {mean_std(xa)} vs {b} {mean_std(xb)}"
 
 
 def mean_std(xs: list[float], nd: int = 3) -> str:
@@ -70,6 +103,28 @@ def _machine() -> str:
     return f"{platform.node()}: {cpu}, {os.cpu_count()} CPU cores, {gpu}; Python {platform.python_version()}, torch {torch.__version__}"
 
 
+def _commit() -> str:
+    import subprocess
+
+    try:
+        sha = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent, check=True).stdout
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True, cwd=Path(__file__).parent).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown (not a git checkout)"
+    return sha.strip() + (" (with uncommitted changes)" if dirty.strip() else "")
+
+
+def relative(path: str | Path, out: Path) -> str:
+    """`path` relative to the report's folder, else to the repository, else its name: never a machine's absolute path."""
+    path = Path(path)
+    for base in (out.resolve(), Path(__file__).resolve().parents[2]):
+        try:
+            return str(path.resolve().relative_to(base))
+        except ValueError:
+            continue
+    return path.name
+
+
 def write_report(out: Path, p: Profile, plan: Plan, seeds: list[int], *, command: str, wall_s: float) -> Path:
     res = Results(plan, seeds)
     figures = out / "figures"
@@ -79,15 +134,18 @@ def write_report(out: Path, p: Profile, plan: Plan, seeds: list[int], *, command
         f"# Reproduction report: profile `{p.profile}`\n",
         f"{p.description}\n",
         f"- command: `{command}`",
-        f"- date: {time.strftime('%Y-%m-%d %H:%M')}; machine: {_machine()}",
+        f"- code: commit {_commit()}; date: {time.strftime('%Y-%m-%d %H:%M')}; machine: {_machine()}",
         f"- seeds: {len(seeds)} (every training repeated per seed; cells are mean ± std over seeds, one number for one seed)",
         f"- steps: {len(plan.steps)} ({len(plan.reused)} reused from an earlier run); compute of all steps {total / 60:.1f} min, "
         f"this run {wall_s / 60:.1f} min",
-        f"- profile file: `{p.source}`; tasks per test scan: {p.tasks_per_scene}; ADT is milliseconds on this CPU (the paper's: seconds on an RTX 3090)",
+        f"- profile file: `{relative(p.source, out)}`; tasks per test scan: {p.tasks_per_scene} (and every task for {', '.join(p.all_tasks_rows)}); "
+        "ADT is milliseconds on this CPU (the paper's: seconds on an RTX 3090)",
         "- the paper's numbers are real AVDB; ours are the synthetic split named below: compare orderings and gaps, not absolute values\n",
+        _summary(res, p),
         _split_section(plan, p),
         _table_iii(res),
-        _table_iv(plan, res),
+        _all_tasks(res, p),
+        _table_iv(plan, res, seeds),
         _table_v(plan, res, p),
         _table_vi(res),
         _table_vii(res, p),
@@ -96,6 +154,7 @@ def write_report(out: Path, p: Profile, plan: Plan, seeds: list[int], *, command
         _fig10(res, p, figures),
         _orderings(plan, res, p),
         _goal(res),
+        _failures(res, plan, seeds),
         _episodes(res, out, figures),
         _times(plan),
     ]
@@ -104,6 +163,34 @@ def write_report(out: Path, p: Profile, plan: Plan, seeds: list[int], *, command
     tmp.write_text("\n".join(parts))
     tmp.replace(path)
     return path
+
+
+def _summary(res: Results, p: Profile) -> str:
+    """The first screen: Table III's SR / SPL / APL for every method beside the paper's, and the claims."""
+    rows = []
+    for m in (*TABLE_III_ROWS, *BEYOND_ROWS, "Expert"):
+        ref = paper.TABLE_III.get(m)
+        cells = [m]
+        for i, part in enumerate(("ke", "ue")):
+            cells += [f"{res.cell(m, part, 'sr')} ({fmt(ref[3 * i]) if ref else '-'})", res.cell(m, part, "spl"),
+                      f"{res.cell(m, part, 'apl', 2)} ({fmt(ref[3 * i + 1], 2) if ref else '-'})"]  # fmt: skip
+        rows.append(cells)
+    claims = [_check(*c) for c in _claims(res)]
+    return ("## Summary\n\n"
+            + _table(["method", "KE SR (paper)", "KE SPL", "KE APL (paper)", "UE SR (paper)", "UE SPL", "UE APL (paper)"], rows)
+            + f"\n{p.tasks_per_scene} tasks per test scan, the same task sequences for every row. Which of the paper's claims hold on our numbers "
+            "(\"outside the spread\": the gap exceeds both rows' seed standard deviations; with one seed no claim is outside a spread):\n\n"
+            + _table(["claim", "here", "numbers (avg SR over KE and UE, mean ± std over seeds)"], claims))  # fmt: skip
+
+
+def _claims(res: Results) -> list[tuple[str, bool, str]]:
+    out = []
+    for a, b, text in (("GAIL-AOD", "BC", "GAIL-AOD > BC"), ("Ours", "GAIL-AOD", "Ours (+ CMG) > GAIL-AOD"), ("BC-G", "BC", "BC-G > BC"),
+                       ("D3QN", "DQN", "D3QN ≥ DQN"), ("DQN", "DQN-C", "box reward > classification reward (DQN vs DQN-C)"),
+                       ("BC", "D3QN", "BC > every deep-RL row (vs D3QN)"), (DAGGER_BC, "BC", "BC + DAgger > BC (beyond the paper)")):
+        holds, outside, numbers = res.above(a, b)
+        out.append((text, holds, numbers + ("; outside the spread" if outside else "; inside the spread" if holds else "")))
+    return out
 
 
 def _split_section(plan: Plan, p: Profile) -> str:
@@ -136,21 +223,61 @@ _HEAD = ["method", "KE SR (paper)", "KE APL (paper)", "KE ADT ms (paper s)", "UE
 
 
 def _table_iii(res: Results) -> str:
-    rows = [_row(res, m, paper.TABLE_III.get(m)) for m in TABLE_III_ROWS] + [_row(res, "Expert", None)]
-    return "## Table III: every method\n\n" + _table(_HEAD, rows) + "\nExpert: the exact optimal planner under the same rules, for reference.\n"
+    rows = [_row(res, m, paper.TABLE_III.get(m)) for m in (*TABLE_III_ROWS, *BEYOND_ROWS)] + [_row(res, "Expert", None)]
+    encoders = ", ".join(f"{m}: {DRL_REWARD[m]} reward" for m in DRL)
+    return ("## Table III: every method\n\n" + _table(_HEAD, rows)
+            + f"\nExpert: the exact optimal planner under the same rules, for reference. Rows beyond the paper: {WARM} (its behaviour-cloning warm "
+            f"start alone), {DAGGER_BC} (DAgger with the exact expert from BC), {DAGGER_GAIL} (the adversarial phase from a DAgger-trained warm "
+            "start), each \"+ CMG\" with Algorithm 1. BC, BC-G: their own CNN trained on images by stock lerobot-train; GAIL-AOD and DAgger rows: "
+            "the BC encoder, frozen; the deep-RL rows: the frozen trunk of the instance classifier (trained on instance labels, never on the "
+            f"expert's actions) with their reward ({encoders}).\n")  # fmt: skip
 
 
-def _table_iv(plan: Plan, res: Results) -> str:
+def _all_tasks(res: Results, p: Profile) -> str:
+    if not p.all_tasks_rows:
+        return ""
+    rows = []
+    for m in p.all_tasks_rows:
+        rows.append([m, *(res.cell(m, f"{part}_all", k, nd) for part in ("ke", "ue") for k, nd in (("sr", 3), ("spl", 3), ("apl", 2))),
+                     mean_std(res.avg_per_seed(m, "sr", "_all")), str(int(res.mean(m, "ke_all", "tasks")) if res.runs(m, "ke_all") else "-")])  # fmt: skip
+    return ("## Table III on every task of the test scans\n\n"
+            + _table(["method", "KE SR", "KE SPL", "KE APL", "UE SR", "UE SPL", "UE APL", "avg SR", "KE tasks"], rows)
+            + "\nEvery task of each test scan once, in a seeded order (the long-term regime); one standard error of a difference in SR is "
+            "about 0.01 here, against about 0.07 at 100 tasks.\n")  # fmt: skip
+
+
+
+TRAINED = {"REINFORCE": "drl/REINFORCE", "DQN": "drl/DQN", "DQN-C": "drl/DQN-C", "D3QN": "drl/D3QN", "D3QN-C": "drl/D3QN-C", "GAIL-AOD": "gail/optimal",
+           DAGGER_BC: "dagger/bc", DAGGER_GAIL: "gail/dagger"}  # fmt: skip
+
+
+def min_frames(curve: list, share: float = 0.8) -> float:
+    """Table IV's Min-Epochs from a validation curve [(step, frames, seconds, sr), ...]: the frames at which the
+    run first reaches `share` of its final SR (nan without a curve)."""
+    if not curve:
+        return float("nan")
+    final = curve[-1][3]
+    return float(next(f for _, f, _, sr in curve if sr >= share * final))
+
+
+def _table_iv(plan: Plan, res: Results, seeds: list[int]) -> str:
     rows = []
     for m in ("REINFORCE", "DQN", "D3QN", "BC", "BC-G", "GAIL-AOD"):
         c = plan.results.get(f"seed0/cost/{m}")
-        if c:
-            rows.append([m, f"{c['flops'] / 1e6:.1f} M", f"{c['params'] / 1e6:.2f} M", f"{c['peak_rss_mb']:.0f}", f"{1000 * c['decision_s']:.2f}",
-                         fmt(1000 * res.avg(m, "adt"), 2)])  # fmt: skip
-    rows.append(["Ours", "= GAIL-AOD's (the CMG runs no network)", "", "", "", fmt(1000 * res.avg("Ours", "adt"), 2)])
-    return ("## Table IV: cost of a decision (CPU, seed 0)\n\n"
-            + _table(["method", "FLOPs / decision", "parameters", "peak memory (MB)", "select_action (ms)", "ADT in the harness (ms)"], rows)
-            + "\nThe paper's Table IV figures are not in the text this project has, so no paper column.\n")  # fmt: skip
+        if not c:
+            continue
+        key = TRAINED.get(m)
+        runs = [plan.results[f"seed{s}/{key}"] for s in seeds if key and f"seed{s}/{key}" in plan.results]
+        mins = mean_std([min_frames(r["val_sr"]) / 1e3 for r in runs], 0) if runs else "-"
+        wall = mean_std([r["seconds"] / 60 for r in runs], 1) if runs else "-"
+        rows.append([m, f"{c['flops'] / 1e6:.1f} M", f"{c['params'] / 1e6:.2f} M", f"{c['peak_rss_mb']:.0f}", f"{1000 * c['decision_s']:.2f}",
+                     fmt(1000 * res.avg(m, "adt"), 2), mins, wall])  # fmt: skip
+    rows.append(["Ours", "= GAIL-AOD's (the CMG runs no network)", "", "", "", fmt(1000 * res.avg("Ours", "adt"), 2), "", ""])
+    return ("## Table IV: cost of a decision (CPU, seed 0) and of training\n\n"
+            + _table(["method", "FLOPs / decision", "parameters", "peak memory (MB)", "select_action (ms)", "ADT in the harness (ms)",
+                      "Min-Epochs: frames (thousands) to 0.8 of the final validation SR", "training wall time (min)"], rows)
+            + "\nThe paper's Table IV figures are not in the text this project has, so no paper column. BC and BC-G train by lerobot-train steps, "
+            "not env frames (no Min-Epochs).\n")  # fmt: skip
 
 
 def _table_v(plan: Plan, res: Results, p: Profile) -> str:
@@ -212,28 +339,30 @@ def _plot(path: Path, draw) -> str:  # noqa: ANN001
 
 
 def _fig7(plan: Plan, seeds: list[int], figures: Path) -> str:
-    runs = {"GAIL-AOD": "gail/optimal", **{m: f"drl/{m}" for m in DRL}}
-
     def draw(plt):  # noqa: ANN001, ANN202
-        fig, ax = plt.subplots(figsize=(6.5, 3.8))
-        for label, key in runs.items():
-            curves = [plan.results[f"seed{s}/{key}"]["val_sr"] for s in seeds if f"seed{s}/{key}" in plan.results]
-            if not curves or not curves[0]:
-                continue
-            steps = [x for x, _ in curves[0]]
-            vals = [[c[i][1] for c in curves if i < len(c)] for i in range(len(steps))]
-            mu = [statistics.mean(v) for v in vals]
-            sd = [statistics.pstdev(v) for v in vals]
-            ax.plot(steps, mu, "-o", ms=3, label=label)
-            ax.fill_between(steps, [a - b for a, b in zip(mu, sd, strict=True)], [a + b for a, b in zip(mu, sd, strict=True)], alpha=0.15)
-        ax.set_xlabel("iteration (128 env frames each)")
-        ax.set_ylabel("validation SR (train scans)")
-        ax.set_ylim(0, 1)
-        ax.legend(fontsize=7)
-        return fig, ax
+        fig, axes = plt.subplots(1, 2, figsize=(12, 4), sharey=True)
+        for ax, (xi, xlabel, scale) in zip(axes, ((1, "env frames (millions)", 1e6), (2, "training wall time (minutes)", 60.0)), strict=True):
+            for label, key in TRAINED.items():
+                curves = [plan.results[f"seed{s}/{key}"]["val_sr"] for s in seeds if f"seed{s}/{key}" in plan.results]
+                curves = [c for c in curves if c]
+                if not curves:
+                    continue
+                n = min(len(c) for c in curves)
+                xs = [statistics.mean(c[i][xi] for c in curves) / scale for i in range(n)]
+                mu = [statistics.mean(c[i][3] for c in curves) for i in range(n)]
+                sd = [statistics.pstdev([c[i][3] for c in curves]) for i in range(n)]
+                ax.plot(xs, mu, "-o", ms=2.5, label=label)
+                ax.fill_between(xs, [a - b for a, b in zip(mu, sd, strict=True)], [a + b for a, b in zip(mu, sd, strict=True)], alpha=0.12)
+            ax.set_xlabel(xlabel)
+            ax.set_ylim(0, 1)
+        axes[0].set_ylabel("validation SR (train scans)")
+        axes[1].legend(fontsize=7)
+        return fig, axes
 
-    return ("## Fig. 7: validation SR along training (mean and deviation over seeds)\n\n" + _plot(figures / "fig7_validation_sr.png", draw)
-            + "\nGAIL-AOD starts from its behaviour-cloning warm start; the deep-RL baselines from scratch, the same frame budget each.\n")  # fmt: skip
+    return ("## Fig. 7: validation SR along training (mean and deviation over seeds), against frames and against wall time\n\n"
+            + _plot(figures / "fig7_validation_sr.png", draw)
+            + "\nGAIL-AOD and the DAgger rows start from behaviour-cloning warm starts; the deep-RL baselines from scratch. Validation runs the "
+            "long-term harness on seeded tasks of the train scans, never the test scans.\n")  # fmt: skip
 
 
 def _fig8(res: Results, figures: Path) -> str:
@@ -285,30 +414,52 @@ def _check(text: str, holds: bool, numbers: str) -> list[str]:
     return [text, "holds" if holds else "does not hold", numbers]
 
 
-def _orderings(plan: Plan, res: Results, p: Profile) -> str:
+def _failures(res: Results, plan: Plan, seeds: list[int]) -> str:
+    """Why each learned row's test tasks failed (all seeds), and why its training rollouts did at the end."""
     rows = []
-    sr = {s: res.avg(strategy_label(s), "sr") for s in p.strategies}
-    if {"astar", "heuristic"} <= set(sr):
-        best = max(sr.get("optimal", 0), sr.get("paper", 0))
-        rows.append(_check("expert strategies: ours/optimal > A* only and heuristic in SR", best > sr["astar"] and best > sr["heuristic"],
-                           ", ".join(f"{k} {fmt(v)}" for k, v in sr.items())))  # fmt: skip
+    kinds = ("target_lost", "done_too_far", "done_without_target", "collision", "max_steps")
+    for m in (*TABLE_III_ROWS[2:], *BEYOND_ROWS):
+        runs = [r for part in ("ke", "ue") for r in res.runs(m, part)]
+        if not runs:
+            continue
+        tot = {k: sum(r["failures"].get(k, 0) for r in runs) for k in kinds}
+        tasks = sum(r["tasks"] for r in runs)
+        key = TRAINED.get(m)
+        roll = [plan.results[f"seed{s}/{key}"].get("failures", {}) for s in seeds if key and f"seed{s}/{key}" in plan.results]
+        rolled = {k: sum(r.get(k, 0) for r in roll) for k in kinds}
+        rows.append([m, str(tasks), *(str(tot[k]) for k in kinds), ", ".join(f"{k} {v}" for k, v in rolled.items() if v) or "-"])
+    return ("## Why tasks failed\n\n" + _table(["method", "test tasks (KE + UE, all seeds)", *kinds, "training rollouts' failures (last tenth)"], rows))
+
+
+def _versus(res: Results, text: str, a: str, b: str, key: str = "sr", lower: bool = False) -> list[str]:
+    """The claim that row `a` beats row `b` on `key` (lower is better with `lower`), with the spread."""
+    holds, outside, numbers = res.above(b, a, key) if lower else res.above(a, b, key)
+    return _check(text, holds, numbers + ("; outside the spread" if outside else "; inside the spread" if holds else ""))
+
+
+def _orderings(plan: Plan, res: Results, p: Profile) -> str:
+    rows = [_check(*c) for c in _claims(res)]
+    strategies = [s for s in p.strategies if s != "optimal"]
+    if strategies and res.runs(strategy_label(strategies[0]), "ke"):
+        for s in strategies:
+            rows.append(_versus(res, f"expert strategies: optimal > {s} (Table V)", "Ours", strategy_label(s)))
         apl = {s: plan.results[f"expert/{s}"]["apl"] for s in p.strategies}
         rows.append(_check("expert strategies: heuristic has the longest expert paths", max(apl, key=apl.get) == "heuristic",
                            ", ".join(f"{k} {fmt(v, 2)}" for k, v in apl.items())))  # fmt: skip
-    a, b = res.avg("GAIL-AOD without GFE", "sr"), res.avg("GAIL-AOD", "sr")
-    rows.append(_check("CMG as state input raises SR (Table VI, row 2 vs 1)", b > a, f"{fmt(a)} -> {fmt(b)}"))
-    ga, oa = res.avg("GAIL-AOD", "apl"), res.avg("Ours", "apl")
-    gt, ot = res.avg("GAIL-AOD", "adt"), res.avg("Ours", "adt")
-    rows.append(_check("CMG as action decision cuts APL and ADT (row 4 vs 2)", oa < ga and ot < gt,
-                       f"APL {fmt(ga, 2)} -> {fmt(oa, 2)}, ADT {fmt(1000 * gt, 2)} -> {fmt(1000 * ot, 2)} ms"))  # fmt: skip
+    if res.runs("GAIL-AOD without GFE", "ke"):
+        rows.append(_versus(res, "CMG as state input raises SR (Table VI, row 2 vs 1)", "GAIL-AOD", "GAIL-AOD without GFE"))
+    rows.append(_versus(res, "CMG as action decision cuts APL (Table VI, row 4 vs 2)", "Ours", "GAIL-AOD", "apl", lower=True))
+    rows.append(_versus(res, "CMG as action decision cuts ADT (row 4 vs 2)", "Ours", "GAIL-AOD", "adt", lower=True))
     us = {u: res.avg(u_label(u), "sr") for u in p.u_th}
-    top = max(us.values())
-    rows.append(_check(f"u_th = {DEFAULT_U_TH} best (Table VII)", us.get(DEFAULT_U_TH, -1) >= top and list(us.values()).count(top) == 1,
-                       ", ".join(f"{u}: {fmt(v)}" for u, v in us.items()) + _u_reason(res, p)))  # fmt: skip
+    if all(v == v for v in us.values()):
+        top = max(us.values())
+        rows.append(_check(f"u_th = {DEFAULT_U_TH} best (Table VII; variant seeds)", us.get(DEFAULT_U_TH, -1) >= top and list(us.values()).count(top) == 1,
+                           ", ".join(f"{u}: {fmt(v)}" for u, v in us.items()) + _u_reason(res, p)))  # fmt: skip
     ns = {n: res.avg(n_label(n), "sr") for n in p.n_steps}
-    rows.append(_check(f"n = {DEFAULT_N} best (Fig. 10)", ns.get(DEFAULT_N, -1) >= max(ns.values()) and list(ns.values()).count(max(ns.values())) == 1,
-                       ", ".join(f"n={n}: {fmt(v)}" for n, v in sorted(ns.items()))))  # fmt: skip
-    return "## The paper's orderings, on our numbers\n\n" + _table(["claim", "here", "numbers (avg SR unless said)"], rows)
+    if all(v == v for v in ns.values()):
+        rows.append(_check(f"n = {DEFAULT_N} best (Fig. 10; variant seeds)", ns.get(DEFAULT_N, -1) >= max(ns.values())
+                           and list(ns.values()).count(max(ns.values())) == 1, ", ".join(f"n={n}: {fmt(v)}" for n, v in sorted(ns.items()))))  # fmt: skip
+    return "## The paper's orderings, on our numbers\n\n" + _table(["claim", "here", "numbers (avg SR unless said, mean ± std over seeds)"], rows)
 
 
 def _u_reason(res: Results, p: Profile) -> str:
@@ -372,7 +523,7 @@ def _episodes(res: Results, out: Path, figures: Path) -> str:
     ours = res.runs("Ours", "ke")
     if not ours:
         return ""
-    records = [json.loads(x) for x in Path(ours[0]["tasks_file"]).read_text().splitlines()]
+    records = [json.loads(x) for x in (out / ours[0]["tasks_file"]).read_text().splitlines()]
     index = max(range(len(records)), key=lambda i: records[i]["optimal_length"])
     rec = records[index]
     lines = [f"## Fig. 9: one hard KE task for every method (seed 0): {rec['scene']}, target {rec['target']}, start {rec['start']}, "
@@ -384,6 +535,6 @@ def _episodes(res: Results, out: Path, figures: Path) -> str:
         if not runs:
             continue
         png = figures / f"episode_{m.replace(' ', '_')}.png"
-        show_episode(Path(runs[0]["tasks_file"]), index, png, out / "scenes")
+        show_episode(out / runs[0]["tasks_file"], index, png, out / "scenes")
         lines.append(f"**{m}**\n\n![{m}](figures/{png.name})\n")
     return "\n".join(lines)

@@ -109,10 +109,12 @@ class GAILConfig:
     # 2019: an ended episode goes on in an absorbing state whose reward D learns, its value added to the
     # terminal step), "centred" (the batch's mean reward subtracted), or "none" (the raw reward).
     offset: str = "absorbing"
-    success_reward_weight: float = 0.0  # mix in the env's success reward; 0 = pure imitation
+    # The env's success reward mixed in (1 for a correct `done`), the one signal behaviour cloning lacks;
+    # 0 = pure imitation. Ours: 1 (BENCHMARKS.md, "GAIL-AOD": it is what lifts GAIL-AOD above its warm start).
+    success_reward_weight: float = 1.0
     # Behaviour cloning kept alongside the adversarial objective (cross-entropy on expert windows of the
-    # dataset, weighted so), which keeps the generator near the expert while the critic and D settle.
-    bc_weight: float = 1.0
+    # dataset, weighted so). 0 by default: it holds the generator at the warm start's level (measured).
+    bc_weight: float = 0.0
     bc_batch_size: int = 16
     # The behaviour-cloning warm start inside `aod train gail` (steps of `warm_start_batch_size`
     # in-memory expert windows, before iteration 1; --steps=0 writes it alone as a checkpoint).

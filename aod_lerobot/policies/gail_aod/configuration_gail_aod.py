@@ -40,11 +40,12 @@ class GAILAODConfig(PreTrainedConfig):
       adversarial phase needs, but at test time every sampled mistake can end a task.
     - `use_cmg_feature` (True): take `observation.cmg` (the GFE, eqs. 2-3) as the N2 stream when the
       dataset has it; `gfe_*` are its settings (they must match the dataset's).
-    - `discriminator_input` (`state`): what the discriminator sees besides the one-hot action:
-      `state` = the target box and the feasible-action mask (cheap, independent of the generator's
-      encoder, the default); `state+image` adds the frozen image features (needs a frozen encoder);
-      `transition` = the box, the mask and the target's distance now and after the action, and
-      whether the action ended the episode — what the action did, not only where it was taken.
+    - `discriminator_input` (`transition`): what the discriminator sees besides the one-hot action:
+      `transition` (ours, the default: it ranks the policy's own optimal actions above its other ones,
+      `state` does not, see BENCHMARKS.md) = the box, the mask and the target's distance now and
+      after the action, and whether the action ended the episode — what the action did, not only
+      where it was taken; `state` = the target box and the feasible-action mask; `state+image` adds
+      the frozen image features (needs a frozen encoder).
       `discriminator_absorbing` (True) gives D one more input, the absorbing state of episodes that
       ended (Kostrikov et al.'s DAC), which the zero-offset reward of `aod train gail` reads.
     - `use_pose` (False): also feed the scan-frame pose of `observation.state`; `use_distance` (False):
@@ -77,7 +78,7 @@ class GAILAODConfig(PreTrainedConfig):
     image_resolution: list[int] | None = None  # (W, H) the features were computed at
     state_embed_dim: int = 64
     head_hidden_dim: int = 256
-    discriminator_input: str = "state"
+    discriminator_input: str = "transition"
     discriminator_hidden_dim: int = 256
     discriminator_absorbing: bool = True
     mask_infeasible_actions: bool = False
