@@ -22,7 +22,8 @@ def test_tiny_profile_end_to_end_and_resumable(tmp_path: Path) -> None:
     text = report.read_text()
     assert text.splitlines()[0] == "# Reproduction report: profile `tiny`" and text.split("\n## ")[1].startswith("Summary")
     for section in ("## Split `tiny`", "## Table III", "## Table III on every task", "## Table IV", "## Table V", "## Table VI", "## Table VII",
-                    "## Fig. 7", "## Fig. 8", "## Fig. 10", "## The paper's orderings", "## The project's goal", "## Why tasks failed", "## Fig. 9"):  # fmt: skip
+                    "## Fig. 7", "## Fig. 8", "## Fig. 10", "## The paper's orderings", "## The project's goal", "## Why tasks failed",
+                    "## Fig. 9"):  # fmt: skip
         assert section in text, section
     table_iii = text.split("## Table III: every method")[1].split("## Table III on every task")[0]
     for row in (*TABLE_III_ROWS, *BEYOND_ROWS, "Expert"):
@@ -35,8 +36,8 @@ def test_tiny_profile_end_to_end_and_resumable(tmp_path: Path) -> None:
     for label, row in evaluations(profile, 0).items():
         for part in row["parts"]:
             marker = json.loads((out / "steps" / "seed0" / "eval" / label / f"{part}.json").read_text())
-            assert marker["result"]["tasks"] == (6 if not part.endswith("_all") else marker["result"]["tasks"]) and marker["result"]["tasks"] >= 6, (label, part)
-    assert json.loads((out / "steps" / "seed0" / "eval" / "Ours" / "ke_all.json").read_text())["result"]["tasks"] > 6  # every task of the scan
+            tasks = marker["result"]["tasks"]
+            assert (tasks == 6) if not part.endswith("_all") else tasks > 6, (label, part)
     expert = json.loads((out / "steps" / "seed0" / "eval" / "Expert" / "ke.json").read_text())["result"]
     assert expert["sr"] == 1.0
     for method in DRL:
@@ -64,7 +65,8 @@ def test_profile_errors_name_the_file_and_field(tmp_path: Path) -> None:
     with pytest.raises(AODInputError, match=r"bad.json: unknown field\(s\) \['bc_stepz'\]"):
         load_profile(bad)
     for field, value, message in (("gail_frames", 0, "must be a positive integer"), ("resolution", "64x36", "must be \\[width, height\\]"),
-                                  ("u_th", [0.5, 7.0], "must be a non-empty list of thresholds in \\[0, 1\\]"), ("strategies", ["optimal", "greedy"], "must be a list of paper"),
+                                  ("u_th", [0.5, 7.0], "must be a non-empty list of thresholds in \\[0, 1\\]"),
+                                  ("strategies", ["optimal", "greedy"], "must be a list of paper"),
                                   ("split", "nowhere", "must name a split"), ("all_tasks_rows", ["Bogus"], "must be a list of rows"),
                                   ("variant_seeds", 5, "must be at most 'seeds'")):  # fmt: skip
         bad.write_text(json.dumps({**data, field: value}))

@@ -45,8 +45,8 @@ class Profile:
         return {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("description", "source")}
 
 
-POSITIVE = ("bc_steps", "batch_size", "gail_warm_steps", "gail_frames", "variant_frames", "gail_lstm", "dagger_iterations", "dagger_updates", "classifier_steps",
-            "drl_frames", "val_tasks_per_scene", "seeds", "variant_seeds")  # fmt: skip
+POSITIVE = ("bc_steps", "batch_size", "gail_warm_steps", "gail_frames", "variant_frames", "gail_lstm", "dagger_iterations", "dagger_updates",
+            "classifier_steps", "drl_frames", "val_tasks_per_scene", "seeds", "variant_seeds")  # fmt: skip
 
 
 def load_profile(name_or_path: str | Path) -> Profile:
