@@ -59,7 +59,7 @@ def main() -> None:
     }
     gail = ["train", "gail", "--dataset.repo_id=local/f", f"--dataset.root={feats}", "--policy.type=gail_aod", f"--policy.pretrained_backbone_weights={bc}",
             "--a2c.critic_warmup=1", "--gail.discriminator_warmup_updates=0"]  # fmt: skip
-    drl = [f"--policy.pretrained_backbone_weights={bc}", "--policy.freeze_backbone=true"]
+    drl = ["--policy.encoder=cnn", f"--policy.pretrained_backbone_weights={bc}", "--policy.freeze_backbone=true"]
     learners = {
         "GAIL (A2C), LSTM 256": [*gail, "--policy.lstm_hidden_size=256", "--policy.use_cmg_feature=false"],
         "GAIL (A2C), LSTM 1024": [*gail, "--policy.lstm_hidden_size=1024", "--policy.use_cmg_feature=false"],

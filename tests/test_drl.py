@@ -222,3 +222,21 @@ def test_a_c_variant_trains_its_classifier_first(synth_root: Path, tmp_path: Pat
         cls_mod.ClassifierTrainConfig = real
     assert (tmp_path / "run" / "classifier" / "config.json").is_file() and cfg.reward.classifier_path == str(tmp_path / "run" / "classifier")
     assert callable(reward.wrapper()) and reward.classifier is not None
+
+
+def test_dqn_learns_to_beat_random_on_a_small_scan(synth_root: Path, tmp_path: Path) -> None:
+    """A real, small run on the batched env: D3QN on the box reward, 200k frames, then the long-term
+    harness on the same scan's tasks against Random's SR on the very same task sequence."""
+    from aod_lerobot.eval import make_agent, run_long_term
+    from aod_lerobot.eval.agents import LeRobotAgent
+
+    scan = synth_root / "Home_001_1"
+    out = tmp_path / "d3qn"
+    _run(["train", "dqn", "--policy.variant=d3qn", "--policy.encoder=cnn", "--policy.freeze_backbone=true", "--policy.image_feature_dim=16",
+          "--policy.push_to_hub=false", f'--env.scene_dirs=["{scan}"]', "--env.observation_width=64", "--env.observation_height=36",
+          "--collector.num_envs=64", "--collector.total_frames=500000", "--dqn.init_random_frames=8000", "--dqn.annealing_frames=150000",
+          "--dqn.target_update_frames=10000", "--env_eval_freq=0", f"--output_dir={out}"])  # fmt: skip
+    trained = LeRobotAgent(out / "checkpoints" / "last" / "pretrained_model")
+    dqn, _ = run_long_term(trained, [scan], tasks_per_scene=60, seed=3, resolution=trained.resolution, progress=False)
+    rnd, _ = run_long_term(make_agent("random", seed=3), [scan], tasks_per_scene=60, seed=3, resolution=trained.resolution, progress=False)
+    assert dqn["sr"] >= rnd["sr"] + 0.25, (dqn["sr"], rnd["sr"])

@@ -60,3 +60,21 @@ def test_memory_from_refuses_what_it_cannot_carry(synth_root: Path, tmp_path: Pa
     g.poses = [(float(x) + half, float(y) + half, float(b)) for x, y, b in scene.poses[:40]]
     with pytest.raises(CMGFileError, match="do not share a frame"):
         agent.memory.carry(g, scene)
+
+
+def test_another_homes_memory_is_refused_even_when_its_grid_overlaps(synth_root: Path, tmp_path: Path) -> None:
+    """Home 2's memory with its `scene` field edited to read Home_001_1: its positions may fall on Home 1's
+    grid, but its views are another home's (scan 2 of the same home, objects moved, still passes)."""
+    from aod_lerobot.cli import main
+
+    assert main(["eval", "--policy", "expert", "--cmg", "--scenes", str(synth_root / "Home_002_1"), "--tasks-per-scene", "12", "--memory-dir",
+                 str(tmp_path / "m"), "--out", str(tmp_path / "e")]) == 0  # fmt: skip
+    data = json.loads((tmp_path / "m" / "Home_002_1.cmg.json").read_text())
+    other = ContextualizedMemoryGraph.from_json({**data, "scene": "Home_001_1"}, "edited")
+    ke = load_scene(synth_root / "Home_001_2")
+    home1 = ContextualizedMemoryGraph.from_json(data, "x")
+    home1.poses = [tuple(float(v) for v in p) for p in load_scene(synth_root / "Home_001_1").poses[: len(home1)]]
+    other.poses = list(home1.poses)  # the grid overlap the edited file had, at its best
+    agent = CMGAgent(make_agent("expert"))
+    with pytest.raises(CMGFileError, match="not the same home"):
+        agent.memory.carry(other, ke)

@@ -74,6 +74,8 @@ def test_profile_errors_name_the_file_and_field(tmp_path: Path) -> None:
             load_profile(bad)
     with pytest.raises(AODInputError, match="profiles: full, quick, tiny"):
         load_profile("huge")
+    for shipped in ("tiny", "quick", "full"):  # every profile the repo ships passes the same check
+        assert load_profile(shipped).profile == shipped
 
 
 def test_step_keys_move_with_every_setting_that_changes_a_steps_output(tmp_path: Path) -> None:

@@ -78,15 +78,24 @@ class LongTermMemory:
         self.odometry = self._odometry[scene.name]
         return self.cmg
 
-    def carry(self, graph: ContextualizedMemoryGraph, scene: Scene, *, min_overlap: float = 0.8) -> float:
+    def carry(self, graph: ContextualizedMemoryGraph, scene: Scene, *, min_overlap: float = 0.8, max_view_difference: float = 0.025) -> float:
         """Start `scene`'s task sequence from `graph`, the memory built in another scan of the same home
         (the known-environment protocol). Poses are compared as they are, so both scans must share a
         frame: refused unless at least `min_overlap` of the graph's nodes stand where `scene` has a
-        position. Returns that share."""
+        position, and unless the nodes' stored views look like `scene`'s images there (the median mean
+        absolute difference of the 8 x 6 views at most `max_view_difference`: scan 2 of the same home,
+        whose objects moved, stays far below it; another home whose grid happens to overlap, far
+        above). Returns the overlap share."""
         share = frame_overlap(graph, scene)
         if share < min_overlap:
             raise CMGFileError(f"memory of scan {graph.scene!r} cannot be carried to {scene.name!r}: only {share:.0%} of its nodes stand at one of "
                                f"{scene.name}'s positions (need {min_overlap:.0%}); the two scans do not share a frame")  # fmt: skip
+        diff = view_difference(graph, scene)
+        if diff > max_view_difference:
+            raise CMGFileError(
+                f"memory of scan {graph.scene!r} cannot be carried to {scene.name!r}: its nodes' views differ from {scene.name}'s images "
+                f"at the same poses by {diff:.3f} (median mean absolute difference, at most {max_view_difference}): not the same home"
+            )
         self.carried[scene.name] = graph
         return share
 
@@ -151,6 +160,26 @@ class LongTermMemory:
 
     def memory_path(self, scene: str) -> Path | None:
         return None if self.memory_dir is None else self.memory_dir / f"{scene}.cmg.json"
+
+
+def view_difference(graph: ContextualizedMemoryGraph, scene: Scene, sample: int = 60, seed: int = 0) -> float:
+    """The median over a sample of the graph's nodes of the mean absolute difference between the node's
+    stored view and the view of `scene`'s image nearest its pose (0 when no node stands near an image)."""
+    from aod_lerobot.cmg.features import view_feature
+
+    if not graph.poses:
+        return 0.0
+    poses = scene.poses
+    nodes = np.random.default_rng(seed).permutation(len(graph))[:sample]
+    diffs = []
+    for n in nodes:
+        x, y, b = graph.poses[n]
+        dist = np.hypot(poses[:, 0] - x, poses[:, 1] - y)
+        score = dist + 0.5 * np.abs(np.angle(np.exp(1j * (poses[:, 2] - b))))
+        i = int(np.argmin(score))
+        if dist[i] <= graph.pos_tol:
+            diffs.append(float(np.abs(view_feature(scene.rgb(scene.image_names[i])) - graph.features[n]).mean()))
+    return float(np.median(diffs)) if diffs else 0.0
 
 
 def frame_overlap(graph: ContextualizedMemoryGraph, scene: Scene) -> float:

@@ -52,7 +52,6 @@ class AVDBEnvConfig(EnvConfig):
             "pixels": PolicyFeature(type=FeatureType.VISUAL, shape=(self.observation_height, self.observation_width, 3)),
         }
 
-
     @property
     def package_name(self) -> str:
         return "aod_lerobot.envs"

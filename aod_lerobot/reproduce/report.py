@@ -185,9 +185,15 @@ def _summary(res: Results, p: Profile) -> str:
 
 def _claims(res: Results) -> list[tuple[str, bool, str]]:
     out = []
-    for a, b, text in (("GAIL-AOD", "BC", "GAIL-AOD > BC"), ("Ours", "GAIL-AOD", "Ours (+ CMG) > GAIL-AOD"), ("BC-G", "BC", "BC-G > BC"),
-                       ("D3QN", "DQN", "D3QN ≥ DQN"), ("DQN", "DQN-C", "box reward > classification reward (DQN vs DQN-C)"),
-                       ("BC", "D3QN", "BC > every deep-RL row (vs D3QN)"), (DAGGER_BC, "BC", "BC + DAgger > BC (beyond the paper)")):
+    for a, b, text in (
+        ("GAIL-AOD", "BC", "GAIL-AOD > BC"),
+        ("Ours", "GAIL-AOD", "Ours (+ CMG) > GAIL-AOD"),
+        ("BC-G", "BC", "BC-G > BC"),
+        ("D3QN", "DQN", "D3QN ≥ DQN"),
+        ("DQN", "DQN-C", "box reward > classification reward (DQN vs DQN-C)"),
+        ("BC", "D3QN", "BC > every deep-RL row (vs D3QN)"),
+        (DAGGER_BC, "BC", "BC + DAgger > BC (beyond the paper)"),
+    ):
         holds, outside, numbers = res.above(a, b)
         out.append((text, holds, numbers + ("; outside the spread" if outside else "; inside the spread" if holds else "")))
     return out
@@ -244,7 +250,6 @@ def _all_tasks(res: Results, p: Profile) -> str:
             + _table(["method", "KE SR", "KE SPL", "KE APL", "UE SR", "UE SPL", "UE APL", "avg SR", "KE tasks"], rows)
             + "\nEvery task of each test scan once, in a seeded order (the long-term regime); one standard error of a difference in SR is "
             "about 0.01 here, against about 0.07 at 100 tasks.\n")  # fmt: skip
-
 
 
 TRAINED = {"REINFORCE": "drl/REINFORCE", "DQN": "drl/DQN", "DQN-C": "drl/DQN-C", "D3QN": "drl/D3QN", "D3QN-C": "drl/D3QN-C", "GAIL-AOD": "gail/optimal",
@@ -428,7 +433,7 @@ def _failures(res: Results, plan: Plan, seeds: list[int]) -> str:
         roll = [plan.results[f"seed{s}/{key}"].get("failures", {}) for s in seeds if key and f"seed{s}/{key}" in plan.results]
         rolled = {k: sum(r.get(k, 0) for r in roll) for k in kinds}
         rows.append([m, str(tasks), *(str(tot[k]) for k in kinds), ", ".join(f"{k} {v}" for k, v in rolled.items() if v) or "-"])
-    return ("## Why tasks failed\n\n" + _table(["method", "test tasks (KE + UE, all seeds)", *kinds, "training rollouts' failures (last tenth)"], rows))
+    return "## Why tasks failed\n\n" + _table(["method", "test tasks (KE + UE, all seeds)", *kinds, "training rollouts' failures (last tenth)"], rows)
 
 
 def _versus(res: Results, text: str, a: str, b: str, key: str = "sr", lower: bool = False) -> list[str]:

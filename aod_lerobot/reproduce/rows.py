@@ -95,4 +95,3 @@ def evaluations(p: Profile, seed: int) -> dict[str, dict]:
                 add(u_label(u), "gail/optimal", memory=True, u_th=u)
             add(carried_label(u), "gail/optimal", memory=True, u_th=u, parts=("ke",), carried=True)
     return rows
-

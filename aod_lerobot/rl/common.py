@@ -51,6 +51,7 @@ def setup_run(cfg: RLTrainConfig, policy: object | None = None) -> Run:
         if (w, h) != (cfg.env.observation_width, cfg.env.observation_height):
             logging.info("env resolution set to the policy's %dx%d", w, h)
             cfg.env.observation_width, cfg.env.observation_height = w, h
+            cfg.env.__post_init__()  # the env's features (the pixels' shape) follow, so the saved config resumes unchanged
     scans = env_scans(cfg.env)
     if not scans:
         raise AODInputError("no training scans: set --env.split or --env.scene_dirs")

@@ -213,7 +213,7 @@ class RLTrainConfig(TrainPipelineConfig):
 
     # Settings a resumed run may change: how long it goes on, how often it logs, saves and validates.
     RESUMABLE_CHANGES = ("steps", "resume", "save_freq", "log_freq", "env_eval_freq", "eval_tasks_per_scene", "output_dir", "job_name",
-                         "collector.total_frames", "allow_config_change", "feature_cache_dir", "wandb.", "checkpoint_path")  # fmt: skip
+                         "collector.total_frames", "allow_config_change", "feature_cache_dir", "wandb.", "checkpoint_path", "dagger.export_root")  # fmt: skip
 
     def _check_resume_config(self) -> None:
         """Refuse a resume whose settings differ from the checkpoint's train_config.json (but for

@@ -218,7 +218,7 @@ def fit(policy: object, aggregate: Aggregate, expert: ExpertData | None, deltas:
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, d.max_grad_norm)
         opt.step()
-        total.append(float(loss))
+        total.append(float(loss.detach()))
     return {"loss": float(np.mean(total)), "accuracy": float(np.mean(acc))} if total else out
 
 

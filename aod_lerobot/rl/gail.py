@@ -205,8 +205,10 @@ def train_gail(cfg: GAILTrainConfig) -> Path:
     expert = ExpertData(dataset, policy, preprocessor)
     optimizers = {
         "policy": torch.optim.Adam(
-            [{"params": [p for p in policy.get_optim_params() if not any(p is q for q in policy.critic.parameters())], "lr": generator_lr(cfg)},
-             {"params": list(policy.critic.parameters()), "lr": cfg.a2c.critic_lr}]
+            [
+                {"params": [p for p in policy.get_optim_params() if not any(p is q for q in policy.critic.parameters())], "lr": generator_lr(cfg)},
+                {"params": list(policy.critic.parameters()), "lr": cfg.a2c.critic_lr},
+            ]
         ),  # fmt: skip
         "discriminator": torch.optim.Adam(policy.discriminator.parameters(), lr=cfg.gail.discriminator_lr),
     }

@@ -6,6 +6,7 @@ import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor, nn
 
+from aod_lerobot.avdb.state import FEASIBLE
 from aod_lerobot.policies.aod_dqn.configuration_aod_dqn import AODDQNConfig
 from aod_lerobot.policies.encoders import mlp
 from aod_lerobot.policies.online import OnlineRLPolicy
@@ -35,11 +36,20 @@ class AODDQNPolicy(OnlineRLPolicy, PreTrainedPolicy):
         super().__init__(config)
         self.config = config
         self.q = QHead(self.build_stream(config), config.hidden_dim, config.n_actions, config.dueling)
+        self._explore = torch.Generator().manual_seed(0)  # the evaluation's exploration: its own stream, the same every run
 
     def q_values(self, batch: dict[str, Tensor]) -> Tensor:
         return self.q(self.stream(batch))
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs: object) -> Tensor:
-        """(B, 1) int64: the greedy action."""
-        return self.q_values(batch).argmax(-1, keepdim=True)
+        """(B, 1) int64: the greedy action, or with probability `eval_epsilon` a random feasible move."""
+        greedy = self.q_values(batch).argmax(-1, keepdim=True)
+        eps = self.config.eval_epsilon
+        if eps <= 0:
+            return greedy
+        feasible = batch["observation.state"][..., FEASIBLE] > 0.5
+        weights = feasible.float() + (~feasible.any(-1, keepdim=True)).float()  # no feasible move: any move
+        move = torch.multinomial(weights, 1, generator=self._explore)
+        explore = torch.rand(greedy.shape, generator=self._explore) < eps
+        return torch.where(explore, move, greedy)
