@@ -185,6 +185,27 @@ def test_gail_reward_sign_and_scale() -> None:
     assert torch.all(gail_reward(d, "log_d") <= 0)
 
 
+def test_imitation_reward_has_no_per_step_offset() -> None:
+    """With the absorbing state, ending (`done` or a failure) is worth going on forever at the absorbing
+    state's reward: the terminal step carries gamma r_abs / (1 - gamma). Centred: zero batch mean."""
+    from aod_lerobot.rl.configs import GAILConfig
+    from aod_lerobot.rl.gail import gail_reward, imitation_reward
+
+    d = torch.tensor([[0.6], [0.7], [0.4]])
+    d_abs = torch.tensor([0.5])
+    terminated = torch.tensor([[False], [False], [True]])
+    gamma = 0.9
+    raw = gail_reward(d, "gail")
+    absorbing = imitation_reward(d, d_abs, terminated, GAILConfig(offset="absorbing"), gamma)
+    tail = gamma * gail_reward(d_abs, "gail").item() / (1 - gamma)
+    torch.testing.assert_close(absorbing, raw + torch.tensor([[0.0], [0.0], [tail]]))
+    # the tail equals the discounted sum of the absorbing reward from the next step on
+    assert tail == pytest.approx(sum(gamma**k * gail_reward(d_abs, "gail").item() for k in range(1, 400)), rel=1e-6)
+    centred = imitation_reward(d, None, terminated, GAILConfig(offset="centred"), gamma)
+    assert centred.mean().item() == pytest.approx(0.0, abs=1e-6)
+    torch.testing.assert_close(imitation_reward(d, None, terminated, GAILConfig(offset="none"), gamma), raw)
+
+
 def test_save_load_gives_identical_actions(gail_dataset: Path, tmp_path: Path) -> None:
     from aod_lerobot.policies.gail_aod.modeling_gail_aod import GAILAODPolicy
 
@@ -221,6 +242,24 @@ def test_train_gail_end_to_end_then_eval(gail_dataset: Path, synth_root: Path, t
     assert main(["eval", "--policy", str(ckpt), "--scenes", str(synth_root / "Home_002_1"), "--tasks-per-scene", "3", "--cmg", "--out", str(out)]) == 0
     saved = json.loads((out / "results.json").read_text())
     assert saved["tasks"] == 3 and saved["policy"].startswith("gail_aod") and {"spl", "branch_share"} <= set(saved)
+
+
+def test_train_gail_on_the_gym_path_in_env_processes(gail_dataset: Path, synth_root: Path, tmp_path: Path) -> None:
+    """The reference path, as the benchmark runs it: AODEnv in ParallelEnv workers, no CMG feature (so no
+    rollout CMG to save: the workers are never asked for one)."""
+    args = [a for a in _gail_args(gail_dataset, synth_root, tmp_path / "cache", steps=2) if a != "--collector.parallel=false"]
+    ckpt = _train([*args, "--env.backend=gym", "--collector.parallel=true", "--policy.type=gail_aod", "--policy.use_cmg_feature=false",
+                   "--policy.push_to_hub=false", *SMALL, "--save_freq=2"], tmp_path / "run")  # fmt: skip
+    assert (ckpt / "model.safetensors").is_file()
+
+
+def test_a_fresh_policy_runs_at_its_datasets_resolution(gail_dataset: Path, synth_root: Path, tmp_path: Path) -> None:
+    """No --env.observation_width: the env takes the resolution the dataset's frames have (80x45), not the
+    env's default; features of the same encoder at 160x90 would be other inputs than the warm start saw."""
+    args = [a for a in _gail_args(gail_dataset, synth_root, tmp_path / "cache", steps=0) if not a.startswith("--env.observation_")]
+    ckpt = _train([*args, "--policy.type=gail_aod", "--policy.push_to_hub=false", *SMALL, "--gail.warm_start_steps=3"], tmp_path / "run")
+    env = json.loads((ckpt / "train_config.json").read_text())["env"]
+    assert (env["observation_width"], env["observation_height"]) == (80, 45)
 
 
 def test_resume_takes_the_same_next_step(gail_dataset: Path, synth_root: Path, tmp_path: Path) -> None:

@@ -76,6 +76,14 @@ def test_bad_inputs_are_one_clear_error(gail_run: Path, gail_dataset: Path, synt
     _error([*base, f"--policy.path={model}", f"--output_dir={tmp_path / 'd'}"], capsys, "model.safetensors")
 
 
+def test_an_export_refuses_an_encoder_of_another_resolution(bc_checkpoint: Path, bc_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    # bc_checkpoint's encoder was trained at 80x45; its features at 64x36 would be another encoder's.
+    args = ["dataset", "export", "--trajectories", str(bc_dataset.parent / "opt.jsonl"), "--repo-id", "local/x", "--root", str(tmp_path / "ds"),
+            "--resolution", "64x36", "--image-features", str(bc_checkpoint), "--no-images"]  # fmt: skip
+    _error(args, capsys, "trained at 80x45", str(bc_checkpoint))
+    assert not (tmp_path / "ds").exists()
+
+
 def test_a_resume_refuses_other_settings_unless_asked(gail_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     run = tmp_path / "run"
     shutil.copytree(gail_run, run, symlinks=True)

@@ -90,6 +90,8 @@ def export_dataset(
         raise AODInputError(f"writer must be one of {', '.join(WRITERS)}, got {writer!r}")
     if not images and image_features is None:
         raise AODInputError("a dataset without images needs image_features")
+    if image_features not in (None, "", "none"):
+        _check_encoder_resolution(image_features, resolution)  # before any frame is built
     traj_file = Path(trajectories)
     root = Path(root)
     if root.exists() and not overwrite:

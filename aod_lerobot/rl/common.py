@@ -45,9 +45,17 @@ class Run:
 
 
 def setup_run(cfg: RLTrainConfig, policy: object | None = None) -> Run:
-    """The train scans, and the resolution: a warm-started policy's own (the env is set to it)."""
-    if policy is not None and getattr(policy.config, "pretrained_path", None):
-        w, h = policy_resolution(policy.config)
+    """The train scans, and the resolution: the policy's own where it has one (a warm start's, or the one a
+    dataset's per-image features were computed at), and the env is set to it: features of the same encoder
+    at another resolution are other features."""
+    known = None
+    if policy is not None:
+        try:
+            known = policy_resolution(policy.config)
+        except AODInputError:
+            known = None  # a policy that learns its resolution from the env
+    if known is not None:
+        w, h = known
         if (w, h) != (cfg.env.observation_width, cfg.env.observation_height):
             logging.info("env resolution set to the policy's %dx%d", w, h)
             cfg.env.observation_width, cfg.env.observation_height = w, h
@@ -117,7 +125,11 @@ def rollout_cmg_state(env: object, checkpoint: Path | None) -> dict:
     loading them from `checkpoint` when resuming; empty where the env keeps no CMG in this process."""
     import torch
 
-    cmg = getattr(getattr(env, "base_env", None), "cmg", None)
+    from aod_lerobot.envs.batched import BatchedAODEnv
+
+    base = getattr(env, "base_env", None)
+    # Only the batched env holds its CMGs here; a ParallelEnv would forward the attribute to its workers.
+    cmg = base.cmg if isinstance(base, BatchedAODEnv) else None
     if cmg is None:
         return {}
     if checkpoint is not None:
