@@ -225,7 +225,7 @@ def test_a_c_variant_trains_its_classifier_first(synth_root: Path, tmp_path: Pat
 
 
 def test_dqn_learns_to_beat_random_on_a_small_scan(synth_root: Path, tmp_path: Path) -> None:
-    """A real, small run on the batched env: D3QN on the box reward, 200k frames, then the long-term
+    """A real, small run on the batched env: D3QN on the box reward, 500k frames, then the long-term
     harness on the same scan's tasks against Random's SR on the very same task sequence."""
     from aod_lerobot.eval import make_agent, run_long_term
     from aod_lerobot.eval.agents import LeRobotAgent

@@ -192,8 +192,7 @@ def _image_feature_table(
     from aod_lerobot.policies.encoders import fingerprint
     from aod_lerobot.policies.image_features import DEFAULT_CACHE, frozen_encoder, scan_features
 
-    weights = source if source not in ("", "none") else None
-    _check_encoder_resolution(weights, resolution)
+    weights = source if source not in ("", "none") else None  # its resolution was checked before any frame was built
     enc = frozen_encoder(encoder, weights)
     tables = {}
     for name in dict.fromkeys(frames.values["scene"]):

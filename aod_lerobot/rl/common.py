@@ -48,12 +48,12 @@ def setup_run(cfg: RLTrainConfig, policy: object | None = None) -> Run:
     """The train scans, and the resolution: the policy's own where it has one (a warm start's, or the one a
     dataset's per-image features were computed at), and the env is set to it: features of the same encoder
     at another resolution are other features."""
-    known = None
+    known = None  # a policy that learns its resolution from the env
     if policy is not None:
         try:
             known = policy_resolution(policy.config)
         except AODInputError:
-            known = None  # a policy that learns its resolution from the env
+            pass
     if known is not None:
         w, h = known
         if (w, h) != (cfg.env.observation_width, cfg.env.observation_height):
