@@ -7,18 +7,24 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import NoReturn
 
 from aod_lerobot.cmg.odometry import ODOMETRY_MODELS
 from aod_lerobot.demo import DemoConfig
-from aod_lerobot.errors import AODInputError
+from aod_lerobot.errors import AODInputError, ConfigFieldError
+from aod_lerobot.ranges import COUNT, DECAY, NON_NEGATIVE, NON_NEGATIVE_INT, POSITIVE, SEED, UNIT, Range
+
+ROTATIONS = Range(4, integer=True)  # fewer headings leave forward moves that reach no neighbour
 
 
 def _resolution(text: str) -> tuple[int, int]:
     try:
-        w, h = text.lower().split("x")
-        return int(w), int(h)
+        w, h = (int(v) for v in text.lower().split("x"))
     except ValueError as exc:
         raise argparse.ArgumentTypeError(f"resolution must look like 320x180, got {text!r}") from exc
+    if not (COUNT.contains(w) and COUNT.contains(h)):
+        raise argparse.ArgumentTypeError(f"resolution must be at least 1x1 pixels, got {text}")
+    return w, h
 
 
 def _cmd_scenes_make(args: argparse.Namespace) -> int:
@@ -26,9 +32,11 @@ def _cmd_scenes_make(args: argparse.Namespace) -> int:
     from aod_lerobot.avdb.synth import SynthConfig, make_homes, make_split
 
     t0 = time.perf_counter()
+    if args.train_homes is not None and not args.split:
+        raise AODInputError("--train-homes needs --split (the split whose first N train scans to render)")
     if args.split:
         overrides = {"resolution": args.resolution, "rotations": args.rotations, "seed": args.seed, "textured": False if args.untextured else None}
-        parts = make_split(args.split, args.out, workers=args.workers, overwrite=args.overwrite, **overrides)
+        parts = make_split(args.split, args.out, workers=args.workers, overwrite=args.overwrite, train_homes=args.train_homes, **overrides)
         paths = [p for ps in parts.values() for p in ps]
         for part, ps in parts.items():
             print(f"{part}: {', '.join(p.name for p in ps)}")
@@ -36,7 +44,7 @@ def _cmd_scenes_make(args: argparse.Namespace) -> int:
         cfg = SynthConfig()
         if args.resolution:
             cfg.resolution = args.resolution
-        if args.rotations:
+        if args.rotations is not None:
             cfg.rotations = args.rotations
         cfg.textured = not args.untextured
         paths = make_homes(args.out, args.homes, args.scans, seed=args.seed or 0, cfg=cfg, workers=args.workers, overwrite=args.overwrite)
@@ -230,13 +238,21 @@ def _tasks_per_scene(text: str) -> int | str:
 
 
 def _gfe_flags(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--n-step", type=int, default=None, help="sub-CMG radius of the graph feature (default: the policy's, else 3)")
+    p.add_argument("--n-step", type=NON_NEGATIVE_INT.arg(), default=None, help="sub-CMG radius of the graph feature (default: the policy's, else 3)")
     p.add_argument("--gfe-time-unit", choices=["decision", "task"], default=None, help="unit of t in eq. (3) (default: the policy's, else task)")
-    p.add_argument("--gfe-tau", type=float, default=None, help="decay constant of eq. (3) in those units (default: the policy's, else 50)")
+    p.add_argument("--gfe-tau", type=DECAY.arg(), default=None, help="decay constant of eq. (3) in those units (default: the policy's, else 50)")
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse whose errors are one line naming the flag, like the project's input errors (subcommands
+    inherit the class through add_subparsers)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="aod", description="Long-term active object detection on AVDB scenes.")
+    p = _Parser(prog="aod", description="Long-term active object detection on AVDB scenes.")
     p.add_argument("--debug", action="store_true", help="show the full traceback of input errors too")
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -244,12 +260,13 @@ def build_parser() -> argparse.ArgumentParser:
     mk = scenes.add_parser("make", help="generate synthetic homes in the AVDB layout")
     mk.add_argument("--out", required=True, type=Path)
     mk.add_argument("--split", help="generate a whole split from configs/splits (e.g. synthetic)")
-    mk.add_argument("--homes", type=int, default=1)
-    mk.add_argument("--scans", type=int, default=2)
-    mk.add_argument("--seed", type=int, default=None)
+    mk.add_argument("--train-homes", type=COUNT.arg(), help="with --split: render only its first N train scans (and every test scan)")
+    mk.add_argument("--homes", type=COUNT.arg(), default=1)
+    mk.add_argument("--scans", type=COUNT.arg(), default=2)
+    mk.add_argument("--seed", type=SEED.arg(), default=None)
     mk.add_argument("--resolution", type=_resolution, default=None, help="WxH, default 320x180")
-    mk.add_argument("--rotations", type=int, default=None, help="headings per position, default 12")
-    mk.add_argument("--workers", type=int, default=None)
+    mk.add_argument("--rotations", type=ROTATIONS.arg(), default=None, help="headings per position, default 12")
+    mk.add_argument("--workers", type=COUNT.arg(), default=None)
     mk.add_argument("--untextured", action="store_true", help="plain walls, floor and ceiling: views of different places look alike")
     mk.add_argument("--overwrite", action="store_true")
     mk.set_defaults(func=_cmd_scenes_make)
@@ -269,7 +286,7 @@ def build_parser() -> argparse.ArgumentParser:
     show_cmds = sub.add_parser("show", help="draw evaluation runs").add_subparsers(dest="show_command", required=True)
     ep = show_cmds.add_parser("episode", help="one task of an aod eval run: frames, path on the map, the branch of each decision")
     ep.add_argument("--tasks", required=True, type=Path, help="an aod eval run's tasks.jsonl")
-    ep.add_argument("--index", required=True, type=int, help="the task's line in that file (0-based)")
+    ep.add_argument("--index", required=True, type=NON_NEGATIVE_INT.arg(), help="the task's line in that file (0-based)")
     ep.add_argument("--out", required=True, type=Path, help="FILE.png (map + strip of frames) or FILE.gif (step by step)")
     ep.add_argument("--scenes", type=Path, default=None, help="where the scans are (default: as the run's results.json records)")
     ep.set_defaults(func=_cmd_show_episode)
@@ -279,10 +296,10 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--scenes", nargs="+", required=True, type=Path, help="scan folders or roots holding them")
     gen.add_argument("--strategy", required=True, choices=["paper", "astar", "heuristic", "optimal"])
     gen.add_argument("--out", required=True, type=Path)
-    gen.add_argument("--max-tasks", type=int, default=None, help="a seeded sample of this many tasks")
+    gen.add_argument("--max-tasks", type=COUNT.arg(), default=None, help="a seeded sample of this many tasks")
     gen.add_argument("--targets", nargs="+", default=None, help="instance names (default: every target of each scan)")
-    gen.add_argument("--goal-distance", type=float, default=1.0, help="metres")
-    gen.add_argument("--seed", type=int, default=0)
+    gen.add_argument("--goal-distance", type=POSITIVE.arg(), default=1.0, help="metres")
+    gen.add_argument("--seed", type=SEED.arg(), default=0)
     gen.set_defaults(func=_cmd_expert_generate)
 
     dataset = sub.add_parser("dataset", help="LeRobot datasets of expert trajectories").add_subparsers(dest="dataset_command", required=True)
@@ -294,8 +311,9 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--resolution", type=_resolution, default=(160, 90), help="WxH of observation.image, default 160x90")
     ex.add_argument("--overwrite", action="store_true")
     ex.add_argument("--cmg-feature", action="store_true", help="add observation.cmg, the CMG graph feature (for BC-G)")
-    ex.add_argument("--cmg-sequence-length", type=int, default=50, help="tasks per long-term sequence the feature is built over (eval's tasks per scan)")
-    ex.add_argument("--seed", type=int, default=0, help="order of the long-term sequences")
+    ex.add_argument("--cmg-sequence-length", type=COUNT.arg(), default=50,
+                    help="tasks per long-term sequence the feature is built over (eval's tasks per scan)")  # fmt: skip
+    ex.add_argument("--seed", type=SEED.arg(), default=0, help="order of the long-term sequences")
     ex.add_argument("--image-features", default=None, metavar="SOURCE",
                     help="add observation.view_features: a saved policy folder whose encoder is taken (e.g. an aod_bc checkpoint), a weights file, "
                          "or 'none' for a freshly initialised --encoder")  # fmt: skip
@@ -323,15 +341,16 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--split-file", default="synthetic", help="a split in configs/splits (or a path), default synthetic")
     ev.add_argument("--scenes-root", type=Path, default=Path("runs/demo/scenes"), help="where the split's scans are (synthetic ones are made there)")
     ev.add_argument("--tasks-per-scene", type=_tasks_per_scene, default=50, help="a number, or 'all': every task of each scan once, in a seeded order")
-    ev.add_argument("--max-steps", type=int, default=100)
-    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--max-steps", type=COUNT.arg(), default=100)
+    ev.add_argument("--seed", type=SEED.arg(), default=0)
     ev.add_argument("--out", required=True, type=Path)
     ev.add_argument("--cmg", action="store_true", help="wrap the policy in the CMG memory (Algorithm 1)")
-    ev.add_argument("--u-th", type=float, default=0.5, help="IoU threshold of eq. (7)")
+    ev.add_argument("--u-th", type=UNIT.arg(), default=0.5, help="IoU threshold of eq. (7)")
     ev.add_argument("--cmg-odometry", choices=ODOMETRY_MODELS, default="measured",
                     help="measured: each move's pose change as odometry reports it (ours, default); eq6: the paper's idealised model")  # fmt: skip
-    ev.add_argument("--odometry-noise", type=float, default=0.0, help="relative Gaussian odometry noise (0.05 = 5%% of each move)")
-    ev.add_argument("--view-tol", type=float, default=None, help="also require the stored view to match within this mean difference (off by default)")
+    ev.add_argument("--odometry-noise", type=NON_NEGATIVE.arg(), default=0.0, help="relative Gaussian odometry noise (0.05 = 5%% of each move)")
+    ev.add_argument("--view-tol", type=NON_NEGATIVE.arg(), default=None,
+                    help="also require the stored view to match within this mean difference (off by default)")  # fmt: skip
     _gfe_flags(ev)
     ev.add_argument("--memory-dir", type=Path, default=None, help="load and save each scan's CMG here (survives restarts)")
     ev.add_argument("--memory-continue", action="store_true",
@@ -351,21 +370,21 @@ def build_parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("reproduce", help="the paper's experiments end to end: every table and figure, in OUT/REPORT.md")
     rep.add_argument("--out", type=Path, default=Path("runs/paper"))
     rep.add_argument("--profile", default="quick", help="tiny, quick or full (configs/reproduce/), or a profile file")
-    rep.add_argument("--seeds", type=int, default=None, help="training seeds (default: the profile's)")
+    rep.add_argument("--seeds", type=COUNT.arg(), default=None, help="training seeds (default: the profile's)")
     rep.set_defaults(func=_cmd_reproduce)
 
     demo = sub.add_parser("demo", help="the main job on the embedded default (synthetic split)")
     demo.add_argument("--out", type=Path, default=Path("runs/demo"))
     demo.add_argument("--split", default="synthetic")
-    demo.add_argument("--workers", type=int, default=None)
-    demo.add_argument("--dataset-episodes", type=int, default=2000, help="episodes of the demo LeRobot dataset")
+    demo.add_argument("--workers", type=COUNT.arg(), default=None)
+    demo.add_argument("--dataset-episodes", type=COUNT.arg(), default=2000, help="episodes of the demo LeRobot dataset")
     demo.add_argument("--resolution", type=_resolution, default=DemoConfig.resolution, help="WxH the policies see")
-    demo.add_argument("--train-steps", type=int, default=DemoConfig.train_steps, help="lerobot-train steps of the BC baseline")
-    demo.add_argument("--gail-warm-steps", type=int, default=DemoConfig.gail_warm_steps, help="GAIL-AOD warm start: behaviour-cloning steps")
-    demo.add_argument("--gail-steps", type=int, default=DemoConfig.gail_steps, help="aod train gail iterations of the adversarial phase")
-    demo.add_argument("--gail-lstm", type=int, default=DemoConfig.gail_lstm, help="GAIL-AOD's LSTM hidden size")
-    demo.add_argument("--tasks-per-scene", type=int, default=50)
-    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--train-steps", type=COUNT.arg(), default=DemoConfig.train_steps, help="lerobot-train steps of the BC baseline")
+    demo.add_argument("--gail-warm-steps", type=COUNT.arg(), default=DemoConfig.gail_warm_steps, help="GAIL-AOD warm start: behaviour-cloning steps")
+    demo.add_argument("--gail-steps", type=COUNT.arg(), default=DemoConfig.gail_steps, help="aod train gail iterations of the adversarial phase")
+    demo.add_argument("--gail-lstm", type=COUNT.arg(), default=DemoConfig.gail_lstm, help="GAIL-AOD's LSTM hidden size")
+    demo.add_argument("--tasks-per-scene", type=COUNT.arg(), default=50)
+    demo.add_argument("--seed", type=SEED.arg(), default=0)
     demo.set_defaults(func=_cmd_demo)
     return p
 
@@ -386,7 +405,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         _check_output_paths(args)
         return int(args.func(args) or 0)
-    except (AODInputError, FileNotFoundError, FileExistsError) as exc:
+    except (AODInputError, ConfigFieldError, FileNotFoundError, FileExistsError) as exc:
         # The project's own input errors end with one line naming the file, record and field; anything
         # else is a bug and keeps its traceback.
         if args.debug:

@@ -15,3 +15,9 @@ class UnknownNameError(AODInputError, KeyError):
 
     def __str__(self) -> str:  # KeyError would quote the whole message
         return str(self.args[0]) if self.args else ""
+
+
+class ConfigFieldError(Exception):
+    """A config field refused while the config is built (its `__post_init__`). Deliberately not a
+    ValueError: draccus turns those into "Couldn't instantiate class ...", dropping the message that
+    names the field; any other exception's message reaches lerobot-train's and lerobot-eval's error."""

@@ -114,6 +114,66 @@ MUTANTS: dict[str, tuple[str, str, str, list[str]]] = {
         'known = policy_resolution(policy.config) if getattr(policy.config, "pretrained_path", None) else None',
         ["tests/test_policy_gail.py::test_a_fresh_policy_runs_at_its_datasets_resolution"],
     ),
+    "eval: a done too far from the target counted as a success": (
+        "aod_lerobot/eval/harness.py",
+        'bool(info["is_success"]), info["failure"]',
+        'bool(info["is_success"]) or info["failure"] == "done_too_far", info["failure"]',
+        ["tests/test_eval.py::test_a_task_succeeds_only_on_done_in_view_within_the_goal_distance"],
+    ),
+    "batched env: every env resets into its first scan": (
+        "aod_lerobot/envs/batched.py",
+        "pick = (torch.rand(len(envs), generator=self._rng) * counts[envs]).long()",
+        "pick = torch.zeros(len(envs), dtype=torch.long)",
+        ["tests/test_batched_env.py::test_an_env_with_several_scans_resets_into_each_of_them"],
+    ),
+    "aod_bc: the target box zeroed after the state is selected": (
+        "aod_lerobot/policies/aod_bc/modeling_aod_bc.py",
+        "state = batch[OBS_STATE].index_select(-1, self.state_index)",
+        "state = batch[OBS_STATE].index_select(-1, self.state_index); state = torch.cat([state[..., :4] * 0, state[..., 4:]], -1)",
+        ["tests/test_policy_bc.py::test_the_policy_sees_which_object_it_is_asked_for"],
+    ),
+    "gail_aod: the target box zeroed in the step input": (
+        "aod_lerobot/policies/encoders.py",
+        "parts = [image_features, self.embed(state.index_select(-1, self.state_index))]",
+        "parts = [image_features, self.embed(torch.cat([state[..., :4] * 0, state[..., 4:]], -1).index_select(-1, self.state_index))]",
+        ["tests/test_reliability.py::test_a_trained_gail_aod_loads_from_its_own_folder_anywhere"],
+    ),
+    "frame store: a second append's episode starts ignore the frames stored": (
+        "aod_lerobot/datasets/windows.py",
+        "starts = self.n + torch.cumsum(lengths, 0) - lengths",
+        "starts = torch.cumsum(lengths, 0) - lengths",
+        ["tests/test_windows.py::test_a_frame_store_grown_in_two_appends_gives_the_windows_of_the_whole"],
+    ),
+    "CMG: a plan kept after landing on another node than planned": (
+        "aod_lerobot/cmg/wrapper.py",
+        "if self.plan and (node != self.expected or not agrees",
+        "if self.plan and (not agrees",
+        ["tests/test_cmg.py::test_a_plan_is_dropped_where_the_robot_lands_on_another_node_than_planned"],
+    ),
+    "a saved policy reads the backbone weights its config names": (
+        "aod_lerobot/policies/saved.py",
+        "config=config, from_saved=True, **kwargs)",
+        "config=config, from_saved=False, **kwargs)",
+        ["tests/test_reliability.py::test_a_trained_gail_aod_loads_from_its_own_folder_anywhere"],
+    ),
+    "a saved policy checks its dataset before its weights are in": (
+        "aod_lerobot/policies/saved.py",
+        'meta = kwargs.pop("dataset_meta", None)',
+        "meta = None",
+        ["tests/test_image_features.py::test_policies_train_on_features_and_run_on_pixels"],
+    ),
+    "aod_bc: random shifts at evaluation too": (
+        "aod_lerobot/policies/aod_bc/modeling_aod_bc.py",
+        "            if self.training:\n                flat = random_shift(",
+        "            if True:\n                flat = random_shift(",
+        ["tests/test_policy_bc.py::test_random_shifts_reach_the_training_forward_and_never_evaluation"],
+    ),
+    "a range check that lets every number through": (
+        "aod_lerobot/ranges.py",
+        "        if not self.contains(value):\n            raise AODInputError",
+        "        if False:\n            raise AODInputError",
+        ["tests/test_reliability.py::test_numbers_outside_their_range_are_refused_at_the_door"],
+    ),
 }
 
 

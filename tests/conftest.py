@@ -122,3 +122,41 @@ def detour_scan(tmp_path_factory: pytest.TempPathFactory) -> Path:
             records.append(ImageRecord(name[p, k], *pos[p], k * math.pi / 2, 1.0, boxes, ptr))
     root = tmp_path_factory.mktemp("detour")
     return hand_scan(root, "Home_009_1", records, {name["G", 0]: 800}, ["hunts_sauce"])
+
+
+def target_box_logit_change(policy_dir: Path, scan: Path, n_starts: int = 8) -> float:
+    """The largest change of a saved policy's action logits when only the target box of its observation
+    moves (mirrored left-right), at the first task starts of `scan`, through the policy's own saved
+    preprocessor as `aod eval` runs it: 0 means the policy never sees which object it is asked for."""
+    import torch
+    from lerobot.envs.utils import preprocess_observation
+
+    from aod_lerobot.envs import AODEnv
+    from aod_lerobot.eval.agents import LeRobotAgent
+
+    agent = LeRobotAgent(policy_dir)
+    policy = agent.policy
+    env = AODEnv([scan], resolution=agent.resolution)
+    env.reset(seed=0)
+
+    def logits(obs: dict) -> torch.Tensor:
+        batch = preprocess_observation({"pixels": obs["pixels"][None], "agent_pos": obs["agent_pos"][None]})
+        batch["task"] = [env.task_description]
+        if agent.uses_cmg_feature:
+            batch["observation.cmg"] = torch.zeros(1, *policy.config.input_features["observation.cmg"].shape)
+        batch = agent.pre(batch)
+        policy.reset()
+        with torch.no_grad():
+            return policy.logits(batch) if hasattr(policy, "logits") else policy.step(batch)
+
+    change = 0.0
+    for task in env.task_list[:n_starts]:
+        obs, _ = env.reset(options={"scene": task.scene, "start": task.start, "target": task.target})
+        x1, y1, x2, y2 = obs["agent_pos"][:4].tolist()
+        moved = {**obs, "agent_pos": obs["agent_pos"].copy()}
+        moved["agent_pos"][:4] = [1.0 - x2, y1, 1.0 - x1, y2]
+        if abs(x1 + x2 - 1.0) < 0.05:  # a box near the centre barely moves when mirrored: shrink it instead
+            moved["agent_pos"][:4] = [x1, y1, (x1 + x2) / 2, (y1 + y2) / 2]
+        assert torch.equal(logits(obs), logits(obs))  # deterministic: any change below is the box's
+        change = max(change, float((logits(obs) - logits(moved)).abs().max()))
+    return change

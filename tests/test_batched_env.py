@@ -118,6 +118,27 @@ def test_specs_and_task_sampling(synth_root: Path) -> None:
     assert big.image_name(int(big.current_image[7]))[0] == "Home_002_1" and td["observation.state"].unique(dim=0).shape[0] == 1
 
 
+def test_an_env_with_several_scans_resets_into_each_of_them(synth_root: Path) -> None:
+    """Fewer envs than scans (as `aod train` runs on a split of many homes): each env's episodes are spread
+    over all of its scans, not kept in the first one."""
+    from collections import Counter
+
+    from aod_lerobot.envs.configuration_avdb import AVDBEnvConfig
+    from aod_lerobot.rl.envs import make_env
+
+    scans = [synth_root / "Home_001_1", synth_root / "Home_001_2", synth_root / "Home_002_1"]
+    cfg = AVDBEnvConfig(scene_dirs=[str(s) for s in scans], observation_width=RES[0], observation_height=RES[1])
+    env = make_env(cfg, num_envs=2, parallel=False, max_steps=10, pixels=False, image_features=_features(scans), backend="batched", seed=0)
+    base = env.base_env
+    seen = [Counter(), Counter()]
+    for _ in range(60):
+        env.reset()
+        for i, g in enumerate(base.current_image.tolist()):
+            seen[i][base.image_name(g)[0]] += 1
+    assert set(seen[0]) == {"Home_001_1", "Home_002_1"} and set(seen[1]) == {"Home_001_2"}, seen
+    assert min(seen[0].values()) >= 15, seen  # uniform over the env's scans
+
+
 def test_expert_action_table_is_the_optimal_strategy(synth_root8: Path) -> None:
     from aod_lerobot.avdb.tasks import SceneTasks
     from aod_lerobot.expert.strategies import ExpertPlanner

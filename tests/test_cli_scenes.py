@@ -63,3 +63,26 @@ def test_untextured_scans(tmp_path: Path) -> None:
     name = t.image_names[0]
     colours = [len(np.unique(s.rgb(name).reshape(-1, 3) // 16, axis=0)) for s in (t, u)]
     assert colours[1] < colours[0]
+
+
+def test_a_split_with_n_train_homes_renders_the_first_n_and_every_test_scan(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from aod_lerobot.avdb.synth.generate import load_split
+
+    spec = load_split("many_homes")
+    assert len(spec["train"]) == 64 and len(spec["ue_test"]) == 8 and len(spec["ke_test"]) == 4
+    homes = lambda names: {n.rsplit("_", 1)[0] for n in names}  # noqa: E731
+    assert not homes(spec["ue_test"]) & homes(spec["train"])  # UE: never trained on
+    assert homes(spec["ke_test"]) <= homes(spec["train"][:4])  # KE: known to every prefix of 4 train homes or more
+    small = ["--resolution", "32x18", "--rotations", "4", "--workers", "1"]
+    assert main(["scenes", "make", "--split", "many_homes", "--train-homes", "2", "--out", str(tmp_path / "s"), *small]) == 0
+    made = sorted(p.name for p in (tmp_path / "s").iterdir() if p.is_dir())
+    assert made == sorted(spec["train"][:2] + spec["ke_test"] + spec["ue_test"])
+    assert "train: Home_001_1, Home_002_1\n" in capsys.readouterr().out
+    # A bigger prefix adds train homes and leaves the test scans as they were.
+    before = {n: (tmp_path / "s" / n / "annotations.json").stat().st_mtime_ns for n in spec["ue_test"]}
+    assert main(["scenes", "make", "--split", "many_homes", "--train-homes", "3", "--out", str(tmp_path / "s"), *small]) == 0
+    assert (tmp_path / "s" / "Home_003_1").is_dir()
+    assert before == {n: (tmp_path / "s" / n / "annotations.json").stat().st_mtime_ns for n in spec["ue_test"]}
+    assert main(["scenes", "make", "--split", "many_homes", "--train-homes", "65", "--out", str(tmp_path / "s"), *small]) == 2
+    assert "--train-homes must be in [1, 64]" in capsys.readouterr().err
+    assert main(["scenes", "make", "--train-homes", "3", "--out", str(tmp_path / "t")]) == 2

@@ -194,6 +194,25 @@ def test_every_branch_of_algorithm_1_can_act() -> None:
     assert _agent_at(g, nodes[0], 12, moved)._decide(_obs(moved), None) == (ROT_CW, "policy")
 
 
+def test_a_plan_is_dropped_where_the_robot_lands_on_another_node_than_planned() -> None:
+    """Odometry drift or a changed home puts the robot elsewhere than the plan's next node: the rest of
+    that plan is stale even where the box there agrees with some memory."""
+    g, nodes = _remembered_path()
+    box = (0.4, 0.4, 0.6, 0.6)
+    other = g.locate((0.0, 0.3, 0.0), np.zeros(4))
+    g.memory[other] = {12: Memory(box, ROT_CW)}
+    agent = _agent_at(g, nodes[0], 12, box, inner_action=FORWARD)
+    assert agent._decide(_obs(box), None) == (FORWARD, "plan") and agent.expected == nodes[1]
+    agent.memory.tracker.node = other  # the move ended at `other`, not nodes[1]
+    assert agent._decide(_obs(box), None) == (ROT_CW, "memory")
+    assert agent.plan == [] and not agent.plans_trusted
+    # Where it lands as planned, the plan goes on.
+    agent = _agent_at(g, nodes[0], 12, box, inner_action=ROT_CW)
+    agent._decide(_obs(box), None)
+    agent.memory.tracker.node = nodes[1]
+    assert agent._decide(_obs(box), None) == (FORWARD, "plan") and agent.plan == [DONE]
+
+
 def test_memory_never_repeats_a_collision_or_an_impossible_move() -> None:
     g, nodes = _remembered_path()
     box = (0.4, 0.4, 0.6, 0.6)

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import gymnasium as gym
@@ -202,6 +203,13 @@ def test_dqn_and_reinforce_end_to_end(synth_root: Path, tmp_path: Path) -> None:
     assert cfg["type"] == "aod_dqn" and cfg["variant"] == "d3qn_c"
     dqn_rows = [json.loads(x) for x in (tmp_path / "dqn" / "metrics.jsonl").read_text().splitlines() if '"train"' in x]
     assert dqn_rows[-1]["q_loss"] is not None and dqn_rows[-1]["epsilon"] < 1.0
+    # The classifier trunk's weights are in each saved folder: the copies evaluate with the classifier gone.
+    shutil.rmtree(tmp_path / "cls")
+    for name in ("d3qn_c", "reinforce"):
+        moved = tmp_path / "moved" / name
+        shutil.copytree(tmp_path / name / "checkpoints" / "last" / "pretrained_model", moved)
+        _run(["eval", "--policy", str(moved), "--scenes", str(synth_root / "Home_002_1"), "--tasks-per-scene", "2", "--out", str(tmp_path / f"{name}_eval")])
+        assert json.loads((tmp_path / f"{name}_eval" / "results.json").read_text())["tasks"] == 2
 
 
 def test_a_c_variant_trains_its_classifier_first(synth_root: Path, tmp_path: Path) -> None:

@@ -48,6 +48,32 @@ def test_baselines_are_far_below_expert_and_sequences_are_fixed(synth_root: Path
     assert math.isnan(fwd["apl"]) or fwd["apl"] >= 1
 
 
+def test_a_task_succeeds_only_on_done_in_view_within_the_goal_distance(synth_root: Path, tmp_path: Path) -> None:
+    """Each task `aod eval` records, against its own end state: `done` far from the target (or without it
+    in view) is a failure, whatever the rest of the run; SR counts exactly the successes."""
+    from collections import Counter
+
+    from aod_lerobot.avdb import load_scene
+    from aod_lerobot.avdb.tasks import SceneTasks
+    from aod_lerobot.cli import main
+
+    scan = synth_root / "Home_001_2"
+    assert main(["eval", "--policy", "random", "--scenes", str(scan), "--tasks-per-scene", "80", "--seed", "1", "--out", str(tmp_path)]) == 0
+    scene = load_scene(scan)
+    tasks = SceneTasks(scene)
+    rows = [json.loads(line) for line in (tmp_path / "tasks.jsonl").read_text().splitlines()]
+    ends = Counter()
+    for r in rows:
+        t, end = tasks.target(r["target"]), scene.index[r["path"][-1]]
+        reached = r["actions"][-1] == "done" and bool(t.in_view[end]) and float(t.distance[end]) <= 1.0
+        assert r["success"] == reached, r
+        ends[(r["actions"][-1] == "done", reached)] += 1
+    assert ends[(True, False)] >= 3, ends  # the run holds `done`s said too far away, each a failure
+    saved = json.loads((tmp_path / "results.json").read_text())
+    assert saved["successes"] == sum(r["success"] for r in rows) and saved["sr"] == pytest.approx(saved["successes"] / len(rows))
+    assert saved["failures"].get("done_too_far", 0) + saved["failures"].get("done_without_target", 0) == ends[(True, False)]
+
+
 def test_decision_time_excludes_the_env_step(synth_root: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import time
 

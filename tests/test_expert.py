@@ -168,3 +168,32 @@ def test_view_keeping_tasks_are_those_optimal_solves_in_view(planner: ExpertPlan
     for t in st.tasks():
         path = planner.optimal(planner.scene.index[t.start], t.target_id)
         assert ((t.start, t.target_id) in keep) == (path_cost(st, t.target_id, path)[0] == 0)
+
+
+def test_the_information_bound_of_the_image_free_inputs(synth_root: Path, synth_root8: Path) -> None:
+    """The optimal actions are those of the exact expert's paths; finer observations never lower the bound
+    (a finer partition can only separate states); the bound is exact on a group built by hand."""
+    from aod_lerobot.avdb.scene import ACTIONS
+    from aod_lerobot.expert.information import information_bound, optimal_actions
+    from aod_lerobot.expert.trajectory import action_between
+
+    for scan in (synth_root / "Home_001_1", synth_root8 / "Home_003_1"):
+        tasks = SceneTasks(load_scene(scan))
+        planner = ExpertPlanner(tasks)
+        for task in tasks.tasks()[:40]:
+            opt = optimal_actions(planner, task.target_id)
+            path = planner.optimal(tasks.scene.index[task.start], task.target_id)
+            for u, v in zip(path, path[1:], strict=False):
+                assert opt[u, ACTIONS.index(action_between(tasks.scene, u, v))]
+            assert opt[path[-1]].tolist() == [False] * 6 + [True]  # done, and only done, at the goal
+    scans = [synth_root / "Home_001_1", synth_root / "Home_002_1"]
+    coarse = information_bound(scans, box_bins=4)
+    fine = information_bound(scans, box_bins=16)
+    depth = information_bound(scans, box_bins=16, distance_step=0.25)
+    assert 0.0 < coarse["bound"] <= fine["bound"] <= depth["bound"] <= 1.0
+    assert coarse["states"] == fine["states"] == depth["states"] > 100 and coarse["ambiguous_states"] > 0
+    assert depth["done_bound"] == 1.0  # with the distance on a grid finer than the goal radius, done is never ambiguous
+    one = information_bound(scans, box_bins=1)  # every state with the same feasible moves in one group
+    assert one["groups"] <= 64 and one["bound"] < fine["bound"]
+    moved = information_bound([scans[0]], box_bins=4, transfer_to=[synth_root / "Home_001_2"])  # the same home, objects moved
+    assert 0.0 < moved["transfer_coverage"] <= 1.0 and 0.0 <= moved["transfer_accuracy"] <= 1.0

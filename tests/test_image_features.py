@@ -84,6 +84,7 @@ def test_policies_train_on_features_and_run_on_pixels(feature_dataset: Path, bc_
         ckpt = out / "checkpoints" / "last" / "pretrained_model"
         cfg = json.loads((ckpt / "config.json").read_text())
         assert cfg["image_features_fingerprint"] == meta["image_features"]["fingerprint"] and cfg["image_resolution"] == [80, 45]
+        _loads_again_on_its_dataset(ckpt, feature_dataset)
         if policy_type == "aod_bc":
             _same_input_from_features_and_pixels(ckpt, ds[3], synth_root)
         assert main(["eval", "--policy", str(ckpt), "--scenes", str(synth_root / "Home_002_1"), "--tasks-per-scene", "3", "--out", str(out / "eval")]) == 0
@@ -95,6 +96,19 @@ def test_policies_train_on_features_and_run_on_pixels(feature_dataset: Path, bc_
         ]  # fmt: skip
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
         assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+
+
+def _loads_again_on_its_dataset(ckpt: Path, feature_dataset: Path) -> None:
+    """Fine-tuning or the adversarial phase (`--policy.path` on the same feature dataset): the dataset's
+    fingerprint check runs on the folder's weights, not on the architecture before they are loaded."""
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_policy
+
+    cfg = PreTrainedConfig.from_pretrained(ckpt)
+    cfg.pretrained_path = ckpt
+    policy = make_policy(cfg, ds_meta=LeRobotDatasetMetadata("local/feat", root=feature_dataset))
+    assert policy.config.image_features_fingerprint == json.loads((ckpt / "config.json").read_text())["image_features_fingerprint"]
 
 
 def _same_input_from_features_and_pixels(ckpt: Path, frame: dict, synth_root: Path) -> None:

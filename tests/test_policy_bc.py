@@ -139,3 +139,84 @@ def test_lerobot_eval_runs_on_avdb(bc_checkpoint: Path, synth_root: Path, tmp_pa
     info = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 2
     assert np.isfinite(info["overall"]["pc_success"])
+
+
+def test_the_policy_sees_which_object_it_is_asked_for(bc_checkpoint: Path, synth_root: Path) -> None:
+    """Only the target box of the observation changes: the action logits must follow it."""
+    from conftest import target_box_logit_change
+
+    assert target_box_logit_change(bc_checkpoint, synth_root / "Home_002_1") > 1e-3
+
+
+def test_the_image_free_reference_trains_reads_no_image_and_evaluates(bc_dataset: Path, synth_root: Path, tmp_path: Path) -> None:
+    """`use_image=false`: no encoder, the logits never change with the image, the box still moves them, and
+    a saved copy runs through the long-term harness at the dataset's resolution."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+
+    from aod_lerobot.errors import AODInputError
+    from aod_lerobot.eval import run_long_term
+    from aod_lerobot.eval.agents import make_eval_agent
+
+    ds = LeRobotDataset("local/aod_bc_test", root=bc_dataset)
+    cfg = AODBCConfig(device="cpu", dropout=0.0, use_image=False, use_distance=True)
+    policy = make_policy(cfg, ds_meta=ds.meta)
+    assert policy.backbone is None and not any(p.ndim == 4 for p in policy.parameters())  # no convolution anywhere
+    with pytest.raises(AODInputError, match="no image encoder"):
+        _ = policy.encoder
+    pre, post = make_pre_post_processors(cfg, dataset_stats=ds.meta.stats)
+    real = pre(next(iter(torch.utils.data.DataLoader(ds, batch_size=64, shuffle=True, generator=torch.Generator().manual_seed(0)))))
+    opt = torch.optim.Adam(policy.get_optim_params(), lr=3e-3)
+    first = policy.forward(real)[0].item()
+    for _ in range(60):
+        loss, _ = policy.forward(real)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert loss.item() < 0.7 * first
+    policy.eval()
+    batch = {"observation.image": torch.rand(4, 3, 45, 80), "observation.state": torch.rand(4, STATE_DIM)}
+    other = {**batch, "observation.image": torch.rand(4, 3, 45, 80)}
+    torch.testing.assert_close(policy.logits(batch), policy.logits(other))
+    boxed = {**batch, "observation.state": batch["observation.state"].clone()}
+    boxed["observation.state"][:, :4] = torch.tensor([0.0, 0.4, 0.1, 0.6])
+    assert not torch.allclose(policy.logits(batch), policy.logits(boxed))
+    policy.save_pretrained(tmp_path / "free")
+    pre.save_pretrained(tmp_path / "free")
+    post.save_pretrained(tmp_path / "free")
+    agent, resolution = make_eval_agent(str(tmp_path / "free"), 0)
+    assert resolution == (80, 45)
+    summary, _ = run_long_term(agent, [synth_root / "Home_002_1"], tasks_per_scene=5, seed=0, resolution=resolution, progress=False)
+    assert summary["tasks"] == 5 and 0.0 <= summary["sr"] <= 1.0
+
+
+def test_random_shifts_reach_the_training_forward_and_never_evaluation(bc_dataset: Path) -> None:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+
+    from aod_lerobot.errors import ConfigFieldError
+    from aod_lerobot.policies.encoders import random_shift
+
+    ds = LeRobotDataset("local/aod_bc_test", root=bc_dataset)
+    shifted = make_policy(AODBCConfig(device="cpu", dropout=0.0, random_shift=4), ds_meta=ds.meta)
+    plain = make_policy(AODBCConfig(device="cpu", dropout=0.0), ds_meta=ds.meta)
+    plain.load_state_dict(shifted.state_dict())
+    pre, _ = make_pre_post_processors(shifted.config, dataset_stats=ds.meta.stats)
+    batch = pre(next(iter(torch.utils.data.DataLoader(ds, batch_size=16, shuffle=False))))
+    shifted.train()
+    plain.train()
+    losses = {shifted.forward(batch)[0].item() for _ in range(3)}
+    assert len(losses) == 3 and plain.forward(batch)[0].item() not in losses  # a new shift every batch
+    assert plain.forward(batch)[0].item() == plain.forward(batch)[0].item()
+    shifted.eval()
+    plain.eval()
+    torch.testing.assert_close(shifted.logits(batch), plain.logits(batch))  # evaluation sees the images as they are
+    torch.testing.assert_close(shifted.select_action(batch), plain.select_action(batch))
+    # The shift moves content, never values: each output is a window of the edge-padded image.
+    img = torch.arange(2 * 3 * 5 * 7, dtype=torch.float32).reshape(2, 3, 5, 7)
+    out = random_shift(img, 2, torch.Generator().manual_seed(0))
+    padded = torch.nn.functional.pad(img, (2, 2, 2, 2), mode="replicate")
+    for i in range(2):
+        assert any(torch.equal(out[i], padded[i, :, y : y + 5, x : x + 7]) for y in range(5) for x in range(5))
+    with pytest.raises(ConfigFieldError, match="use_image=false"):
+        AODBCConfig(random_shift=2, use_image=False)

@@ -66,15 +66,17 @@ def test_registered_with_lerobot_and_config_errors() -> None:
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies.factory import get_policy_class
 
-    from aod_lerobot.errors import AODInputError
+    from aod_lerobot.errors import AODInputError, ConfigFieldError
 
     assert "gail_aod" in PreTrainedConfig.get_known_choices()
     assert get_policy_class("gail_aod").__name__ == "GAILAODPolicy"
     cfg = GAILAODConfig()
     assert cfg.lstm_hidden_size == 1024 and cfg.observation_delta_indices == list(range(-7, 1)) and cfg.optimizer_lr == 3e-4
-    for bad in ({"action_selection": "greedy"}, {"discriminator_input": "image"}, {"encoder": "vit"}, {"window": 0}):
+    for bad in ({"action_selection": "greedy"}, {"discriminator_input": "image"}, {"encoder": "vit"}):
         with pytest.raises(AODInputError):
             GAILAODConfig(**bad)
+    with pytest.raises(ConfigFieldError, match="--policy.window must be an integer >= 1, got 0"):  # a range: ranges.check_config
+        GAILAODConfig(window=0)
 
 
 def test_bc_forward_masks_the_padding(gail_dataset: Path) -> None:

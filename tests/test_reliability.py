@@ -244,3 +244,107 @@ def test_a_real_adversarial_run_trains_d_warms_the_critic_and_logs_every_gauge(g
         assert all(key in r for r in rows) and any(r[key] is not None for r in rows), key
     assert all(r["d_loss"] > 0.5 for r in rows) and rows[0]["loss_critic_before"] > rows[0]["loss_critic"]
     assert (out / "gauges.png").is_file()
+
+
+def test_a_trained_gail_aod_loads_from_its_own_folder_anywhere(bc_checkpoint: Path, gail_dataset: Path, synth_root: Path, tmp_path: Path) -> None:
+    """Backbone weights named (by a relative path) at training are read only when the policy is built
+    fresh: the saved folder alone, copied elsewhere after its run is gone, evaluates with `aod eval` and
+    `lerobot-eval` from another directory, and sees the target box it is asked for."""
+    from conftest import target_box_logit_change
+
+    work = tmp_path / "work"
+    shutil.copytree(bc_checkpoint, work / "bc")
+    aod = Path(sys.executable).with_name("aod")
+    args = [a for a in _gail(gail_dataset, synth_root, tmp_path / "cache", 1) if not a.startswith("--policy.image_feature_dim")]
+    cmd = [str(aod), *args, "--policy.type=gail_aod", "--policy.pretrained_backbone_weights=bc", "--policy.freeze_backbone=true",
+           "--gail.warm_start_steps=2", "--output_dir=out"]  # fmt: skip
+    proc = subprocess.run(cmd, cwd=work, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    saved = work / "out" / "checkpoints" / "last" / "pretrained_model"
+    assert json.loads((saved / "config.json").read_text())["pretrained_backbone_weights"] == "bc"  # what training was told, kept as a record
+    moved = tmp_path / "elsewhere" / "gail_aod"
+    shutil.copytree(saved, moved)
+    shutil.rmtree(work)
+    elsewhere = tmp_path / "cwd"
+    elsewhere.mkdir()
+    scan = synth_root / "Home_002_1"
+    evals = [
+        [str(aod), "eval", "--policy", str(moved), "--scenes", str(scan), "--tasks-per-scene", "3", "--cmg", "--out", "eval"],
+        [str(aod.with_name("lerobot-eval")), "--env.type=avdb", "--env.discover_packages_path=aod_lerobot", f'--env.scene_dirs=["{scan}"]',
+         "--env.observation_width=80", "--env.observation_height=45", f"--policy.path={moved}", "--policy.device=cpu", "--eval.n_episodes=2",
+         "--eval.batch_size=1", "--output_dir=lerobot_eval"],
+    ]  # fmt: skip
+    for cmd in evals:
+        proc = subprocess.run(cmd, cwd=elsewhere, capture_output=True, text=True, timeout=600)
+        assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert json.loads((elsewhere / "eval" / "results.json").read_text())["tasks"] == 3
+    assert target_box_logit_change(moved, scan) > 1e-3
+
+
+def _refused(args: list[str], capsys: pytest.CaptureFixture, *needles: str) -> None:
+    """A flag's value outside its range: argparse's exit 2 with one line naming the flag."""
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exc:
+        main(args)
+    err = capsys.readouterr().err.strip()
+    assert exc.value.code == 2 and err.startswith("aod") and "\n" not in err, err
+    for n in needles:
+        assert n in err, err
+
+
+def test_numbers_outside_their_range_are_refused_at_the_door(gail_dataset: Path, synth_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """One mechanism (aod_lerobot.ranges) for the `aod` flags, the draccus configs of `aod train`, the env
+    and policy configs and the reproduction profiles; nothing is written before the refusal."""
+    from aod_lerobot.envs.configuration_avdb import AVDBEnvConfig
+    from aod_lerobot.errors import ConfigFieldError
+    from aod_lerobot.ranges import Range
+
+    out = tmp_path / "out"
+    scan = str(synth_root / "Home_002_1")
+    ev = ["eval", "--policy", "random", "--scenes", scan, "--out", str(out)]
+    cases = [
+        ([*ev, "--cmg", "--u-th", "2"], "--u-th", "[0, 1]"),
+        ([*ev, "--cmg", "--u-th", "nan"], "--u-th"),
+        ([*ev, "--max-steps", "0"], "--max-steps", ">= 1"),
+        ([*ev, "--cmg", "--odometry-noise", "-0.1"], "--odometry-noise"),
+        ([*ev, "--cmg", "--view-tol", "-1"], "--view-tol"),
+        ([*ev, "--cmg", "--gfe-tau", "0"], "--gfe-tau", "> 0"),
+        ([*ev, "--cmg", "--n-step", "-1"], "--n-step"),
+        ([*ev, "--seed", "-1"], "--seed"),
+        ([*ev, "--tasks-per-scene", "0"], "--tasks-per-scene"),
+        ([*ev, "--max-steps", "1.5"], "--max-steps", "an integer"),
+        (["scenes", "make", "--out", str(out), "--rotations", "0"], "--rotations", ">= 4"),
+        (["scenes", "make", "--out", str(out), "--homes", "0"], "--homes"),
+        (["scenes", "make", "--out", str(out), "--scans", "-2"], "--scans"),
+        (["scenes", "make", "--out", str(out), "--resolution", "0x90"], "--resolution"),
+        (["expert", "generate", "--scenes", scan, "--strategy", "optimal", "--out", str(out), "--goal-distance", "0"], "--goal-distance"),
+        (["expert", "generate", "--scenes", scan, "--strategy", "optimal", "--out", str(out), "--max-tasks", "0"], "--max-tasks"),
+        (["dataset", "export", "--trajectories", "t", "--repo-id", "x/y", "--root", str(out), "--cmg-sequence-length", "0"], "--cmg-sequence-length"),
+        (["show", "episode", "--tasks", "t", "--index", "-1", "--out", str(out)], "--index"),
+        (["reproduce", "--out", str(out), "--seeds", "0"], "--seeds"),
+        (["demo", "--out", str(out), "--train-steps", "0"], "--train-steps"),
+    ]
+    for args, *needles in cases:
+        _refused(args, capsys, *needles)
+    # The draccus configs of `aod train`, the env config and the policy config, by their dotted flag.
+    base = _gail(gail_dataset, synth_root, tmp_path / "cache", 1)
+    for flag, value in (("--a2c.gamma", "1.5"), ("--collector.max_steps", "0"), ("--gail.discriminator_lr", "0"), ("--gail.bc_weight", "-1"),
+                        ("--env.observation_width", "0"), ("--policy.lstm_hidden_size", "0"), ("--log_freq", "0")):  # fmt: skip
+        _error([*base, "--policy.type=gail_aod", f"{flag}={value}", f"--output_dir={out}"], capsys, flag)
+    _error(["train", "dagger", "--policy.type=aod_bc", "--dagger.beta_start=2", f"--env.scene_dirs=[\"{scan}\"]", f"--output_dir={out}"], capsys,
+           "--dagger.beta_start", "[0, 1]")  # fmt: skip
+    _error(["train", "dqn", "--dqn.eps_end=1.5", f'--env.scene_dirs=["{scan}"]', f"--output_dir={out}"], capsys, "--dqn.eps_end")
+    with pytest.raises(ConfigFieldError, match="--env.episode_length"):  # as lerobot-eval builds it: not a ValueError, which draccus would hide
+        AVDBEnvConfig(episode_length=0)
+    # A reproduction profile, field by field.
+    tiny = json.loads((Path(__file__).resolve().parents[1] / "configs" / "reproduce" / "tiny.json").read_text())
+    for field, value, needle in (("bc_steps", 0, "'bc_steps'"), ("u_th", [0.5, 2.0], "'u_th'[1]"), ("resolution", [80, 0], "'resolution'[1]"),
+                                 ("dataset_episodes", -3, "'dataset_episodes'"), ("gail_frames", 1.5, "'gail_frames'")):  # fmt: skip
+        bad = tmp_path / f"bad_{field}.json"
+        bad.write_text(json.dumps({**tiny, field: value}))
+        _error(["reproduce", "--out", str(out), "--profile", str(bad)], capsys, str(bad), needle)
+    assert not out.exists()
+    # The mechanism itself: bounds open and closed, integers, None where optional, infinity only where it means something.
+    assert Range(0, 1).contains(0.0) and Range(0, 1).contains(1) and not Range(0, 1, hi_open=True).contains(1.0)
+    assert not Range(1, integer=True).contains(2.5) and not Range(1, integer=True).contains(True) and not Range(0).contains(None)
+    assert not Range(0).contains(float("inf")) and Range(0, infinite=True).contains(float("inf"))

@@ -64,14 +64,16 @@ def test_profile_errors_name_the_file_and_field(tmp_path: Path) -> None:
     bad.write_text(json.dumps({**data, "bc_stepz": 3}))
     with pytest.raises(AODInputError, match=r"bad.json: unknown field\(s\) \['bc_stepz'\]"):
         load_profile(bad)
-    for field, value, message in (("gail_frames", 0, "must be a positive integer"), ("resolution", "64x36", "must be \\[width, height\\]"),
-                                  ("u_th", [0.5, 7.0], "must be a non-empty list of thresholds in \\[0, 1\\]"),
+    for field, value, message in (("gail_frames", 0, "must be an integer >= 1, got 0"), ("resolution", "64x36", "must be \\[width, height\\]"),
                                   ("strategies", ["optimal", "greedy"], "must be a list of paper"),
                                   ("split", "nowhere", "must name a split"), ("all_tasks_rows", ["Bogus"], "must be a list of rows"),
                                   ("variant_seeds", 5, "must be at most 'seeds'")):  # fmt: skip
         bad.write_text(json.dumps({**data, field: value}))
         with pytest.raises(AODInputError, match=f"bad.json: field '{field}' {message}"):
             load_profile(bad)
+    bad.write_text(json.dumps({**data, "u_th": [0.5, 7.0]}))
+    with pytest.raises(AODInputError, match=r"bad.json: field 'u_th'\[1\] must be a number in \[0, 1\], got 7.0"):  # the element named
+        load_profile(bad)
     with pytest.raises(AODInputError, match="profiles: full, quick, tiny"):
         load_profile("huge")
     for shipped in ("tiny", "quick", "full"):  # every profile the repo ships passes the same check

@@ -55,3 +55,36 @@ def test_expert_samples_keep_each_scans_share(synth_root: Path) -> None:
     b = stratified_sample(full.trajectories[::-1], 60, lambda t: t.scene, order=key)
     assert sorted(map(key, a)) == sorted(map(key, b))
     assert stratified_counts([5, 3, 2], 5) == [3, 1, 1] and sum(stratified_counts([7, 7, 7], 10)) == 10
+
+
+def test_a_frame_store_grown_in_two_appends_gives_the_windows_of_the_whole(gail_dataset: Path) -> None:
+    """DAgger's aggregate grows by `append`: the windows of episodes added later must read their own
+    frames (episode bounds counted after the frames already stored), as if stored at once."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from aod_lerobot.datasets.windows import FrameStore, InMemoryFrames, delta_indices
+    from aod_lerobot.policies.gail_aod.configuration_gail_aod import GAILAODConfig
+
+    whole = InMemoryFrames(LeRobotDataset("local/gail_test", root=gail_dataset))
+    episode = whole.columns["episode_index"].long()
+    lengths = torch.bincount(episode).tolist()
+    tasks = [int(whole.columns["task_index"][episode == e][0]) for e in range(len(lengths))]
+    half = len(lengths) // 2
+    cut = sum(lengths[:half])
+
+    def part(a: int, b: int) -> dict:
+        return {k: (whole.columns[k][a:b] if k not in whole.strings else list(whole.columns[k][a:b])) for k in whole.keys}
+
+    grown = FrameStore(part(0, cut), lengths[:half], tasks[:half], whole.task_names, strings=whole.strings)
+    grown.append(part(cut, whole.n), lengths[half:], tasks[half:])
+    deltas = delta_indices(GAILAODConfig(window=4), whole.keys)
+    # Every frame of the second batch (its episodes' first frames pad their windows), and some of the first.
+    rows = torch.cat([torch.arange(cut, whole.n), torch.arange(0, cut, 7)])
+    want, got = whole.batch(rows, deltas), grown.batch(rows, deltas)
+    assert set(want) == set(got)
+    for key, value in want.items():
+        if isinstance(value, torch.Tensor):
+            assert torch.allclose(got[key].to(value.dtype), value), key
+        else:
+            assert list(got[key]) == list(value), key
+    assert want["observation.state_is_pad"][: whole.n - cut].any()

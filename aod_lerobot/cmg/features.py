@@ -30,6 +30,7 @@ import numpy as np
 
 from aod_lerobot.cmg.graph import ContextualizedMemoryGraph
 from aod_lerobot.errors import AODInputError
+from aod_lerobot.ranges import DECAY, NON_NEGATIVE_INT, check_ranges, ranged
 
 VIEW_GRID = (8, 6)  # (w, h) of the downsampled view kept per node
 VIEW_FEATURE_DIM = VIEW_GRID[0] * VIEW_GRID[1] * 3
@@ -42,17 +43,14 @@ TIME_UNITS: tuple[str, ...] = ("decision", "task")
 class GFEConfig:
     """How the CMG feature is computed; a policy trained on it must be evaluated with the same."""
 
-    n_step: int = 3  # sub-CMG radius in moves (Fig. 10)
+    n_step: int = ranged(3, NON_NEGATIVE_INT)  # sub-CMG radius in moves (Fig. 10)
     time_unit: Literal["decision", "task"] = "task"
-    tau: float = 50.0  # decay constant of eq. (3), in `time_unit`s; math.inf: no decay
+    tau: float = ranged(50.0, DECAY)  # decay constant of eq. (3), in `time_unit`s; math.inf: no decay
 
     def __post_init__(self) -> None:
         if self.time_unit not in TIME_UNITS:
             raise AODInputError(f"GFE time_unit must be one of {', '.join(TIME_UNITS)}, got {self.time_unit!r}")
-        if not self.tau > 0:
-            raise AODInputError(f"GFE tau must be > 0, got {self.tau}")
-        if self.n_step < 0:
-            raise AODInputError(f"GFE n_step must be >= 0, got {self.n_step}")
+        check_ranges(self, "GFE ")
 
     @classmethod
     def paper(cls, n_step: int = 3) -> GFEConfig:

@@ -10,6 +10,7 @@ from lerobot.envs.configs import EnvConfig
 
 from aod_lerobot import CMG_ENV_ID, ENV_ID
 from aod_lerobot.avdb.state import STATE_DIM
+from aod_lerobot.ranges import COUNT, DECAY, NON_NEGATIVE_INT, POSITIVE, check_config, ranged
 
 
 @EnvConfig.register_subclass("avdb")
@@ -19,15 +20,15 @@ class AVDBEnvConfig(EnvConfig):
     ue_test) of the split file `split_file` under `scenes_root`, generated first when synthetic."""
 
     task: str | None = "AOD-v0"
-    fps: int = 10
+    fps: int = ranged(10, COUNT)
     scene_dirs: list[str] = field(default_factory=list)
     split_file: str = "synthetic"
     split: str = "ue_test"
     scenes_root: str = "runs/demo/scenes"
-    observation_width: int = 160
-    observation_height: int = 90
-    episode_length: int = 100
-    goal_distance: float = 1.0
+    observation_width: int = ranged(160, COUNT)
+    observation_height: int = ranged(90, COUNT)
+    episode_length: int = ranged(100, COUNT)
+    goal_distance: float = ranged(1.0, POSITIVE)
     keep_in_view: bool = True
     # Training rollouts (`aod train`): "batched" (the tensor env, `envs/batched.py`) or "gym" (AODEnv in
     # torchrl's ParallelEnv); None: batched wherever the policy reads a frozen encoder's per-image
@@ -38,14 +39,15 @@ class AVDBEnvConfig(EnvConfig):
     # lerobot-eval; the gfe_* settings must be the policy's (its config.json records them). Policies that
     # do not read it ignore it.
     cmg_feature: bool = True
-    gfe_n_step: int = 3
+    gfe_n_step: int = ranged(3, NON_NEGATIVE_INT)
     gfe_time_unit: str = "task"
-    gfe_tau: float = 50.0
+    gfe_tau: float = ranged(50.0, DECAY)
     render_mode: str = "rgb_array"  # lerobot-eval records videos from env.render()
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=lambda: {"action": "action", "agent_pos": "observation.state", "pixels": "observation.image"})
 
     def __post_init__(self) -> None:
+        check_config(self, "--env.")
         self.features = {
             "action": PolicyFeature(type=FeatureType.ACTION, shape=(1,)),
             "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(STATE_DIM,)),

@@ -29,18 +29,19 @@ import torch
 from aod_lerobot.avdb.scene import DONE
 from aod_lerobot.avdb.state import BOX
 from aod_lerobot.errors import AODInputError
+from aod_lerobot.ranges import NON_NEGATIVE, ranged
 
 
 @dataclass
 class RewardConfig:
     kind: str = "box"  # box | classification
-    size_weight: float = 5.0
-    centre_weight: float = 1.0
-    confidence_weight: float = 1.0
-    success_bonus: float = 1.0
-    wrong_done_penalty: float = 1.0
-    collision_penalty: float = 1.0
-    lost_penalty: float = 1.0
+    size_weight: float = ranged(5.0, NON_NEGATIVE)
+    centre_weight: float = ranged(1.0, NON_NEGATIVE)
+    confidence_weight: float = ranged(1.0, NON_NEGATIVE)
+    success_bonus: float = ranged(1.0, NON_NEGATIVE)
+    wrong_done_penalty: float = ranged(1.0, NON_NEGATIVE)
+    collision_penalty: float = ranged(1.0, NON_NEGATIVE)
+    lost_penalty: float = ranged(1.0, NON_NEGATIVE)
     classifier_path: str | None = None  # the "-C" rewards' instance classifier (aod train classifier)
 
 

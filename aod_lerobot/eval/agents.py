@@ -134,6 +134,15 @@ class LeRobotAgent:
 
     def act(self, obs: dict[str, np.ndarray], env: AODEnv) -> int:
         import torch
+
+        batch = self.batch(obs, env)
+        with torch.inference_mode():
+            action = self.post(self.policy.select_action(batch))
+        return int(action.reshape(-1)[0])
+
+    def batch(self, obs: dict[str, np.ndarray], env: AODEnv) -> dict:
+        """The policy's input for one observation, through its own preprocessor (as `act` feeds it)."""
+        import torch
         from lerobot.envs.utils import preprocess_observation
 
         batch = preprocess_observation({"pixels": obs["pixels"][None], "agent_pos": obs["agent_pos"][None]})
@@ -144,9 +153,7 @@ class LeRobotAgent:
             if "cmg" not in obs:
                 raise AODInputError(f"{self.name} takes the CMG feature: run it wrapped in the CMG (aod eval --cmg)")
             batch["observation.cmg"] = torch.from_numpy(obs["cmg"])[None].float()
-        with torch.inference_mode():
-            action = self.post(self.policy.select_action(self.pre(batch)))
-        return int(action.reshape(-1)[0])
+        return self.pre(batch)
 
 
 def gfe_config_of(policy_config: object) -> GFEConfig:

@@ -40,6 +40,8 @@ def check_dataset(policy: object, meta: object) -> None:
             )
         config.image_features_fingerprint = actual
         config.image_resolution = list(aod["resolution"])
+    elif not getattr(config, "image_features", None) and aod.get("resolution"):
+        config.image_resolution = list(aod["resolution"])  # a policy that reads no image still runs at a resolution
     gfe = getattr(config, "gfe_config", None)
     if OBS_CMG in config.input_features and aod.get("gfe") and gfe is not None:
         own = gfe().to_json()

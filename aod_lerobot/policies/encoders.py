@@ -114,8 +114,9 @@ def load_backbone_weights(model: nn.Module, path: str, head_prefixes: tuple[str,
         raise AODInputError(f"backbone weights file {path} does not fit {type(model).__name__}: {'; '.join(problems)}")
 
 
-def build_encoder(encoder: str, out_dim: int, weights: str | None = None, freeze: bool = False) -> tuple[nn.Module, int]:
-    """(module mapping (B, 3, H, W) in [0, 1] to (B, D), D)."""
+def build_encoder(encoder: str, out_dim: int, weights: str | None = None, freeze: bool = False, *, architecture_only: bool = False) -> tuple[nn.Module, int]:
+    """(module mapping (B, 3, H, W) in [0, 1] to (B, D), D). `architecture_only`: the module a saved policy's
+    weights are loaded into (no weights read; the classifier trunk's width from `out_dim`)."""
     check_encoder_name(encoder)
     if weights and (Path(weights) / "config.json").is_file():
         # A saved policy: its encoder's own settings decide the architecture the weights fit.
@@ -127,7 +128,7 @@ def build_encoder(encoder: str, out_dim: int, weights: str | None = None, freeze
         out_dim = int(saved.get("image_feature_dim", out_dim))
     kind, _, name = encoder.partition(":")
     if kind == "classifier":
-        model, dim = classifier_trunk(weights)
+        model, dim = classifier_trunk(None, out_dim) if architecture_only else classifier_trunk(weights)
     elif kind == "cnn":
         model: nn.Module = SmallCNN(out_dim)
         dim = out_dim
@@ -161,6 +162,17 @@ def build_encoder(encoder: str, out_dim: int, weights: str | None = None, freeze
     return model, dim
 
 
+def build_policy_encoder(config: object, freeze: bool, from_saved: bool) -> ImageEncoder:
+    """The image encoder a policy config names (`encoder`, `pretrained_backbone_weights`, `image_feature_dim`).
+    Built fresh, it reads the weights and records in the config the width they gave, so that the saved
+    config alone rebuilds the architecture; `from_saved` (a policy's own folder, `saved.LoadsFromOwnFolder`)
+    reads no weights: every weight is in the folder's model.safetensors."""
+    weights = None if from_saved else config.pretrained_backbone_weights
+    backbone, dim = build_encoder(config.encoder, config.image_feature_dim, weights, freeze, architecture_only=from_saved)
+    config.image_feature_dim = dim
+    return ImageEncoder(backbone, dim)
+
+
 class ClassifierTrunk(nn.Module):
     """The instance classifier's convolutional trunk and global pooling (its last layer dropped), on whole
     images: the input arrives ImageNet-normalised (`ImageEncoder`) and is brought to the classifier's own
@@ -176,8 +188,14 @@ class ClassifierTrunk(nn.Module):
         return self.net((x * self.std + self.mean - 0.5) / 0.25)
 
 
-def classifier_trunk(weights: str | None) -> tuple[nn.Module, int]:
-    """The trunk of a saved `InstanceClassifier` (`aod train classifier`'s folder), and its feature width."""
+def classifier_trunk(weights: str | None, width: int | None = None) -> tuple[nn.Module, int]:
+    """The trunk of a saved `InstanceClassifier` (`aod train classifier`'s folder), and its feature width;
+    with no weights and a `width`, the untrained trunk of that width (what a saved policy loads into)."""
+    from aod_lerobot.envs.classifier import InstanceClassifier
+
+    if not weights and width:
+        clf = InstanceClassifier(width=width // 4)  # the trunk ends in 4 x width channels
+        return ClassifierTrunk(nn.Sequential(*list(clf.net)[:-1])), clf.net[-1].in_features
     if not weights:
         raise AODInputError("encoder 'classifier' needs --policy.pretrained_backbone_weights: a folder of `aod train classifier`")
     folder = Path(weights)
@@ -188,8 +206,6 @@ def classifier_trunk(weights: str | None) -> tuple[nn.Module, int]:
 
     if "n_classes" not in json.loads(cfg_file.read_text()):
         raise AODInputError(f"encoder 'classifier': {folder} is not a folder of `aod train classifier` (its config.json has no n_classes)")
-    from aod_lerobot.envs.classifier import InstanceClassifier
-
     clf = InstanceClassifier.from_pretrained(folder)
     width = clf.net[-1].in_features
     return ClassifierTrunk(nn.Sequential(*list(clf.net)[:-1])), width
@@ -229,6 +245,18 @@ class ImageEncoder(nn.Module):
         lead = image.shape[:-3]
         x = ((image - self.mean) / self.std).reshape(-1, *image.shape[-3:])
         return self.backbone(x).reshape(*lead, -1)
+
+
+def random_shift(images: Tensor, pad: int, generator: torch.Generator | None = None) -> Tensor:
+    """(B, 3, H, W) images, each moved by up to `pad` pixels in x and y (edge pixels repeated), as DrQ and
+    lerobot's diffusion policy augment: the same scene a little off-centre, so that features keyed to exact
+    pixel positions of one home stop paying. Training only; evaluation sees the images as they are."""
+    if pad <= 0:
+        return images
+    b, _, h, w = images.shape
+    padded = nn.functional.pad(images, (pad, pad, pad, pad), mode="replicate")
+    dy, dx = torch.randint(0, 2 * pad + 1, (2, b), generator=generator).tolist()
+    return torch.stack([padded[i, :, y : y + h, x : x + w] for i, (y, x) in enumerate(zip(dy, dx, strict=True))])
 
 
 def fingerprint(module: nn.Module, resolution: tuple[int, int]) -> str:

@@ -14,7 +14,9 @@ from torch import Tensor, nn
 from aod_lerobot.avdb.scene import ACTIONS
 from aod_lerobot.avdb.state import state_inputs
 from aod_lerobot.errors import AODInputError
-from aod_lerobot.policies.encoders import ImageEncoder, ObservationFusion, build_encoder, check_encoder_name
+from aod_lerobot.policies.encoders import ObservationFusion, build_policy_encoder, check_encoder_name
+from aod_lerobot.policies.saved import LoadsFromOwnFolder
+from aod_lerobot.ranges import COUNT, POSITIVE, check_config, ranged
 
 OBS_IMAGE = "observation.image"
 OBS_VIEW_FEATURES = "observation.view_features"
@@ -35,18 +37,19 @@ class OnlineRLConfig(PreTrainedConfig):
     encoder: str = "classifier"
     pretrained_backbone_weights: str | None = None
     freeze_backbone: bool = True
-    image_feature_dim: int = 128
+    image_feature_dim: int = ranged(128, COUNT)
     image_features_fingerprint: str | None = None
     image_resolution: list[int] | None = None
-    state_embed_dim: int = 64
-    hidden_dim: int = 256
-    optimizer_lr: float = 3e-4
+    state_embed_dim: int = ranged(64, COUNT)
+    hidden_dim: int = ranged(256, COUNT)
+    optimizer_lr: float = ranged(3e-4, POSITIVE)
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {"VISUAL": NormalizationMode.IDENTITY, "STATE": NormalizationMode.IDENTITY, "ACTION": NormalizationMode.IDENTITY}
     )
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        check_config(self, "--policy.")
         check_encoder_name(self.encoder)
 
     def get_optimizer_preset(self) -> AdamConfig:
@@ -74,29 +77,23 @@ class OnlineRLConfig(PreTrainedConfig):
         return None
 
 
-class OnlineRLPolicy:
+class OnlineRLPolicy(LoadsFromOwnFolder):
     """Mixin for a `PreTrainedPolicy` of an `OnlineRLConfig`: `build_stream` gives the encoder and the
     fusion, `stream(batch)` their features (from `observation.view_features` when the batch has them)."""
 
     config: OnlineRLConfig
     name: str
 
-    def build_stream(self, config: OnlineRLConfig) -> int:
+    def build_stream(self, config: OnlineRLConfig, from_saved: bool = False) -> int:
         """Build `self.encoder` and `self.fusion`; returns the width of the fused features."""
         config.validate_features()
-        backbone, img_dim = build_encoder(config.encoder, config.image_feature_dim, config.pretrained_backbone_weights, config.freeze_backbone)
-        self.encoder = ImageEncoder(backbone, img_dim)
+        self.encoder = build_policy_encoder(config, config.freeze_backbone, from_saved)
         self.fusion = ObservationFusion(state_inputs(config.use_pose), config.state_embed_dim)
-        return img_dim + config.state_embed_dim
+        return self.encoder.dim + config.state_embed_dim
 
     def stream(self, batch: dict[str, Tensor]) -> Tensor:
         feats = batch[OBS_VIEW_FEATURES] if OBS_VIEW_FEATURES in batch else self.encoder(batch[OBS_IMAGE])
         return self.fusion(feats, batch[OBS_STATE])
-
-    @classmethod
-    def _load_as_safetensor(cls, model: nn.Module, model_file: str, map_location: str, strict: bool) -> nn.Module:
-        # A checkpoint that does not fit the architecture is an error, never a half-random policy.
-        return super()._load_as_safetensor(model, model_file, map_location, True)
 
     def get_optim_params(self) -> list[nn.Parameter]:
         return [p for p in self.parameters() if p.requires_grad]

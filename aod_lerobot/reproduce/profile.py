@@ -9,6 +9,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 from aod_lerobot.errors import AODInputError
+from aod_lerobot.ranges import COUNT, NON_NEGATIVE_INT, UNIT, check_values, optional, required
 
 PROFILES_DIR = Path(__file__).resolve().parents[2] / "configs" / "reproduce"
 DEFAULT_N = 3  # the sub-CMG radius the main rows (Ours, GAIL-AOD) use, as in the paper
@@ -19,34 +20,30 @@ class Profile:
     profile: str
     description: str
     split: str  # a split of configs/splits (or a path)
-    resolution: tuple[int, int]  # what the policies see
-    dataset_episodes: int | None  # expert episodes per dataset, stratified by scan; None: every trajectory of the train scans
+    resolution: tuple[int, int] = required(COUNT, each=True)  # what the policies see
+    dataset_episodes: int | None = required(optional(COUNT))  # expert episodes per dataset, stratified by scan; None: every trajectory of the train scans
     strategies: tuple[str, ...]  # expert strategies of Table V; "optimal" trains the main rows
-    bc_steps: int  # lerobot-train steps of BC and BC-G
-    batch_size: int
-    gail_warm_steps: int  # behaviour-cloning steps of each GAIL-AOD warm start (in-memory windows)
-    gail_frames: int  # env frames of the main GAIL-AOD adversarial phases
-    variant_frames: int  # env frames of the Table V / VI and Fig. 10 variants' adversarial phases
-    gail_lstm: int
-    dagger_iterations: int  # DAgger iterations (4,096 frames each) of BC + DAgger and GAIL-AOD's DAgger warm start
-    dagger_updates: int  # cross-entropy steps on the aggregate per DAgger iteration
-    classifier_steps: int  # the -C rewards' and the deep-RL encoders' instance classifier
-    drl_frames: int  # env frames of every deep-RL baseline
-    val_tasks_per_scene: int
-    tasks_per_scene: int | str
+    bc_steps: int = required(COUNT)  # lerobot-train steps of BC and BC-G
+    batch_size: int = required(COUNT)
+    gail_warm_steps: int = required(COUNT)  # behaviour-cloning steps of each GAIL-AOD warm start (in-memory windows)
+    gail_frames: int = required(COUNT)  # env frames of the main GAIL-AOD adversarial phases
+    variant_frames: int = required(COUNT)  # env frames of the Table V / VI and Fig. 10 variants' adversarial phases
+    gail_lstm: int = required(COUNT)
+    dagger_iterations: int = required(COUNT)  # DAgger iterations (4,096 frames each) of BC + DAgger and GAIL-AOD's DAgger warm start
+    dagger_updates: int = required(COUNT)  # cross-entropy steps on the aggregate per DAgger iteration
+    classifier_steps: int = required(COUNT)  # the -C rewards' and the deep-RL encoders' instance classifier
+    drl_frames: int = required(COUNT)  # env frames of every deep-RL baseline
+    val_tasks_per_scene: int = required(COUNT)
+    tasks_per_scene: int | str = required(COUNT)  # or "all"
     all_tasks_rows: tuple[str, ...]  # rows also evaluated on every task of the test scans
-    n_steps: tuple[int, ...]  # Fig. 10: one GAIL-AOD training per sub-CMG radius
-    u_th: tuple[float, ...]  # Table VII
-    seeds: int
-    variant_seeds: int  # seeds that also train the variants of Tables V, VI, VII and Fig. 10
+    n_steps: tuple[int, ...] = required(NON_NEGATIVE_INT, each=True)  # Fig. 10: one GAIL-AOD training per sub-CMG radius
+    u_th: tuple[float, ...] = required(UNIT, each=True)  # Table VII
+    seeds: int = required(COUNT)
+    variant_seeds: int = required(COUNT)  # seeds that also train the variants of Tables V, VI, VII and Fig. 10
     source: str = ""
 
     def settings(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("description", "source")}
-
-
-POSITIVE = ("bc_steps", "batch_size", "gail_warm_steps", "gail_frames", "variant_frames", "gail_lstm", "dagger_iterations", "dagger_updates",
-            "classifier_steps", "drl_frames", "val_tasks_per_scene", "seeds", "variant_seeds")  # fmt: skip
 
 
 def load_profile(name_or_path: str | Path) -> Profile:
@@ -74,10 +71,6 @@ def load_profile(name_or_path: str | Path) -> Profile:
                       "u_th": tuple(float(u) for u in data["u_th"]), "all_tasks_rows": tuple(data["all_tasks_rows"]), "source": str(path)})  # fmt: skip
 
 
-def _positive_int(x: object) -> bool:
-    return isinstance(x, int) and not isinstance(x, bool) and x >= 1
-
-
 def _check(path: Path, data: dict) -> None:
     def bad(field: str, what: str) -> AODInputError:
         return AODInputError(f"{path}: field {field!r} {what}, got {data[field]!r}")
@@ -85,17 +78,10 @@ def _check(path: Path, data: dict) -> None:
     for key in ("profile", "description", "split"):
         if not isinstance(data[key], str) or not data[key]:
             raise bad(key, "must be a non-empty string")
-    for key in POSITIVE:
-        if not _positive_int(data[key]):
-            raise bad(key, "must be a positive integer")
-    res = data["resolution"]
-    if not (isinstance(res, list) and len(res) == 2 and all(_positive_int(v) for v in res)):
-        raise bad("resolution", "must be [width, height], two positive integers")
-    if data["dataset_episodes"] is not None and not _positive_int(data["dataset_episodes"]):
-        raise bad("dataset_episodes", "must be a positive integer or null (every trajectory)")
-    tasks = data["tasks_per_scene"]
-    if not (tasks == "all" or _positive_int(tasks)):
-        raise bad("tasks_per_scene", "must be a positive integer or 'all'")
+    if not (isinstance(data["resolution"], list) and len(data["resolution"]) == 2):
+        raise bad("resolution", "must be [width, height]")
+    # Every number by the ranges of Profile's fields (aod_lerobot.ranges, as the CLI and the draccus configs).
+    check_values(Profile, {k: v for k, v in data.items() if v != "all" or k != "tasks_per_scene"}, lambda name: f"field {name!r}", f"{path}: ")
     from aod_lerobot.expert.strategies import STRATEGIES
 
     strategies = data["strategies"]
@@ -104,13 +90,9 @@ def _check(path: Path, data: dict) -> None:
     if "optimal" not in strategies:
         raise bad("strategies", "must include 'optimal' (the main rows train on it)")
     n_steps = data["n_steps"]
-    if not (isinstance(n_steps, list) and all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in n_steps)):
-        raise bad("n_steps", "must be a list of sub-CMG radii (integers >= 0)")
     if DEFAULT_N not in n_steps:
         raise bad("n_steps", f"must include {DEFAULT_N} (the default radius the main rows use)")
     u_th = data["u_th"]
-    if not (isinstance(u_th, list) and u_th and all(isinstance(u, (int, float)) and not isinstance(u, bool) and 0.0 <= u <= 1.0 for u in u_th)):
-        raise bad("u_th", "must be a non-empty list of thresholds in [0, 1]")
     from aod_lerobot.reproduce.rows import ALL_ROWS, DEFAULT_U_TH
 
     if DEFAULT_U_TH not in u_th:

@@ -18,6 +18,7 @@ from lerobot.configs.train import TrainPipelineConfig
 from aod_lerobot.envs.configuration_avdb import AVDBEnvConfig
 from aod_lerobot.envs.rewards import RewardConfig
 from aod_lerobot.errors import AODInputError
+from aod_lerobot.ranges import COUNT, NON_NEGATIVE, NON_NEGATIVE_INT, POSITIVE, SEED, UNIT, check_ranges, optional, ranged
 
 GAIL_REWARDS = ("gail", "airl", "log_d", "env")
 
@@ -35,19 +36,19 @@ class CollectorConfig:
 
     # Environments per collector (None: 256 on the batched backend, 4 on the gym one); env i runs the
     # train scans i, i + num_envs, ... (scan i mod the number of scans when there are more envs than scans).
-    num_envs: int | None = None
+    num_envs: int | None = ranged(None, optional(COUNT))
     parallel: bool = True  # gym backend: torchrl ParallelEnv (one process per env) or SerialEnv (one process)
     # Frames per iteration, over all envs of all collector workers (None: 16 steps of every env on the
     # batched backend, 128 on the gym one).
-    frames_per_batch: int | None = None
+    frames_per_batch: int | None = ranged(None, optional(COUNT))
     # The run's frame budget (torchrl's name): --steps follows from it, ceil(total_frames / frames_per_batch).
-    total_frames: int | None = None
-    num_workers: int = 1  # > 1: torchrl MultiSyncCollector with this many collector processes
+    total_frames: int | None = ranged(None, optional(COUNT))
+    num_workers: int = ranged(1, COUNT)  # > 1: torchrl MultiSyncCollector with this many collector processes
     distributed: str | None = None  # "ray": torchrl's RayCollector (past one machine; the `ray` extra)
-    max_steps: int = 40  # an episode is truncated after this many moves during training
+    max_steps: int = ranged(40, COUNT)  # an episode is truncated after this many moves during training
     # A policy that reads the CMG feature: each rollout robot's CMG of a scan starts afresh after this many
     # episodes there, the length of the export's and the evaluation's task sequences (None: never).
-    cmg_sequence_length: int | None = 50
+    cmg_sequence_length: int | None = ranged(50, optional(COUNT))
 
     def resolve(self, backend: str) -> None:
         """Fill the sizes left to the backend's defaults."""
@@ -58,14 +59,10 @@ class CollectorConfig:
             self.frames_per_batch = per * BATCHED_STEPS_PER_ENV if backend == "batched" else max(per, GYM_FRAMES_PER_BATCH // per * per)
 
     def validate(self) -> None:
-        if self.num_envs is not None and self.num_envs < 1 or self.num_workers < 1:
-            raise AODInputError("collector: num_envs and num_workers must be >= 1")
         if self.num_envs is not None and self.frames_per_batch is not None:
             per = self.num_envs * self.num_workers
             if self.frames_per_batch < per or self.frames_per_batch % per:
                 raise AODInputError(f"collector: frames_per_batch ({self.frames_per_batch}) must be a positive multiple of num_envs x num_workers ({per})")
-        if self.total_frames is not None and self.total_frames < 1:
-            raise AODInputError(f"collector: total_frames must be >= 1, got {self.total_frames}")
         if self.distributed not in (None, "ray"):
             raise AODInputError(f"collector: distributed must be null or 'ray', got {self.distributed!r}")
 
@@ -74,18 +71,18 @@ class CollectorConfig:
 class A2CConfig:
     """The actor-critic update (torchrl `A2CLoss`, GAE advantages)."""
 
-    gamma: float = 0.95
-    gae_lambda: float = 0.95
-    entropy_coeff: float = 0.01
-    critic_coeff: float = 0.5
+    gamma: float = ranged(0.95, UNIT)
+    gae_lambda: float = ranged(0.95, UNIT)
+    entropy_coeff: float = ranged(0.01, NON_NEGATIVE)
+    critic_coeff: float = ranged(0.5, NON_NEGATIVE)
     loss_critic_type: str = "smooth_l1"
-    max_grad_norm: float = 1.0
+    max_grad_norm: float = ranged(1.0, POSITIVE)
     # The first iterations train the critic only (and warm D up): a random critic's advantages would
     # undo a warm start. Each of them takes critic_warmup_updates steps of the critic on its batch,
     # so that its loss has fallen before the actor moves.
-    critic_warmup: int = 10
-    critic_warmup_updates: int = 20
-    critic_lr: float = 1e-3  # the critic head's own learning rate (the generator's is gail.generator_lr)
+    critic_warmup: int = ranged(10, NON_NEGATIVE_INT)
+    critic_warmup_updates: int = ranged(20, NON_NEGATIVE_INT)
+    critic_lr: float = ranged(1e-3, POSITIVE)  # the critic head's own learning rate (the generator's is gail.generator_lr)
     # True: the critic learns on top of the actor's features (the shared LSTM trains on the policy loss only).
     separate_losses: bool = True
     # False: the actor's gradient goes through one LSTM step from the recurrent state stored at
@@ -111,26 +108,26 @@ class GAILConfig:
     offset: str = "absorbing"
     # The env's success reward mixed in (1 for a correct `done`), the one signal behaviour cloning lacks;
     # 0 = pure imitation. Ours: 1 (BENCHMARKS.md, "GAIL-AOD": it is what lifts GAIL-AOD above its warm start).
-    success_reward_weight: float = 1.0
+    success_reward_weight: float = ranged(1.0, NON_NEGATIVE)
     # Behaviour cloning kept alongside the adversarial objective (cross-entropy on expert windows of the
     # dataset, weighted so). 0 by default: it holds the generator at the warm start's level (measured).
-    bc_weight: float = 0.0
-    bc_batch_size: int = 16
+    bc_weight: float = ranged(0.0, NON_NEGATIVE)
+    bc_batch_size: int = ranged(16, COUNT)
     # The behaviour-cloning warm start inside `aod train gail` (steps of `warm_start_batch_size`
     # in-memory expert windows, before iteration 1; --steps=0 writes it alone as a checkpoint).
-    warm_start_steps: int = 0
-    warm_start_batch_size: int = 64
-    warm_start_lr: float | None = None  # None: the policy's optimizer_lr (3e-4), as lerobot-train's preset
+    warm_start_steps: int = ranged(0, NON_NEGATIVE_INT)
+    warm_start_batch_size: int = ranged(64, COUNT)
+    warm_start_lr: float | None = ranged(None, optional(POSITIVE))  # None: the policy's optimizer_lr (3e-4), as lerobot-train's preset
     # The generator's Adam learning rate. None: 3e-5 when fine-tuning a warm start (--policy.path or a
     # warm start in this run; the paper's 3e-4 undoes a behaviour-cloning warm start within 30
     # iterations, see BENCHMARKS.md), the policy's own optimizer_lr (3e-4, the paper's) from scratch.
-    generator_lr: float | None = None
-    discriminator_lr: float = 3e-4
-    discriminator_batch_size: int = 128  # expert transitions (and as many collected ones) per update
-    discriminator_updates: int = 1  # per iteration after the warm-up
-    discriminator_warmup_updates: int = 300  # spread over the critic's warm-up iterations
+    generator_lr: float | None = ranged(None, optional(POSITIVE))
+    discriminator_lr: float = ranged(3e-4, POSITIVE)
+    discriminator_batch_size: int = ranged(128, COUNT)  # expert transitions (and as many collected ones) per update
+    discriminator_updates: int = ranged(1, NON_NEGATIVE_INT)  # per iteration after the warm-up
+    discriminator_warmup_updates: int = ranged(300, NON_NEGATIVE_INT)  # spread over the critic's warm-up iterations
     use_grad_penalty: bool = False
-    gp_lambda: float = 10.0
+    gp_lambda: float = ranged(10.0, NON_NEGATIVE)
     # False: the image encoder stays as the warm start left it, and rollouts read its per-image features
     # (computed once per scan image); True: it runs on every frame and trains with the actor-critic.
     train_encoder: bool = False
@@ -140,8 +137,6 @@ class GAILConfig:
             raise AODInputError(f"gail.reward must be one of {', '.join(GAIL_REWARDS)}, got {self.reward!r}")
         if self.offset not in GAIL_OFFSETS:
             raise AODInputError(f"gail.offset must be one of {', '.join(GAIL_OFFSETS)}, got {self.offset!r}")
-        if self.warm_start_steps < 0:
-            raise AODInputError(f"gail.warm_start_steps must be >= 0, got {self.warm_start_steps}")
 
 
 @dataclass
@@ -151,15 +146,15 @@ class RLTrainConfig(TrainPipelineConfig):
     dataset: DatasetConfig | None = None
     env: AVDBEnvConfig = field(default_factory=lambda: AVDBEnvConfig(split="train"))
     collector: CollectorConfig = field(default_factory=CollectorConfig)
-    steps: int = 200
-    log_freq: int = 1
-    save_freq: int = 50
+    steps: int = ranged(200, NON_NEGATIVE_INT)  # at least min_steps, checked in validate
+    log_freq: int = ranged(1, COUNT)
+    save_freq: int = ranged(50, COUNT)
     # Every env_eval_freq iterations: SR on validation tasks of the train scans (never the test scans).
-    env_eval_freq: int = 25
-    eval_tasks_per_scene: int = 10
+    env_eval_freq: int = ranged(25, NON_NEGATIVE_INT)
+    eval_tasks_per_scene: int = ranged(10, COUNT)
     # Per-image features of frozen encoders (None: ~/.cache/aod_lerobot/image_features, or $AOD_FEATURE_CACHE).
     feature_cache_dir: Path | None = None
-    seed: int | None = 0
+    seed: int | None = ranged(0, optional(SEED))
     batch_size: int = 0  # not used by the RL loops (kept from lerobot's config)
     num_workers: int = 0
     # A resumed run must go on with the settings it was started with: any other change (the reward, the
@@ -170,6 +165,7 @@ class RLTrainConfig(TrainPipelineConfig):
         if self.resume:
             self._check_resume_source()
         self._resolve_pretrained_from_cli()
+        check_ranges(self)  # the policy's too, whether from --policy.type or --policy.path
         if self.policy is None:
             raise AODInputError("no policy: pass --policy.type=<name> (from scratch) or --policy.path=DIR (a saved policy to start from)")
         if self.policy.pretrained_path:
@@ -299,18 +295,18 @@ class DQNConfig:
     frames as torchrl's sota-implementations/dqn: updates per batch from the update-to-data ratio,
     epsilon annealed over frames, the target network copied every so many frames."""
 
-    buffer_size: int = 200_000
-    batch_size: int = 256
-    utd_ratio: float = 1.0  # sampled transitions per collected frame: updates per batch = utd_ratio x frames / batch_size
-    init_random_frames: int = 20_000  # random actions (and no update) before this many frames
-    eps_start: float = 1.0
-    eps_end: float = 0.05
-    annealing_frames: int = 400_000
-    gamma: float = 0.95
-    target_update_frames: int = 40_000  # frames between hard copies to the target network
-    prioritized_alpha: float = 0.6
-    prioritized_beta: float = 0.4
-    max_grad_norm: float = 10.0
+    buffer_size: int = ranged(200_000, COUNT)
+    batch_size: int = ranged(256, COUNT)
+    utd_ratio: float = ranged(1.0, POSITIVE)  # sampled transitions per collected frame: updates per batch = utd_ratio x frames / batch_size
+    init_random_frames: int = ranged(20_000, NON_NEGATIVE_INT)  # random actions (and no update) before this many frames
+    eps_start: float = ranged(1.0, UNIT)
+    eps_end: float = ranged(0.05, UNIT)
+    annealing_frames: int = ranged(400_000, COUNT)
+    gamma: float = ranged(0.95, UNIT)
+    target_update_frames: int = ranged(40_000, COUNT)  # frames between hard copies to the target network
+    prioritized_alpha: float = ranged(0.6, NON_NEGATIVE)
+    prioritized_beta: float = ranged(0.4, UNIT)
+    max_grad_norm: float = ranged(10.0, POSITIVE)
 
     def updates(self, frames_per_batch: int) -> int:
         return max(1, round(self.utd_ratio * frames_per_batch / self.batch_size))
@@ -326,9 +322,9 @@ class DQNTrainConfig(RLTrainConfig):
 
 @dataclass
 class ReinforceConfig:
-    gamma: float = 0.95
-    critic_coeff: float = 1.0
-    max_grad_norm: float = 1.0
+    gamma: float = ranged(0.95, UNIT)
+    critic_coeff: float = ranged(1.0, NON_NEGATIVE)
+    max_grad_norm: float = ranged(1.0, POSITIVE)
 
 
 @dataclass
@@ -345,22 +341,16 @@ class DAggerConfig:
     label every visited state with the expert's action, aggregate, retrain."""
 
     # The share of steps the expert's action is executed at iteration i: beta_start * beta_decay^(i - 1).
-    beta_start: float = 0.5
-    beta_decay: float = 0.7
-    updates_per_iteration: int = 100  # cross-entropy steps on the aggregate after each iteration's rollouts
-    batch_size: int = 64
-    lr: float | None = None  # None: the policy's optimizer_lr
-    max_grad_norm: float = 10.0
+    beta_start: float = ranged(0.5, UNIT)
+    beta_decay: float = ranged(0.7, UNIT)
+    updates_per_iteration: int = ranged(100, NON_NEGATIVE_INT)  # cross-entropy steps on the aggregate after each iteration's rollouts
+    batch_size: int = ranged(64, COUNT)
+    lr: float | None = ranged(None, optional(POSITIVE))  # None: the policy's optimizer_lr
+    max_grad_norm: float = ranged(10.0, POSITIVE)
     # The expert frames of --dataset (when given) stay in the aggregate, sampled by their share of it.
     use_expert_data: bool = True
     export_root: Path | None = None  # write the aggregated rollouts as a LeRobot dataset here at the end
     export_repo_id: str = "local/aod_dagger"
-
-    def validate(self) -> None:
-        if not 0.0 <= self.beta_start <= 1.0 or not 0.0 <= self.beta_decay <= 1.0:
-            raise AODInputError(f"dagger: beta_start and beta_decay must be in [0, 1], got {self.beta_start}, {self.beta_decay}")
-        if self.updates_per_iteration < 0 or self.batch_size < 1:
-            raise AODInputError("dagger: updates_per_iteration must be >= 0 and batch_size >= 1")
 
     def beta(self, step: int) -> float:
         return self.beta_start * self.beta_decay ** (step - 1)
@@ -373,7 +363,6 @@ class DAggerTrainConfig(RLTrainConfig):
     dagger: DAggerConfig = field(default_factory=DAggerConfig)
 
     def validate(self) -> None:
-        self.dagger.validate()
         super().validate()
         if self.dataset is not None:
             check_dataset_root(self.dataset, "aod train dagger")

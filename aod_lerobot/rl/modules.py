@@ -173,7 +173,7 @@ def dagger_actor(policy: nn.Module, preprocessor: object, from_features: bool) -
     if cfg.history == 0:
         return Seq(Mod(_BCLogits(policy, keys, preprocessor), in_keys=keys, out_keys=["logits"]), greedy, mix), mixture, []
     h = cfg.history
-    width = policy.backbone.dim + cfg.state_feature_dim
+    width = policy.image_dim + cfg.state_feature_dim
     logits = Mod(_BCHistoryLogits(policy, keys, preprocessor), in_keys=[BC_FRAMES, BC_ACTIONS, *keys], out_keys=["logits", "bc_current"])
     push = Mod(_PushHistory(cfg.n_actions), in_keys=[BC_FRAMES, BC_ACTIONS, "bc_current", "action"],
                out_keys=[("next", BC_FRAMES), ("next", BC_ACTIONS)])  # fmt: skip

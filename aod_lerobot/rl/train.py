@@ -11,6 +11,7 @@ from pathlib import Path
 from lerobot.configs import parser
 
 from aod_lerobot.errors import AODInputError
+from aod_lerobot.ranges import checked_by_validate
 from aod_lerobot.rl.classifier import ClassifierTrainConfig
 from aod_lerobot.rl.configs import DAggerTrainConfig, DQNTrainConfig, GAILTrainConfig, ReinforceTrainConfig
 
@@ -82,6 +83,7 @@ def main(algorithm: str, argv: list[str]) -> Path:
         argv = [f"--policy.type={DEFAULT_POLICY[algorithm]}", *argv]
     sys.argv = [f"aod train {algorithm}", *argv]
     try:
-        return ALGORITHMS[algorithm]()
+        with checked_by_validate():  # ranges: one line from the config's validate(), not lerobot's parser's exit 1
+            return ALGORITHMS[algorithm]()
     finally:
         sys.argv = saved

@@ -237,10 +237,17 @@ def load_split(name_or_path: str | Path) -> dict:
 
 
 def make_split(
-    split: str | Path, out: str | Path, *, workers: int | None = None, overwrite: bool = False, progress: bool = True, **overrides: object
-) -> dict[str, list[Path]]:
-    """Generate every scan a synthetic split names, with the split's own generator settings."""
+    split: str | Path, out: str | Path, *, workers: int | None = None, overwrite: bool = False, progress: bool = True,
+    train_homes: int | None = None, **overrides: object,
+) -> dict[str, list[Path]]:  # fmt: skip
+    """Generate every scan a synthetic split names, with the split's own generator settings; with
+    `train_homes`, only the first that many train scans (and every test scan: the points of a scaling
+    figure share their test scans)."""
     spec = load_split(split)
+    if train_homes is not None:
+        if not 1 <= train_homes <= len(spec["train"]):
+            raise AODInputError(f"split {split}: --train-homes must be in [1, {len(spec['train'])}] (its train scans), got {train_homes}")
+        spec = {**spec, "train": spec["train"][:train_homes]}
     gen = dict(spec.get("generator", {}))
     split_seed = gen.pop("seed", 0)
     seed_override = overrides.pop("seed", None)

@@ -9,8 +9,9 @@ from lerobot.optim import AdamWConfig
 
 from aod_lerobot.avdb.scene import ACTIONS
 from aod_lerobot.cmg.features import GFEConfig
-from aod_lerobot.errors import AODInputError
+from aod_lerobot.errors import AODInputError, ConfigFieldError
 from aod_lerobot.policies.encoders import check_encoder_name
+from aod_lerobot.ranges import COUNT, DECAY, NON_NEGATIVE, NON_NEGATIVE_INT, POSITIVE, Range, check_config, ranged
 
 
 @PreTrainedConfig.register_subclass("aod_bc")
@@ -33,34 +34,41 @@ class AODBCConfig(PreTrainedConfig):
     off by default: `use_pose` (the scan-frame pose, `observation.state[10:14]`, which means nothing in
     an unseen home), `use_distance` (the target's distance from the depth image and its validity flag,
     `observation.state[14:16]`), `use_identity` (an embedding of the target's instance, from the task
-    string) and `history` (that many past frames and actions: "BC + history").
+    string) and `history` (that many past frames and actions: "BC + history"). `use_image=false` builds
+    no image encoder: the image-free reference policy. `random_shift=K` moves each training image by up to
+    K pixels (augmentation; never at evaluation).
     `gfe_*` are the settings of the CMG feature the policy is evaluated with (they must match the
     dataset's `observation.cmg`, see `aod dataset export --cmg-feature`).
     """
 
     n_obs_steps: int = 1
     n_actions: int = len(ACTIONS)
+    # false: the image-free reference policy (box, feasible moves, and the distance when asked): what the
+    # image adds, or costs, in a home the policy never saw
+    use_image: bool = True
+    # Pixels each training image is moved by at most (DrQ's random shift; 0: off); evaluation never shifts.
+    random_shift: int = ranged(0, NON_NEGATIVE_INT)
     use_pose: bool = False
     use_distance: bool = False  # the target's distance from depth (observation.state[14:16])
     use_identity: bool = False  # an embedding of the target's identity (the task string's instance)
-    identity_dim: int = 16
-    history: int = 0  # past frames and actions the policy also sees (lerobot's delta indices)
+    identity_dim: int = ranged(16, COUNT)
+    history: int = ranged(0, NON_NEGATIVE_INT)  # past frames and actions the policy also sees (lerobot's delta indices)
     use_cmg_feature: bool = True  # take observation.cmg (BC-G) when the dataset has it
-    gfe_n_step: int = 3
+    gfe_n_step: int = ranged(3, NON_NEGATIVE_INT)
     gfe_time_unit: str = "task"
-    gfe_tau: float = 50.0
+    gfe_tau: float = ranged(50.0, DECAY)
     encoder: str = "cnn"
     pretrained_backbone_weights: str | None = None
     freeze_backbone: bool = False
     # Set when the policy trains on per-image features (`observation.view_features`, see gail_aod).
     image_features_fingerprint: str | None = None
     image_resolution: list[int] | None = None
-    image_feature_dim: int = 128
-    state_feature_dim: int = 64
-    hidden_dim: int = 256
-    dropout: float = 0.1
-    optimizer_lr: float = 1e-3
-    optimizer_weight_decay: float = 1e-4
+    image_feature_dim: int = ranged(128, COUNT)
+    state_feature_dim: int = ranged(64, COUNT)
+    hidden_dim: int = ranged(256, COUNT)
+    dropout: float = ranged(0.1, Range(0, 1, hi_open=True))
+    optimizer_lr: float = ranged(1e-3, POSITIVE)
+    optimizer_weight_decay: float = ranged(1e-4, NON_NEGATIVE)
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {
             # Images are normalised inside the encoder (ImageNet statistics, `encoders.ImageEncoder`), the
@@ -75,7 +83,10 @@ class AODBCConfig(PreTrainedConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        check_config(self, "--policy.")
         check_encoder_name(self.encoder)
+        if self.random_shift and not self.use_image:
+            raise ConfigFieldError("--policy.random_shift augments images: a policy with --policy.use_image=false reads none")
         GFEConfig(self.gfe_n_step, self.gfe_time_unit, self.gfe_tau)  # fails early on a bad setting
 
     def gfe_config(self) -> GFEConfig:
@@ -95,7 +106,10 @@ class AODBCConfig(PreTrainedConfig):
         if not self.use_cmg_feature:
             # Left out altogether: processors, evaluation and the dataset checks then ignore it too.
             self.input_features.pop("observation.cmg", None)
-        if not self.image_features and "observation.view_features" not in self.input_features:
+        if not self.use_image:
+            # Images stay an input feature (they tell the resolution the env renders at), never read.
+            self.input_features.pop("observation.view_features", None)
+        elif not self.image_features and "observation.view_features" not in self.input_features:
             raise AODInputError("aod_bc needs observation.image or observation.view_features in the dataset")
         if self.robot_state_feature is None:
             raise AODInputError("aod_bc needs observation.state (target box, feasible moves, pose)")

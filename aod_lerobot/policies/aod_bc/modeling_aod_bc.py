@@ -10,9 +10,11 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor, nn
 
 from aod_lerobot.avdb.state import state_inputs
+from aod_lerobot.errors import AODInputError
 from aod_lerobot.policies.aod_bc.configuration_aod_bc import AODBCConfig
 from aod_lerobot.policies.checks import check_dataset
-from aod_lerobot.policies.encoders import ImageEncoder, TargetIdentity, build_encoder, target_ids
+from aod_lerobot.policies.encoders import TargetIdentity, build_policy_encoder, random_shift, target_ids
+from aod_lerobot.policies.saved import LoadsFromOwnFolder
 
 OBS_IMAGE = "observation.image"
 OBS_STATE = "observation.state"
@@ -26,19 +28,20 @@ def last_frame(x: Tensor, ndim: int) -> Tensor:
     return x[:, -1] if x.ndim == ndim + 1 else x
 
 
-class AODBCPolicy(PreTrainedPolicy):
+class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
     config_class = AODBCConfig
     name = "aod_bc"
 
-    def __init__(self, config: AODBCConfig, dataset_meta: object | None = None, **kwargs: object) -> None:
+    def __init__(self, config: AODBCConfig, dataset_meta: object | None = None, from_saved: bool = False, **kwargs: object) -> None:
         super().__init__(config)
         config.validate_features()
         self.config = config
         self.on_features = OBS_IMAGE_FEATURES in config.input_features
-        backbone, img_dim = build_encoder(config.encoder, config.image_feature_dim, config.pretrained_backbone_weights,
-                                          config.freeze_backbone or self.on_features)  # fmt: skip
         # One image normalisation (ImageNet's, inside ImageEncoder) on pixels and in the feature cache.
-        self.backbone = ImageEncoder(backbone, img_dim)
+        self.backbone = build_policy_encoder(config, config.freeze_backbone or self.on_features, from_saved) if config.use_image else None
+        img_dim = self.image_dim
+        if config.random_shift and self.on_features:
+            raise AODInputError("aod_bc: --policy.random_shift moves images, but the dataset holds per-image features (observation.view_features)")
         index = state_inputs(config.use_pose, config.use_distance)
         self.register_buffer("state_index", torch.tensor(index, dtype=torch.long), persistent=False)
         self.state_mlp = nn.Sequential(nn.Linear(len(index), config.state_feature_dim), nn.ReLU())
@@ -67,23 +70,29 @@ class AODBCPolicy(PreTrainedPolicy):
         self._actions: deque[Tensor] = deque(maxlen=self.config.history)
 
     @property
-    def encoder(self) -> nn.Module:
-        return self.backbone
+    def image_dim(self) -> int:
+        return self.backbone.dim if self.backbone is not None else 0
 
-    @classmethod
-    def _load_as_safetensor(cls, model: AODBCPolicy, model_file: str, map_location: str, strict: bool) -> AODBCPolicy:
-        # A checkpoint that does not fit the architecture is an error, never a half-random policy.
-        return super()._load_as_safetensor(model, model_file, map_location, True)
+    @property
+    def encoder(self) -> nn.Module:
+        if self.backbone is None:
+            raise AODInputError("this aod_bc policy reads no image (use_image=false): it has no image encoder to take or run")
+        return self.backbone
 
     def frame_features(self, batch: dict[str, Tensor]) -> Tensor:
         """(..., image features + state embedding) of every frame the batch holds."""
+        state = batch[OBS_STATE].index_select(-1, self.state_index)
+        if self.backbone is None:
+            return self.state_mlp(state)
         if OBS_IMAGE_FEATURES in batch:
             image_features = batch[OBS_IMAGE_FEATURES]
         else:
             image = batch[OBS_IMAGE]
             lead = image.shape[:-3]
-            image_features = self.backbone(image.reshape(-1, *image.shape[-3:])).reshape(*lead, -1)
-        state = batch[OBS_STATE].index_select(-1, self.state_index)
+            flat = image.reshape(-1, *image.shape[-3:])
+            if self.training:
+                flat = random_shift(flat, self.config.random_shift)
+            image_features = self.backbone(flat).reshape(*lead, -1)
         return torch.cat([image_features, self.state_mlp(state)], dim=-1)
 
     def _head(self, frames: Tensor, past_actions: Tensor | None, batch: dict[str, Tensor]) -> Tensor:

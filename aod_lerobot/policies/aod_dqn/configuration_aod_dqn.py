@@ -8,6 +8,7 @@ from lerobot.configs import PreTrainedConfig
 
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.policies.online import OnlineRLConfig
+from aod_lerobot.ranges import POSITIVE, UNIT, ranged
 
 VARIANTS = ("dqn", "dqn_c", "d3qn", "d3qn_c")
 
@@ -25,18 +26,16 @@ class AODDQNConfig(OnlineRLConfig):
     """
 
     variant: str = "dqn"
-    optimizer_lr: float = 1e-4
+    optimizer_lr: float = ranged(1e-4, POSITIVE)
     # `select_action` takes a random move with this probability, as DQN is evaluated (Mnih et al. 2015:
     # epsilon = 0.05): a greedy Q-policy without memory can loop between two states until the step
     # limit. The move is drawn among those the observation's feasible-action mask allows. 0: greedy.
-    eval_epsilon: float = 0.05
+    eval_epsilon: float = ranged(0.05, UNIT)
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.variant not in VARIANTS:
             raise AODInputError(f"aod_dqn: variant must be one of {', '.join(VARIANTS)}, got {self.variant!r}")
-        if not 0.0 <= self.eval_epsilon <= 1.0:
-            raise AODInputError(f"aod_dqn: eval_epsilon must be in [0, 1], got {self.eval_epsilon}")
 
     @property
     def dueling(self) -> bool:

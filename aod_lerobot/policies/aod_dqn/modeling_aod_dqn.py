@@ -32,10 +32,10 @@ class AODDQNPolicy(OnlineRLPolicy, PreTrainedPolicy):
     config_class = AODDQNConfig
     name = "aod_dqn"
 
-    def __init__(self, config: AODDQNConfig, dataset_meta: object | None = None, **kwargs: object) -> None:
+    def __init__(self, config: AODDQNConfig, dataset_meta: object | None = None, from_saved: bool = False, **kwargs: object) -> None:
         super().__init__(config)
         self.config = config
-        self.q = QHead(self.build_stream(config), config.hidden_dim, config.n_actions, config.dueling)
+        self.q = QHead(self.build_stream(config, from_saved), config.hidden_dim, config.n_actions, config.dueling)
         self._explore = torch.Generator().manual_seed(0)  # the evaluation's exploration: its own stream, the same every run
 
     def q_values(self, batch: dict[str, Tensor]) -> Tensor:

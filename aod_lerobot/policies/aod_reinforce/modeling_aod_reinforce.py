@@ -15,10 +15,10 @@ class AODReinforcePolicy(OnlineRLPolicy, PreTrainedPolicy):
     config_class = AODReinforceConfig
     name = "aod_reinforce"
 
-    def __init__(self, config: AODReinforceConfig, dataset_meta: object | None = None, **kwargs: object) -> None:
+    def __init__(self, config: AODReinforceConfig, dataset_meta: object | None = None, from_saved: bool = False, **kwargs: object) -> None:
         super().__init__(config)
         self.config = config
-        n = self.build_stream(config)
+        n = self.build_stream(config, from_saved)
         self.actor = mlp(n, config.hidden_dim, config.n_actions)
         self.critic = mlp(n, config.hidden_dim, 1)
 

@@ -11,6 +11,7 @@ from aod_lerobot.avdb.scene import ACTIONS
 from aod_lerobot.cmg.features import GFEConfig
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.policies.encoders import check_encoder_name
+from aod_lerobot.ranges import COUNT, DECAY, NON_NEGATIVE, NON_NEGATIVE_INT, POSITIVE, check_config, ranged
 
 ACTION_SELECTIONS = ("argmax", "sample")
 DISCRIMINATOR_INPUTS = ("state", "state+image", "transition")
@@ -60,33 +61,33 @@ class GAILAODConfig(PreTrainedConfig):
 
     n_obs_steps: int = 1
     n_actions: int = len(ACTIONS)
-    lstm_hidden_size: int = 1024
-    window: int = 8
+    lstm_hidden_size: int = ranged(1024, COUNT)
+    window: int = ranged(8, COUNT)
     action_selection: str = "argmax"
     use_cmg_feature: bool = True
     use_pose: bool = False
     use_distance: bool = False  # the target's distance from depth (observation.state[14:16])
     use_identity: bool = False  # an embedding of the target's identity (the task string's instance)
-    identity_dim: int = 16
+    identity_dim: int = ranged(16, COUNT)
     encoder: str = "cnn"
     pretrained_backbone_weights: str | None = None
     freeze_backbone: bool = False
-    image_feature_dim: int = 128
+    image_feature_dim: int = ranged(128, COUNT)
     # Set when the policy trains on per-image features (`observation.view_features`): the fingerprint
     # of the frozen encoder and resolution they were computed with; any other features are refused.
     image_features_fingerprint: str | None = None
     image_resolution: list[int] | None = None  # (W, H) the features were computed at
-    state_embed_dim: int = 64
-    head_hidden_dim: int = 256
+    state_embed_dim: int = ranged(64, COUNT)
+    head_hidden_dim: int = ranged(256, COUNT)
     discriminator_input: str = "transition"
-    discriminator_hidden_dim: int = 256
+    discriminator_hidden_dim: int = ranged(256, COUNT)
     discriminator_absorbing: bool = True
     mask_infeasible_actions: bool = False
-    gfe_n_step: int = 3
+    gfe_n_step: int = ranged(3, NON_NEGATIVE_INT)
     gfe_time_unit: str = "task"
-    gfe_tau: float = 50.0
-    optimizer_lr: float = 3e-4
-    optimizer_weight_decay: float = 0.0
+    gfe_tau: float = ranged(50.0, DECAY)
+    optimizer_lr: float = ranged(3e-4, POSITIVE)
+    optimizer_weight_decay: float = ranged(0.0, NON_NEGATIVE)
     # Images are normalised inside the model (ImageNet statistics), so that lerobot's processors and
     # torchrl's rollouts feed the networks the same numbers; nothing else needs rescaling.
     normalization_mapping: dict[str, NormalizationMode] = field(
@@ -95,6 +96,7 @@ class GAILAODConfig(PreTrainedConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        check_config(self, "--policy.")
         check_encoder_name(self.encoder)
         GFEConfig(self.gfe_n_step, self.gfe_time_unit, self.gfe_tau)
         if self.action_selection not in ACTION_SELECTIONS:

@@ -25,8 +25,9 @@ from aod_lerobot.avdb.state import BOX, DISTANCE, FEASIBLE, state_inputs
 from aod_lerobot.cmg.features import GFE_DIM
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.policies.checks import check_dataset
-from aod_lerobot.policies.encoders import ImageEncoder, ObservationFusion, build_encoder, mlp, target_ids
+from aod_lerobot.policies.encoders import ObservationFusion, build_policy_encoder, mlp, target_ids
 from aod_lerobot.policies.gail_aod.configuration_gail_aod import OBS_CMG, OBS_IMAGE, OBS_IMAGE_FEATURES, OBS_STATE, GAILAODConfig
+from aod_lerobot.policies.saved import LoadsFromOwnFolder
 
 ACTION = "action"
 # What a transition discriminator reads of the state before and after the action: box, mask, distance.
@@ -87,21 +88,19 @@ class Discriminator(nn.Module):
         return self.net(torch.cat([observation, action.to(observation.dtype)], dim=-1))
 
 
-class GAILAODPolicy(PreTrainedPolicy):
+class GAILAODPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
     config_class = GAILAODConfig
     name = "gail_aod"
 
-    def __init__(self, config: GAILAODConfig, dataset_meta: object | None = None, **kwargs: object) -> None:
+    def __init__(self, config: GAILAODConfig, dataset_meta: object | None = None, from_saved: bool = False, **kwargs: object) -> None:
         super().__init__(config)
         config.validate_features()
         self.config = config
         on_features = config.image_key == OBS_IMAGE_FEATURES
         # Trained on per-image features, the policy still carries the (frozen) encoder they came from,
         # so that it runs on raw pixels at evaluation (aod eval, lerobot-eval).
-        backbone, img_dim = build_encoder(
-            config.encoder, config.image_feature_dim, config.pretrained_backbone_weights, freeze=config.freeze_backbone or on_features
-        )
-        self.encoder = ImageEncoder(backbone, img_dim)
+        self.encoder = build_policy_encoder(config, config.freeze_backbone or on_features, from_saved)
+        img_dim = self.encoder.dim
         identity_dim = config.identity_dim if config.use_identity else 0
         self.state_index = state_inputs(config.use_pose, config.use_distance)
         self.step_input = ObservationFusion(self.state_index, config.state_embed_dim, identity_dim)
@@ -122,11 +121,6 @@ class GAILAODPolicy(PreTrainedPolicy):
         self.reset()
 
     # -- lerobot API ------------------------------------------------------------------------------
-    @classmethod
-    def _load_as_safetensor(cls, model: GAILAODPolicy, model_file: str, map_location: str, strict: bool) -> GAILAODPolicy:
-        # A checkpoint that does not fit the architecture is an error, never a half-random policy.
-        return super()._load_as_safetensor(model, model_file, map_location, True)
-
     def get_optim_params(self) -> list[nn.Parameter]:
         """The generator's trainable parameters (the discriminator has its own optimiser)."""
         skip = {id(p) for p in self.discriminator.parameters()}
