@@ -24,7 +24,7 @@ from common import demo_scans, mean_std, train_lerobot
 from aod_lerobot.demo import DemoConfig
 from aod_lerobot.eval import run_long_term
 from aod_lerobot.eval.agents import LeRobotAgent, make_eval_agent
-from aod_lerobot.eval.analysis import action_probability_by_box, failure_geometry
+from aod_lerobot.eval.analysis import action_probability_by_box, decision_accuracy, failure_geometry
 
 VARIANTS = {
     "paper": [],
@@ -50,6 +50,22 @@ def sensitivity(ckpt: Path, train: list[Path], ue: list[Path]) -> dict:
     """P(forward) by the box's offset from the image centre, beside the expert's, in train and unseen homes."""
     agent = LeRobotAgent(ckpt)
     return {part: action_probability_by_box(agent, scans, n_states=150) for part, scans in (("train", train), ("ue", ue))}
+
+
+def decisions(ckpt: Path, parts: dict[str, list[Path]]) -> dict:
+    """Per-decision accuracy against the exact expert (task starts: a move; goal states: done), per part."""
+    agent = LeRobotAgent(ckpt)
+    return {part: decision_accuracy(agent, scans, n_states=200) for part, scans in parts.items()}
+
+
+def decision_table(results: dict) -> str:
+    lines = ["| inputs | move: train | move: KE | move: UE | done: train | done: KE | done: UE |", "|---|---|---|---|---|---|---|"]
+    for variant, runs in results.items():
+        rows = [r["decisions"] for r in runs.values() if "decisions" in r]
+        if rows:
+            cells = [mean_std([r[p][k]["accuracy"] for r in rows]) for k in ("move", "done") for p in ("train", "ke", "ue")]
+            lines.append(f"| {variant} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def sensitivity_table(results: dict) -> str:
@@ -152,8 +168,10 @@ def main() -> None:
             run = args.out / "runs" / f"{variant.replace(' + ', '_').replace(' ', '_')}_seed{seed}"
             ckpt = run / "checkpoints" / "last" / "pretrained_model"
             if str(seed) in runs:
-                if "box_sensitivity" not in runs[str(seed)] and ckpt.is_dir():  # a run from before the measure existed
-                    runs[str(seed)]["box_sensitivity"] = sensitivity(ckpt, train, ue)
+                row = runs[str(seed)]
+                if ckpt.is_dir() and ("box_sensitivity" not in row or "decisions" not in row):  # a run from before these measures
+                    row.setdefault("box_sensitivity", sensitivity(ckpt, train, ue))
+                    row.setdefault("decisions", decisions(ckpt, {"train": train, "ke": ke, "ue": ue}))
                     save(results, store)
                 continue
             trained = train_lerobot("aod_bc", dataset, "local/aod_optimal_demo", run, args.steps, 64, seed, VARIANTS[variant])
@@ -162,6 +180,7 @@ def main() -> None:
             row["ke"] = evaluate(trained["ckpt"], ke, tasks, geometry=True)
             row["ue"] = evaluate(trained["ckpt"], ue, tasks, geometry=True)
             row["box_sensitivity"] = sensitivity(trained["ckpt"], train, ue)
+            row["decisions"] = decisions(trained["ckpt"], {"train": train, "ke": ke, "ue": ue})
             runs[str(seed)] = row
             print(f"{variant} seed {seed}: train {row['train']['sr']:.3f}, KE {row['ke']['sr']:.3f} ({row['ke']['tasks']} tasks), "
                   f"UE {row['ue']['sr']:.3f} ({row['ue']['tasks']} tasks), trained in {trained['seconds']:.0f} s", flush=True)  # fmt: skip
@@ -170,6 +189,8 @@ def main() -> None:
     print(f"\n## aod_bc by inputs: {tasks} tasks per test scan, {args.train_tasks_per_scene} per train scan (mean ± std over seeds)\n")
     print(table(results) + "\n")
     print(lost_table(results) + "\n")
+    print("Per-decision accuracy against the exact expert (200 task starts and 200 goal states per scan)\n")
+    print(decision_table(results) + "\n")
     print("P(forward) by the box centre's offset from the image centre (policy / exact expert's share of states where forward is optimal)\n")
     print(sensitivity_table(results))
 

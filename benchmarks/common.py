@@ -18,14 +18,9 @@ from aod_lerobot.eval.agents import make_eval_agent
 from aod_lerobot.reproduce.report import fmt, mean_std  # noqa: F401 - the benchmark scripts take them from here
 
 _SPS = re.compile(r"smp/s:(\d+)")
-_LOSS = re.compile(r"step:(\d+(?:\.\d+)?[KMB]?) .*?loss:([0-9.]+)")
-_BIG = {"": 1, "K": 10**3, "M": 10**6, "B": 10**9}
-
-
-def _steps(text: str) -> int:
-    """lerobot's `format_big_number` read back: "1K" -> 1000."""
-    suffix = text[-1] if text[-1] in _BIG else ""
-    return round(float(text[: len(text) - len(suffix)]) * _BIG[suffix])
+# lerobot logs the step rounded ("step:2K" from 1,500 on): the k-th log line is step k * log_freq instead.
+_LOSS = re.compile(r"step:\S+ .*?loss:([0-9.]+)")
+_LOG_FREQ = re.compile(r"--log_freq=(\d+)")
 
 
 def demo_scans(demo: Path) -> tuple[list[Path], list[Path], str]:
@@ -47,7 +42,8 @@ def train_lerobot(policy_type: str, dataset: Path, repo_id: str, out: Path, step
         raise RuntimeError(proc.stdout[-3000:] + proc.stderr[-3000:])
     log = proc.stdout + proc.stderr
     rates = [int(m) for m in _SPS.findall(log)]
-    curve = [[_steps(step), float(loss)] for step, loss in _LOSS.findall(log)]  # the training loss every log_freq steps
+    freq = int(next((m.group(1) for a in cmd if (m := _LOG_FREQ.fullmatch(a))), "200"))  # lerobot's default log_freq
+    curve = [[(k + 1) * freq, float(loss)] for k, loss in enumerate(_LOSS.findall(log))]  # the training loss every log_freq steps
     return {"ckpt": out / "checkpoints" / "last" / "pretrained_model", "seconds": seconds, "samples_per_s": rates[-1] if rates else float("nan"),
             "loss_curve": curve}  # fmt: skip
 

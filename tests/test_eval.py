@@ -178,3 +178,25 @@ def test_episode_viewer_draws_a_run(synth_root: Path, tmp_path: Path) -> None:
     (run / "tasks.jsonl").write_text("\n".join([lines[0], json.dumps({k: v for k, v in json.loads(lines[1]).items() if k != "path"})]))
     with pytest.raises(AODInputError, match="line 2: lacks the field"):
         show_episode(run / "tasks.jsonl", 1, tmp_path / "x.png")
+
+
+def test_the_failure_analysis_accounts_for_every_task(synth_root: Path, bc_checkpoint: Path) -> None:
+    """failure_geometry counts every task once and every target_lost once; the policy measures run on a
+    trained aod_bc and stay within their ranges; the exact expert's forward share falls at the image edge."""
+    from aod_lerobot.eval.agents import LeRobotAgent
+    from aod_lerobot.eval.analysis import action_probability_by_box, decision_accuracy, failure_geometry
+
+    scan = synth_root / "Home_002_1"
+    summary, results = run_long_term(make_agent("random", 0), [scan], tasks_per_scene=40, seed=0, resolution=(80, 45), progress=False)
+    geo = failure_geometry(results, [scan])
+    assert sum(c["tasks"] for c in geo["start_box"].values()) == 40 == sum(c["tasks"] for c in geo["optimal_length"].values())
+    lost = summary["failures"].get("target_lost", 0)
+    assert sum(geo["target_lost"]["by_action"].values()) == lost == sum(geo["target_lost"]["by_box_before"].values())
+    assert sum(c["sr"] * c["tasks"] for c in geo["start_box"].values()) == pytest.approx(summary["successes"])
+    agent = LeRobotAgent(bc_checkpoint)
+    by_box = action_probability_by_box(agent, [scan], n_states=60)
+    assert sum(b["states"] for b in by_box.values()) == 60 and all(0 <= b["policy"] <= 1 and 0 <= b["expert"] <= 1 for b in by_box.values())
+    bins = list(by_box.values())
+    assert bins[0]["expert"] > bins[-1]["expert"]  # forward keeps a centred target in view more often than one at the edge
+    acc = decision_accuracy(agent, [scan], n_states=30)
+    assert acc["move"]["states"] == 30 and acc["done"]["states"] > 0 and all(0 <= v["accuracy"] <= 1 for v in acc.values())

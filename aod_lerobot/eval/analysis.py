@@ -10,7 +10,7 @@ the policy reads: a `forward` that loses a target whose box stood at the image's
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 from aod_lerobot.avdb.scene import Scene, load_scene
@@ -67,47 +67,88 @@ def failure_geometry(results: Iterable[TaskResult], scans: Iterable[str | Path])
 OFFSET_BINS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5001)  # the box centre's distance from the image's centre line
 
 
-def action_probability_by_box(agent: object, scans: Iterable[str | Path], *, action: str = "forward", n_states: int = 300, seed: int = 0) -> dict:
-    """How a policy's probability of `action` follows the target's box: at up to `n_states` task starts
-    per scan (the target in view), by the box centre's horizontal distance from the image's centre
-    line, the policy's mean probability of `action` beside the share of those states where the exact
-    expert has it among its optimal moves. `agent` is a `LeRobotAgent` whose policy has `logits`
-    (aod_bc). A policy that reads the box's geometry lowers `forward` as the box nears the edge, as the
-    expert does, in a home it never saw as in its own."""
+def _policy_at(agent: object, scans: Iterable[str | Path], pick: Callable, seed: int) -> Iterator[tuple]:
+    """(scene, task, start image, the policy's logits (7,), the exact expert's optimal actions (7,)) at the
+    states `pick(env, rng)` names in each scan as (task, start image) pairs: the task's target, asked from
+    that image. `agent` is a `LeRobotAgent` whose policy has `logits` (aod_bc)."""
     import numpy as np
     import torch
 
-    from aod_lerobot.avdb.scene import ACTIONS
     from aod_lerobot.envs import AODEnv
     from aod_lerobot.expert.information import optimal_actions
     from aod_lerobot.expert.strategies import ExpertPlanner
 
-    a = ACTIONS.index(action)
     policy = agent.policy
     if not hasattr(policy, "logits"):
-        raise TypeError(f"{agent.name}: action_probability_by_box needs a policy with logits (aod_bc)")
-    sums = np.zeros((len(OFFSET_BINS) - 1, 3))  # states, policy probability, expert's share
+        raise TypeError(f"{agent.name}: the policy measures need a policy with logits (aod_bc)")
     rng = np.random.default_rng(seed)
     for scan in scans:
         env = AODEnv([scan], resolution=agent.resolution)
         env.reset(seed=seed)
         planner = ExpertPlanner(env.scene_tasks)
-        tasks = env.task_list
         optimal: dict[int, np.ndarray] = {}
-        for k in rng.permutation(len(tasks))[:n_states]:
-            task = tasks[int(k)]
-            obs, info = env.reset(options={"scene": task.scene, "start": task.start, "target": task.target})
-            x = box_centre_x(env.scene, task.start, task.target)
-            if x is None:
-                continue
-            b = int(np.searchsorted(OFFSET_BINS, abs(x - 0.5), side="right") - 1)
+        for task, start in pick(env, rng):
+            obs, _ = env.reset(options={"scene": task.scene, "start": start, "target": task.target})
             agent.reset_task(env)
             with torch.inference_mode():
-                p = torch.softmax(policy.logits(agent.batch(obs, env)), -1)[0, a].item()
+                logits = policy.logits(agent.batch(obs, env))[0]
             if env.target_id not in optimal:
                 optimal[env.target_id] = optimal_actions(planner, env.target_id)
-            sums[b] += (1, p, optimal[env.target_id][env.scene.index[task.start], a])
+            yield env.scene, task, start, logits, optimal[env.target_id][env.scene.index[start]]
+
+
+def action_probability_by_box(agent: object, scans: Iterable[str | Path], *, action: str = "forward", n_states: int = 300, seed: int = 0) -> dict:
+    """How a policy's probability of `action` follows the target's box: at up to `n_states` task starts
+    per scan (the target in view), by the box centre's horizontal distance from the image's centre
+    line, the policy's mean probability of `action` beside the share of those states where the exact
+    expert has it among its optimal moves. A policy that reads the box's geometry lowers `forward` as the
+    box nears the edge, as the expert does, in a home it never saw as in its own."""
+    import numpy as np
+    import torch
+
+    from aod_lerobot.avdb.scene import ACTIONS
+
+    a = ACTIONS.index(action)
+
+    def starts(env: object, rng: np.random.Generator) -> list:
+        tasks = env.task_list
+        return [(tasks[int(k)], tasks[int(k)].start) for k in rng.permutation(len(tasks))[:n_states]]
+
+    sums = np.zeros((len(OFFSET_BINS) - 1, 3))  # states, policy probability, expert's share
+    for scene, task, start, logits, optimal in _policy_at(agent, scans, starts, seed):
+        x = box_centre_x(scene, start, task.target)
+        if x is not None:
+            b = int(np.searchsorted(OFFSET_BINS, abs(x - 0.5), side="right") - 1)
+            sums[b] += (1, torch.softmax(logits, -1)[a].item(), optimal[a])
     return {
         f"{lo:.1f}-{min(hi, 0.5):.1f}": {"states": int(n), "policy": float(s / n), "expert": float(e / n)}
-        for (lo, hi), (n, s, e) in zip(zip(OFFSET_BINS, OFFSET_BINS[1:], strict=False), sums, strict=True) if n
+        for (lo, hi), (n, s, e) in zip(zip(OFFSET_BINS, OFFSET_BINS[1:], strict=False), sums, strict=True)
+        if n
     }
+
+
+def decision_accuracy(agent: object, scans: Iterable[str | Path], *, n_states: int = 400, seed: int = 0) -> dict:
+    """A policy's per-decision accuracy against the exact expert, comparable with the information bound
+    (`expert.information`): at up to `n_states` task starts per scan, the share where the policy's
+    greedy action is among the expert's optimal moves ("move"), and at as many goal states (the target
+    in view within the goal distance), the share where it is `done` ("done"). SR needs nearly every
+    decision of a task right; this says how far from that each decision is."""
+    import numpy as np
+
+    from aod_lerobot.avdb.scene import ACTIONS
+
+    done = ACTIONS.index("done")
+
+    def starts_and_goals(env: object, rng: np.random.Generator) -> list:
+        tasks = env.task_list
+        names = env.scene.image_names
+        goals = [(t, names[int(g)]) for t in tasks[:: max(1, len(tasks) // n_states)] for g in np.nonzero(env.scene_tasks.goals(t.target_id))[0][:1]]
+        return [(tasks[int(k)], tasks[int(k)].start) for k in rng.permutation(len(tasks))[:n_states]] + goals[:n_states]
+
+    hits = {"move": [0, 0], "done": [0, 0]}
+    for _, task, start, logits, optimal in _policy_at(agent, scans, starts_and_goals, seed):
+        a = int(logits.argmax())
+        kind = "move" if start == task.start else "done"
+        hits[kind][0] += 1
+        hits[kind][1] += bool(optimal[a]) if kind == "move" else a == done
+    return {k: {"states": n, "accuracy": h / n if n else float("nan")} for k, (n, h) in hits.items()}
