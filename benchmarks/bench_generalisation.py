@@ -46,16 +46,17 @@ def evaluate(ckpt: Path, scans: list[Path], tasks: int | str, geometry: bool) ->
     return keep
 
 
-def sensitivity(ckpt: Path, train: list[Path], ue: list[Path]) -> dict:
-    """P(forward) by the box's offset from the image centre, beside the expert's, in train and unseen homes."""
+def add_policy_measures(row: dict, ckpt: Path, parts: dict[str, list[Path]]) -> None:
+    """The measures of a trained policy a row lacks, with one agent: P(forward) by the box's offset from the
+    image centre beside the expert's (train and unseen homes), and the per-decision accuracy against the
+    exact expert (task starts: a move; goal states: done) per part."""
+    if "box_sensitivity" in row and "decisions" in row:
+        return
     agent = LeRobotAgent(ckpt)
-    return {part: action_probability_by_box(agent, scans, n_states=150) for part, scans in (("train", train), ("ue", ue))}
-
-
-def decisions(ckpt: Path, parts: dict[str, list[Path]]) -> dict:
-    """Per-decision accuracy against the exact expert (task starts: a move; goal states: done), per part."""
-    agent = LeRobotAgent(ckpt)
-    return {part: decision_accuracy(agent, scans, n_states=200) for part, scans in parts.items()}
+    if "box_sensitivity" not in row:
+        row["box_sensitivity"] = {part: action_probability_by_box(agent, parts[part], n_states=150) for part in ("train", "ue")}
+    if "decisions" not in row:
+        row["decisions"] = {part: decision_accuracy(agent, scans, n_states=200) for part, scans in parts.items()}
 
 
 def decision_table(results: dict) -> str:
@@ -159,6 +160,7 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     ke, ue, train_json = demo_scans(args.demo)
     train = [Path(p) for p in json.loads(train_json)]
+    parts = {"train": train, "ke": ke, "ue": ue}
     dataset = args.demo / "lerobot" / "aod_optimal_demo"
     store = args.out / "results.json"
     results: dict = json.loads(store.read_text()) if store.is_file() else {}
@@ -170,8 +172,7 @@ def main() -> None:
             if str(seed) in runs:
                 row = runs[str(seed)]
                 if ckpt.is_dir() and ("box_sensitivity" not in row or "decisions" not in row):  # a run from before these measures
-                    row.setdefault("box_sensitivity", sensitivity(ckpt, train, ue))
-                    row.setdefault("decisions", decisions(ckpt, {"train": train, "ke": ke, "ue": ue}))
+                    add_policy_measures(row, ckpt, parts)
                     save(results, store)
                 continue
             trained = train_lerobot("aod_bc", dataset, "local/aod_optimal_demo", run, args.steps, 64, seed, VARIANTS[variant])
@@ -179,8 +180,7 @@ def main() -> None:
             row["train"] = evaluate(trained["ckpt"], train, args.train_tasks_per_scene, geometry=False)
             row["ke"] = evaluate(trained["ckpt"], ke, tasks, geometry=True)
             row["ue"] = evaluate(trained["ckpt"], ue, tasks, geometry=True)
-            row["box_sensitivity"] = sensitivity(trained["ckpt"], train, ue)
-            row["decisions"] = decisions(trained["ckpt"], {"train": train, "ke": ke, "ue": ue})
+            add_policy_measures(row, trained["ckpt"], parts)
             runs[str(seed)] = row
             print(f"{variant} seed {seed}: train {row['train']['sr']:.3f}, KE {row['ke']['sr']:.3f} ({row['ke']['tasks']} tasks), "
                   f"UE {row['ue']['sr']:.3f} ({row['ue']['tasks']} tasks), trained in {trained['seconds']:.0f} s", flush=True)  # fmt: skip
