@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 from typing import NoReturn
 
+from aod_lerobot.cmg.memory import CMG_MODES
 from aod_lerobot.cmg.odometry import ODOMETRY_MODELS
 from aod_lerobot.demo import DemoConfig
 from aod_lerobot.errors import AODInputError, ConfigFieldError
@@ -189,7 +190,7 @@ def _cmd_dataset_pull(args: argparse.Namespace) -> int:
 def _cmd_eval(args: argparse.Namespace) -> int:
     from aod_lerobot.avdb.scene import find_scans
     from aod_lerobot.avdb.synth.generate import split_scans
-    from aod_lerobot.eval import make_agent, markdown_table, run_long_term, write_results
+    from aod_lerobot.eval import make_agent, run_long_term
 
     scans = find_scans(args.scenes) if args.scenes else split_scans(args.split_file, args.split, args.scenes_root)
     if args.memory_dir is not None and not args.memory_continue:
@@ -197,15 +198,27 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         if held:
             raise AODInputError(f"--memory-dir {args.memory_dir} already holds the memory of {', '.join(p.name for p in held)} (an earlier or a killed "
                                 "run's): this task sequence would start from it. Pass --memory-continue if meant, or an empty --memory-dir")  # fmt: skip
+    if args.cmg_mode != "paper" and not args.cmg:
+        raise AODInputError(f"--cmg-mode {args.cmg_mode} is a mode of the memory's decisions: pass --cmg too")
     agent = make_agent(args.policy, seed=args.seed)
     resolution = getattr(agent, "resolution", (160, 90))  # a learned policy sees what it was trained on
+    if args.batched:
+        from aod_lerobot.eval.batched import can_batch, run_batched
+
+        if args.cmg or args.memory_dir is not None or args.memory_from is not None or not can_batch(agent):
+            raise AODInputError("--batched evaluates a policy without memory (a saved lerobot policy that reads no CMG feature, or the expert): "
+                                "leave out --cmg, --memory-dir and --memory-from, or run without --batched")  # fmt: skip
+        summary, results = run_batched(agent, scans, tasks_per_scene=args.tasks_per_scene, seed=args.seed, resolution=resolution, max_steps=args.max_steps,
+                                       batch_size=args.batch_size)  # fmt: skip
+        return _report_eval(args.out, summary, results)
     if args.cmg or getattr(agent, "uses_cmg_feature", False):
         from aod_lerobot.cmg import CMGAgent, CMGConfig
 
         if not args.cmg:
             print(f"{agent.name} takes the CMG feature (observation.cmg): it runs with the feature of a live CMG, memory decisions off "
                   "(--cmg adds Algorithm 1's plan and remembered actions)")  # fmt: skip
-        config = CMGConfig(args.cmg_odometry, args.odometry_noise, args.view_tol, _gfe(args, getattr(agent, "gfe_config", None)), args.seed)
+        config = CMGConfig(args.cmg_odometry, args.odometry_noise, args.view_tol, _gfe(args, getattr(agent, "gfe_config", None)), args.seed,
+                           args.cmg_mode)  # fmt: skip
         agent = CMGAgent(agent, u_th=args.u_th, config=config, memory_dir=args.memory_dir, use_memory=args.cmg)
     carried = None
     if args.memory_from:
@@ -218,7 +231,13 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     summary, results = run_long_term(agent, scans, tasks_per_scene=args.tasks_per_scene, seed=args.seed, resolution=resolution, max_steps=args.max_steps)
     if carried is not None:
         summary["memory_from"] = carried
-    path = write_results(args.out, summary, results)
+    return _report_eval(args.out, summary, results)
+
+
+def _report_eval(out: Path, summary: dict, results: list) -> int:
+    from aod_lerobot.eval import markdown_table, write_results
+
+    path = write_results(out, summary, results)
     print(markdown_table(summary))
     print(f"failures: {summary['failures']}")
     print(f"results: {path}")
@@ -344,7 +363,13 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--max-steps", type=COUNT.arg(), default=100)
     ev.add_argument("--seed", type=SEED.arg(), default=0)
     ev.add_argument("--out", required=True, type=Path)
+    ev.add_argument("--batched", action="store_true",
+                    help="many tasks a step on the scans' lookup tables (a policy without memory; the same results, no single-decision ADT)")  # fmt: skip
+    ev.add_argument("--batch-size", type=COUNT.arg(), default=256, help="tasks stepped together with --batched")
     ev.add_argument("--cmg", action="store_true", help="wrap the policy in the CMG memory (Algorithm 1)")
+    ev.add_argument("--cmg-mode", choices=CMG_MODES, default="paper",
+                    help="paper: Algorithm 1 as published (memory of successes); lifelong: also remembers failures (their actions are vetoed "
+                         "on a later visit) and where each target was seen, and plans on the robot's own map first")  # fmt: skip
     ev.add_argument("--u-th", type=UNIT.arg(), default=0.5, help="IoU threshold of eq. (7)")
     ev.add_argument("--cmg-odometry", choices=ODOMETRY_MODELS, default="measured",
                     help="measured: each move's pose change as odometry reports it (ours, default); eq6: the paper's idealised model")  # fmt: skip

@@ -174,6 +174,48 @@ MUTANTS: dict[str, tuple[str, str, str, list[str]]] = {
         "        if False:\n            raise AODInputError",
         ["tests/test_reliability.py::test_numbers_outside_their_range_are_refused_at_the_door"],
     ),
+    "lifelong memory: no veto": (
+        "aod_lerobot/cmg/algorithm.py",
+        '        if action not in vetoed:\n            return action, "policy"',
+        '        if True:\n            return action, "policy"',
+        ["tests/test_lifelong_memory.py::test_a_veto_fires_on_a_planted_failure_and_changes_the_action"],
+    ),
+    "lifelong memory: a veto ignores the box": (
+        "aod_lerobot/cmg/graph.py",
+        "if boxes_agree(box, f.box, u_th)}",
+        "}",
+        ["tests/test_lifelong_memory.py::test_a_veto_fires_on_a_planted_failure_and_changes_the_action"],
+    ),
+    "lifelong memory: a loop's veto on its last step": (
+        "aod_lerobot/cmg/memory.py",
+        '    if failure != "max_steps":\n        return len(steps) - 1',
+        "    if True:\n        return len(steps) - 1",
+        ["tests/test_lifelong_memory.py::test_the_failure_is_attributed_to_the_step_that_caused_it"],
+    ),
+    "map plan through nodes the target was never seen from": (
+        "aod_lerobot/cmg/graph.py",
+        "allowed = {n for n, at in self.seen.items() if at.get(target) is not None} | ends",
+        "allowed = set(self.out) | ends",
+        ["tests/test_lifelong_memory.py::test_map_planning_keeps_the_target_in_view_over_moves_never_remembered"],
+    ),
+    "lifelong memory never places the view a task ended on": (
+        "aod_lerobot/cmg/memory.py",
+        "            if moved and agent_pos is not None",
+        "            if False and agent_pos is not None",
+        ["tests/test_lifelong_memory.py::test_lifelong_memory_learns_the_home_behind_a_flawed_policy"],
+    ),
+    "batched eval: the LSTM keeps finished rows": (
+        "aod_lerobot/policies/gail_aod/modeling_gail_aod.py",
+        "            self._hidden = (self._hidden[0][:, index], self._hidden[1][:, index])",
+        "            pass",
+        ["tests/test_batched_eval.py::test_batched_keeps_each_rows_recurrent_state"],
+    ),
+    "batched eval: done succeeds anywhere in view": (
+        "aod_lerobot/eval/batched.py",
+        "        if tables.goal[t, cur]:",
+        "        if tables.in_view[t, cur]:",
+        ["tests/test_batched_eval.py::test_batched_done_rules"],
+    ),
 }
 
 

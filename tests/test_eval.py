@@ -130,7 +130,7 @@ def test_spl_all_tasks_and_branch_share(synth_root: Path) -> None:
     env.reset(seed=0)
     assert expert["tasks"] == len(env.task_list) == len({(r.start, r.target) for r in results})
     assert expert["sr"] == 1.0 and expert["spl"] == pytest.approx(1.0)
-    assert expert["branch_share"] == {"plan": 0.0, "memory": 0.0, "policy": 1.0}
+    assert expert["branch_share"] == {"map": 0.0, "plan": 0.0, "memory": 0.0, "veto": 0.0, "policy": 1.0}
     rnd, _ = run_long_term(make_agent("random", seed=1), scans, tasks_per_scene=30, seed=4, progress=False)
     assert rnd["spl"] <= rnd["sr"]
 

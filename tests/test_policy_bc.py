@@ -128,11 +128,12 @@ def test_pose_input_is_off_by_default(bc_dataset: Path) -> None:
 
 
 def test_lerobot_eval_runs_on_avdb(bc_checkpoint: Path, synth_root: Path, tmp_path: Path) -> None:
+    """Stock lerobot-eval on the avdb env type, the lifelong memory deciding beside the policy."""
     exe = Path(sys.executable).with_name("lerobot-eval")
     cmd = [
         str(exe), "--env.type=avdb", "--env.discover_packages_path=aod_lerobot", f"--env.scene_dirs=[\"{synth_root / 'Home_002_1'}\"]",
         "--env.observation_width=80", "--env.observation_height=45", f"--policy.path={bc_checkpoint}", "--policy.device=cpu",
-        "--eval.n_episodes=2", "--eval.batch_size=1", f"--output_dir={tmp_path / 'eval'}",
+        "--eval.n_episodes=2", "--eval.batch_size=1", f"--output_dir={tmp_path / 'eval'}", "--env.cmg_mode=lifelong",
     ]  # fmt: skip
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]

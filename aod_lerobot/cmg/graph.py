@@ -10,6 +10,12 @@ moves that collided (`blocked`): structure the robot has seen, whatever the task
 The local memory (LM, Fig. 5b) holds, per node and target, the box and the action taken there; it is
 written only when a task succeeds, and the node where that task said `done` becomes an end state of
 the target.
+
+Beyond the paper, for the `lifelong` memory (`cmg.algorithm`): `failures` holds, per node and target,
+the actions that ended or caused a failed task there (with the box seen when they did), and `seen` the
+latest box of each target at each node on any task, success or not: what the robot knows of where a
+target is in view (None: seen out of view, e.g. where a move lost it), the map `map_plan` searches
+and what `vetoed` reads a move into a view without the target from. Algorithm 1 (`plan`) reads neither.
 """
 
 from __future__ import annotations
@@ -29,7 +35,8 @@ from aod_lerobot.avdb.scene import ACTIONS
 from aod_lerobot.errors import AODInputError
 
 FORMAT = "aod_lerobot.cmg"
-VERSION = 2
+VERSION = 3
+READS = (2, 3)  # version 2 files (before `failures` and `seen`) load with both empty
 DONE = ACTIONS.index("done")
 
 
@@ -54,6 +61,17 @@ class Memory:
 
 
 @dataclass
+class Failure:
+    box: tuple[float, float, float, float] | None  # the target's box when the action was taken (None: out of view)
+    kind: str  # the task's failure reason (done_too_far, target_lost, collision, max_steps, ...)
+
+
+def boxes_agree(a: tuple[float, ...] | None, b: tuple[float, ...] | None, u_th: float) -> bool:
+    """Eq. (7)'s test of a memory against the current view: IoU > u_th (two out-of-view boxes agree)."""
+    return (a is None and b is None) or iou(a, b) > u_th
+
+
+@dataclass
 class ContextualizedMemoryGraph:
     d: float  # translation step, metres
     alpha: float  # rotation step, radians
@@ -68,6 +86,8 @@ class ContextualizedMemoryGraph:
     blocked: set[tuple[int, int]] = field(default_factory=set)  # (node, action) that collided
     memory: dict[int, dict[int, Memory]] = field(default_factory=dict)  # node -> target -> LM entry
     end_states: dict[int, set[int]] = field(default_factory=dict)  # target -> nodes where done succeeded
+    failures: dict[int, dict[int, dict[int, Failure]]] = field(default_factory=dict)  # node -> target -> action -> failure
+    seen: dict[int, dict[int, tuple[float, float, float, float] | None]] = field(default_factory=dict)  # node -> target -> latest box (None: out of view)
     t: int = 0  # decisions so far over the scan's task sequence
     tasks: int = 0  # tasks so far over the scan's task sequence
 
@@ -83,6 +103,9 @@ class ContextualizedMemoryGraph:
         # The poses as an array, grown with the list: node search reads it every decision, and
         # converting the list each time costs more than the search.
         self._pose_array: tuple[list, np.ndarray, int] | None = None
+        # Bumped by every change that can change a map plan; `map_plan` caches its search per target on it.
+        self.revision = 0
+        self._to_end: dict[int, tuple[int, dict[int, tuple[int, int]]]] = {}
 
     def pose_array(self) -> np.ndarray:
         """(N, 3) the nodes' poses; rows appended to `poses` since the last call are copied in, and a
@@ -132,6 +155,9 @@ class ContextualizedMemoryGraph:
 
     def add_edge(self, u: int, action: int, v: int) -> None:
         old = self.edges.get((u, action))
+        if old == v:
+            return
+        self.revision += 1
         if old is not None and old != v:
             self.out[u].pop(action, None)
             if old not in self.out[u].values():
@@ -147,7 +173,9 @@ class ContextualizedMemoryGraph:
 
     def block(self, node: int, action: int) -> None:
         """A move from `node` collided: never take it from memory again."""
-        self.blocked.add((int(node), int(action)))
+        if (int(node), int(action)) not in self.blocked:
+            self.blocked.add((int(node), int(action)))
+            self.revision += 1
 
     # -- local memory -----------------------------------------------------------------------
     def commit(self, target: int, steps: list[tuple[int, tuple[float, float, float, float] | None, int]]) -> None:
@@ -161,10 +189,110 @@ class ContextualizedMemoryGraph:
             if box is not None:
                 self.memory.setdefault(node, {})[target] = Memory(tuple(float(v) for v in box), int(action))
                 latest[node] = int(action)
+            # An action a success took is no failure here (a loop's veto is a guess; this is evidence).
+            if self.failures.get(node, {}).get(target, {}).pop(int(action), None) is not None:
+                self.revision += 1
         ends = self.end_states.setdefault(target, set())
+        before = set(ends)
         ends -= {n for n, a in latest.items() if a != DONE}
         if steps and steps[-1][2] == DONE:
             ends.add(steps[-1][0])
+        if ends != before:
+            self.revision += 1
+
+    def fail(self, node: int, target: int, action: int, box: tuple[float, float, float, float] | None, kind: str) -> None:
+        """`action` at `node` ended or caused a failed task for `target` (lifelong memory); a `done` that
+        failed there also ends the node's life as an end state of the target (the object moved)."""
+        per = self.failures.setdefault(int(node), {}).setdefault(int(target), {})
+        if int(action) not in per:
+            self.revision += 1
+        if int(action) == DONE and int(node) in self.end_states.get(int(target), set()):
+            self.end_states[int(target)].discard(int(node))
+            self.revision += 1
+        per[int(action)] = Failure(None if box is None else tuple(float(v) for v in box), str(kind))
+
+    def vetoed(self, node: int, target: int, box: tuple[float, float, float, float] | None, u_th: float) -> set[int]:
+        """The actions that failed here for `target` while its box looked as it does now (IoU > u_th:
+        a failure remembered before the object moved vetoes nothing), and the moves from here into a
+        node where the target was last seen out of view (the view at a node does not depend on the way
+        there: one lost target closes every move the map knows into that view)."""
+        failed = {a for a, f in self.failures.get(node, {}).get(target, {}).items() if boxes_agree(box, f.box, u_th)}
+        hidden = {a for a, v in self.out.get(node, {}).items() if v != node and self.seen.get(v, {}).get(target, ()) is None}
+        return failed | hidden
+
+    def see(self, target: int, steps: list[tuple[int, tuple[float, float, float, float] | None, int]]) -> None:
+        """Record, at the nodes of a task's steps, the box of `target` there or None where it was out of
+        view, whatever the task's outcome."""
+        for node, box, _ in steps:
+            at = self.seen.setdefault(node, {})
+            new = None if box is None else tuple(float(v) for v in box)
+            if target not in at or (at[target] is None) != (new is None):
+                self.revision += 1
+            at[target] = new
+
+    def map_plan(self, start: int, target: int) -> list[int] | None:
+        """Actions of a shortest path on the robot's own map to a remembered end state of `target`,
+        ending with done: from any node, over any move the robot has made (never one that collided or
+        failed for this target), through nodes where the target was last seen in view. None when the
+        map holds no such path.
+
+        Every move costs one step, so a breadth-first search backwards from the end states is A* with
+        a zero heuristic; one search serves every start until the map changes (`revision`)."""
+        ends = self.end_states.get(target)
+        if not ends:
+            return None
+        if start in ends:
+            return [DONE]
+        table = self._map_table(target)
+        best = table.get(start)
+        if best is None:  # the start need not be seen yet (this task's view is recorded after it): one step into the table
+            steps = [(table[v][0], a) for a, v in sorted(self.out.get(start, {}).items()) if v in table and self._usable(start, a, v, target)]
+            if not steps:
+                return None
+            best = min(steps)
+            best = (best[0] + 1, best[1])
+        actions, node = [], start
+        while node not in ends:
+            _, a = table[node] if node in table else best
+            actions.append(a)
+            node = self.out[node][a]
+        return actions + [DONE]
+
+    def _usable(self, u: int, a: int, v: int, target: int) -> bool:
+        return u != v and (u, a) not in self.blocked and a not in self.failures.get(u, {}).get(target, {})
+
+    def _map_table(self, target: int) -> dict[int, tuple[int, int]]:
+        """node -> (steps to the nearest end state, the first action of that path) over the map of
+        nodes where `target` was seen in view; ties go to the lower action index."""
+        cached = self._to_end.get(target)
+        if cached is not None and cached[0] == self.revision:
+            return cached[1]
+        ends = self.end_states.get(target, set())
+        allowed = {n for n, at in self.seen.items() if at.get(target) is not None} | ends
+        into: dict[int, list[tuple[int, int]]] = {}
+        for u in allowed:
+            for a, v in self.out.get(u, {}).items():
+                if v in allowed and self._usable(u, a, v, target):
+                    into.setdefault(v, []).append((u, a))
+        table: dict[int, tuple[int, int]] = {}
+        frontier = sorted(ends)
+        dist = {n: 0 for n in frontier}
+        while frontier:
+            nxt = []
+            for v in frontier:
+                for u, a in into.get(v, []):
+                    if u in dist and dist[u] <= dist[v]:
+                        continue
+                    d = dist[v] + 1
+                    if u not in dist:
+                        dist[u] = d
+                        table[u] = (d, a)
+                        nxt.append(u)
+                    elif a < table[u][1]:
+                        table[u] = (d, a)
+            frontier = sorted(nxt)
+        self._to_end[target] = (self.revision, table)
+        return table
 
     def remembered(self, node: int, target: int) -> Memory | None:
         return self.memory.get(node, {}).get(target)
@@ -218,6 +346,9 @@ class ContextualizedMemoryGraph:
             "blocked": sorted([u, a] for u, a in self.blocked),
             "memory": [[n, t, list(m.box), m.action] for n, ms in self.memory.items() for t, m in ms.items()],
             "end_states": {str(t): sorted(ns) for t, ns in self.end_states.items()}, "t": self.t, "tasks": self.tasks,
+            "failures": [[n, t, a, None if f.box is None else list(f.box), f.kind] for n, ts in self.failures.items() for t, fs in ts.items()
+                         for a, f in fs.items()],
+            "seen": [[n, t, None if box is None else list(box)] for n, ts in self.seen.items() for t, box in ts.items()],
         }  # fmt: skip
 
     def save(self, path: str | Path) -> Path:
@@ -249,8 +380,8 @@ class ContextualizedMemoryGraph:
         `path` names where it came from in the errors."""
         if not isinstance(data, dict) or data.get("format") != FORMAT:
             raise CMGFileError(f"{path}: not a CMG file (field 'format' is not {FORMAT!r})")
-        if data.get("version") != VERSION:
-            raise CMGFileError(f"{path}: CMG file version {data.get('version')!r}, this code reads version {VERSION}")
+        if data.get("version") not in READS:
+            raise CMGFileError(f"{path}: CMG file version {data.get('version')!r}, this code reads versions {', '.join(map(str, READS))}")
         if scene is not None and data.get("scene") != scene:
             raise CMGFileError(f"{path}: memory of scan {data.get('scene')!r}, not of {scene!r}")
         try:
@@ -265,6 +396,10 @@ class ContextualizedMemoryGraph:
             memory = [(int(n), int(t), tuple(float(v) for v in box), int(a)) for n, t, box, a in data["memory"]]
             end_states = {int(t): {int(n) for n in ns} for t, ns in data["end_states"].items()}
             g.t, g.tasks = int(data["t"]), int(data["tasks"])
+            later = data["version"] >= 3
+            failures = [(int(n), int(t), int(a), None if box is None else tuple(float(v) for v in box), str(kind))
+                        for n, t, a, box, kind in (data["failures"] if later else [])]  # fmt: skip
+            seen = [(int(n), int(t), None if box is None else tuple(float(v) for v in box)) for n, t, box in (data["seen"] if later else [])]
         except (KeyError, TypeError, ValueError) as exc:
             raise CMGFileError(f"{path}: malformed CMG file ({exc!r})") from exc
         n = len(g.poses)
@@ -274,7 +409,16 @@ class ContextualizedMemoryGraph:
         _check_ids(path, "blocked", [u for u, _ in blocked], n)
         _check_ids(path, "memory", [m[0] for m in memory], n)
         _check_ids(path, "end_states", [i for ns in end_states.values() for i in ns], n)
-        for field_name, actions in (("edges", [a for _, a, _ in edges]), ("blocked", [a for _, a in blocked]), ("memory", [m[3] for m in memory])):
+        _check_ids(path, "failures", [f[0] for f in failures], n)
+        _check_ids(path, "seen", [s[0] for s in seen], n)
+        boxes_of = {"memory": [m[2] for m in memory], "failures": [f[3] for f in failures], "seen": [s[2] for s in seen]}
+        boxes_of = {k: [b for b in v if b is not None] for k, v in boxes_of.items()}
+        for field_name, boxes in boxes_of.items():
+            bad = [b for b in boxes if len(b) != 4]
+            if bad:
+                raise CMGFileError(f"{path}: field {field_name!r} has a box of {len(bad[0])} numbers, not 4 (x0, y0, x1, y1)")
+        for field_name, actions in (("edges", [a for _, a, _ in edges]), ("blocked", [a for _, a in blocked]), ("memory", [m[3] for m in memory]),
+                                    ("failures", [f[2] for f in failures])):  # fmt: skip
             bad = [a for a in actions if not 0 <= a < len(ACTIONS)]
             if bad:
                 raise CMGFileError(f"{path}: field {field_name!r} has action index {bad[0]}, not one of 0..{len(ACTIONS) - 1}")
@@ -284,6 +428,10 @@ class ContextualizedMemoryGraph:
         for node, target, box, a in memory:
             g.memory.setdefault(node, {})[target] = Memory(box, a)
         g.end_states = end_states
+        for node, target, a, box, kind in failures:
+            g.failures.setdefault(node, {}).setdefault(target, {})[a] = Failure(box, kind)
+        for node, target, box in seen:
+            g.seen.setdefault(node, {})[target] = box
         return g
 
 

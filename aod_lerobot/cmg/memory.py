@@ -4,7 +4,9 @@ dataset export (`observation.cmg`) all use.
 
 Per scan one CMG lives across the tasks; per task the robot is localised at its start, its node is
 tracked by odometry, every decision is recorded, and at the end of the task the memory of actions is
-written only if the task succeeded. A move that collided is remembered whatever the outcome.
+written only if the task succeeded. A move that collided is remembered whatever the outcome. The
+`lifelong` mode (beyond the paper) also writes, after every task, where the target was in view and,
+after a failed one, the action that caused the failure (`failure_step`).
 """
 
 from __future__ import annotations
@@ -12,18 +14,22 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
 from aod_lerobot.avdb.names import scan_seed
-from aod_lerobot.avdb.scene import Scene
+from aod_lerobot.avdb.scene import DONE, Scene
 from aod_lerobot.avdb.state import BOX
 from aod_lerobot.cmg.features import GFEConfig, graph_feature
 from aod_lerobot.cmg.graph import CMGFileError, ContextualizedMemoryGraph
 from aod_lerobot.cmg.odometry import Odometry, OdometryModel
 from aod_lerobot.cmg.tracker import TaskTracker
+from aod_lerobot.errors import AODInputError
 
 Box = tuple[float, float, float, float]
+CMGMode = Literal["paper", "lifelong"]
+CMG_MODES: tuple[str, ...] = ("paper", "lifelong")
 
 
 def box_of(agent_pos: np.ndarray) -> Box | None:
@@ -41,6 +47,13 @@ class CMGConfig:
     view_tol: float | None = None  # None: node identity from pose alone
     gfe: GFEConfig = field(default_factory=GFEConfig)
     seed: int = 0  # odometry noise stream (per scan)
+    # paper: Algorithm 1 as published (memory written after successes only); lifelong: also failures and
+    # where each target was seen, for vetoes and planning on the robot's own map (`cmg.algorithm`).
+    mode: CMGMode = "paper"
+
+    def __post_init__(self) -> None:
+        if self.mode not in CMG_MODES:
+            raise AODInputError(f"unknown CMG mode {self.mode!r}; choose one of {', '.join(CMG_MODES)}")
 
 
 class LongTermMemory:
@@ -126,11 +139,26 @@ class LongTermMemory:
         self.steps.append((self.tracker.node, self._box, int(action)))
         self.tracker.acted(action)
 
-    def end_task(self, info: dict) -> None:
+    def end_task(self, info: dict, pixels: np.ndarray | None = None, agent_pos: np.ndarray | None = None, *, view: np.ndarray | None = None) -> None:
+        """Write what the task taught (see the module docstring). `pixels` (or its `view`) and `agent_pos`:
+        the observation the task ended on, which the lifelong memory places on the map when the last
+        action moved the robot (with the odometry of `info`): where a move lost the target."""
         changed = False
-        if info.get("failure") == "collision" and self.steps:
+        failure = "" if info.get("is_success") else str(info.get("failure") or "")
+        if failure == "collision" and self.steps:
             node, _, action = self.steps[-1]
             self.cmg.block(node, action)
+            changed = True
+        if self.config.mode == "lifelong" and self.steps:
+            seen = list(self.steps)
+            moved = self.steps[-1][2] != DONE and failure != "collision"
+            if moved and agent_pos is not None and (pixels is not None or view is not None) and info.get("odometry") is not None:
+                seen.append((self.tracker.observe(pixels, info["odometry"], view=view), box_of(agent_pos), DONE))
+            self.cmg.see(self.target, seen)
+            cause = failure_step(self.steps, failure) if failure else None
+            if cause is not None:
+                node, box, action = self.steps[cause]
+                self.cmg.fail(node, self.target, action, box, failure)
             changed = True
         if info.get("is_success"):
             self.cmg.commit(self.target, self.steps)
@@ -160,6 +188,23 @@ class LongTermMemory:
 
     def memory_path(self, scene: str) -> Path | None:
         return None if self.memory_dir is None else self.memory_dir / f"{scene}.cmg.json"
+
+
+def failure_step(steps: list[tuple[int, Box | None, int]], failure: str) -> int | None:
+    """The decision that caused a failed task: the last one where the task ended on it (done too far or
+    without the target, the move that lost the target or collided); for a task that ran out of steps,
+    the first move that brought the robot back to a node it had already stood on in that task (the
+    loop it then went round; vetoing it breaks the loop), None when it never came back."""
+    if not steps:
+        return None
+    if failure != "max_steps":
+        return len(steps) - 1
+    visited: set[int] = set()
+    for i, (node, _, _) in enumerate(steps[:-1]):
+        visited.add(node)
+        if steps[i + 1][0] in visited:
+            return i
+    return None
 
 
 def view_difference(graph: ContextualizedMemoryGraph, scene: Scene, sample: int = 60, seed: int = 0) -> float:

@@ -1,21 +1,7 @@
-"""Algorithm 1 as a wrapper around any agent of the evaluation harness.
-
-Memory search starts only from a state the CMG remembers for this target (Section III-E), and only
-when the memory still agrees with what the robot sees: IoU(current box, remembered box) > u_th
-(eq. 7). Our reading of "if Ts cannot be obtained due to incompleteness of the CMG":
-
-1. **plan** — A* on the CMG from the current node to a remembered end state of the target, through
-   nodes remembered for it and never along a move that collided; followed step by step, and dropped
-   as soon as a step lands on another node than planned, the box there disagrees with the memory
-   (IoU <= u_th) or the planned move is not possible from here (the feasible-action mask of the
-   observation). Once the world has contradicted a plan, the rest of the task plans no more: a stale
-   memory (objects moved, odometry drifted) must not be followed to its end.
-2. **memory** — else the action remembered at this node, when the box agrees (IoU > u_th), the move
-   is possible from here and it never collided here: a single step on local evidence.
-3. **policy** — else the wrapped policy decides (fed the GFE when it takes the CMG feature).
-
-Each decision records its branch (`last_branch`); the harness reports each branch's share.
-"""
+"""The CMG as a wrapper around any agent of the evaluation harness (`aod eval --cmg`): the memory
+decides first (`cmg.algorithm`: Algorithm 1, and in the `lifelong` mode the map plan and the vetoes),
+the wrapped policy where it does not. Each decision records its branch (`last_branch`); the harness
+reports each branch's share."""
 
 from __future__ import annotations
 
@@ -23,25 +9,30 @@ from pathlib import Path
 
 import numpy as np
 
-from aod_lerobot.avdb.scene import DONE
 from aod_lerobot.avdb.state import FEASIBLE
+from aod_lerobot.cmg.algorithm import BRANCHES, MemoryDecisions
 from aod_lerobot.cmg.features import GFEConfig
-from aod_lerobot.cmg.graph import ContextualizedMemoryGraph, iou
-from aod_lerobot.cmg.memory import CMGConfig, LongTermMemory
+from aod_lerobot.cmg.graph import ContextualizedMemoryGraph
+from aod_lerobot.cmg.memory import CMGConfig, CMGMode, LongTermMemory
 
-BRANCHES: tuple[str, ...] = ("plan", "memory", "policy")
+__all__ = ["BRANCHES", "CMGAgent"]
 
 
-class CMGAgent:
+class CMGAgent(MemoryDecisions):
     def __init__(
         self, inner: object, *, u_th: float = 0.5, config: CMGConfig | None = None, use_memory: bool = True, memory_dir: str | Path | None = None,
+        mode: CMGMode | None = None,
     ) -> None:  # fmt: skip
+        """`mode` (paper, lifelong) overrides `config`'s."""
+        import dataclasses
+
         self.inner = inner
-        self.u_th = u_th
-        self.use_memory = use_memory
         # The graph feature follows the wrapped policy's own settings (those it was trained with).
-        self.memory = LongTermMemory(config or CMGConfig(gfe=getattr(inner, "gfe_config", GFEConfig())), memory_dir=memory_dir)
-        self.name = f"{getattr(inner, 'name', 'policy')}+cmg"
+        config = config or CMGConfig(gfe=getattr(inner, "gfe_config", GFEConfig()))
+        if mode is not None:
+            config = dataclasses.replace(config, mode=mode)
+        super().__init__(LongTermMemory(config, memory_dir=memory_dir), u_th=u_th, use_memory=use_memory)
+        self.name = f"{getattr(inner, 'name', 'policy')}+cmg" + ("-lifelong" if config.mode == "lifelong" else "")
         self.last_branch = "policy"
         if hasattr(inner, "resolution"):
             self.resolution = inner.resolution
@@ -61,15 +52,14 @@ class CMGAgent:
 
     def reset_task(self, env) -> None:  # noqa: ANN001
         self.memory.start_task(tuple(env.scene.poses[env.current_image]), env.target_id)
-        self.plan: list[int] = []
-        self.expected: int | None = None
-        self.plans_trusted = True
+        self.start_plans()
         self.inner.reset_task(env)
 
-    def end_task(self, env, info: dict) -> None:  # noqa: ANN001
-        self.memory.end_task(info)
+    def end_task(self, env, info: dict, obs: dict[str, np.ndarray] | None = None) -> None:  # noqa: ANN001
+        """After the task; `obs`: the observation it ended on."""
+        self.memory.end_task(info, *((obs["pixels"], obs["agent_pos"]) if obs is not None else ()))
         if hasattr(self.inner, "end_task"):
-            self.inner.end_task(env, info)
+            self.inner.end_task(env, info, obs)
 
     # -- the decision -------------------------------------------------------------------------
     def act(self, obs: dict[str, np.ndarray], env) -> int:  # noqa: ANN001
@@ -79,34 +69,12 @@ class CMGAgent:
         self.last_branch = branch
         return a
 
-    def _agrees(self) -> bool:
-        mem = self.cmg.remembered(self.node, self.memory.target)
-        return mem is not None and iou(self.memory.box, mem.box) > self.u_th
-
     def _decide(self, obs: dict[str, np.ndarray], env) -> tuple[int, str]:  # noqa: ANN001
-        if self.use_memory:
-            cmg, node, target = self.cmg, self.node, self.memory.target
-            feasible = np.asarray(obs["agent_pos"])[FEASIBLE] > 0.5
+        def policy() -> tuple[int, np.ndarray | None]:
+            seen = {**obs, "cmg": self.memory.feature()} if getattr(self.inner, "uses_cmg_feature", False) else obs
+            # Scores only where a veto may need the next-best action; Algorithm 1 asks for the action alone.
+            if self.lifelong and hasattr(self.inner, "act_scored"):
+                return self.inner.act_scored(seen, env)
+            return int(self.inner.act(seen, env)), None
 
-            def possible(a: int) -> bool:
-                return a == DONE or bool(feasible[a])
-
-            agrees = self._agrees()
-            if self.plan and (node != self.expected or not agrees or not possible(self.plan[0])):
-                self.plan = []  # the world did not go as remembered
-                self.plans_trusted = False
-            if not self.plan and self.plans_trusted and agrees:
-                self.plan = cmg.plan(node, target) or []
-                if self.plan and not possible(self.plan[0]):
-                    self.plan = []
-                    self.plans_trusted = False
-            if self.plan:
-                a = self.plan.pop(0)
-                self.expected = cmg.edges.get((node, a), node)
-                return a, "plan"
-            mem = cmg.remembered(node, target)
-            if agrees and possible(mem.action) and (node, mem.action) not in cmg.blocked:
-                return mem.action, "memory"
-        if getattr(self.inner, "uses_cmg_feature", False):
-            obs = {**obs, "cmg": self.memory.feature()}
-        return int(self.inner.act(obs, env)), "policy"
+        return self.decide(np.asarray(obs["agent_pos"])[FEASIBLE], policy)

@@ -10,7 +10,9 @@ from lerobot.envs.configs import EnvConfig
 
 from aod_lerobot import CMG_ENV_ID, ENV_ID
 from aod_lerobot.avdb.state import STATE_DIM
-from aod_lerobot.ranges import COUNT, DECAY, NON_NEGATIVE_INT, POSITIVE, check_config, ranged
+from aod_lerobot.cmg.memory import CMG_MODES
+from aod_lerobot.errors import ConfigFieldError
+from aod_lerobot.ranges import COUNT, DECAY, NON_NEGATIVE_INT, POSITIVE, UNIT, check_config, ranged
 
 
 @EnvConfig.register_subclass("avdb")
@@ -39,6 +41,10 @@ class AVDBEnvConfig(EnvConfig):
     # lerobot-eval; the gfe_* settings must be the policy's (its config.json records them). Policies that
     # do not read it ignore it.
     cmg_feature: bool = True
+    # lerobot-eval: the memory also decides, as `aod eval --cmg --cmg-mode` (paper: Algorithm 1; lifelong:
+    # with failure vetoes and map plans); None: the feature only. Needs cmg_feature.
+    cmg_mode: str | None = None
+    cmg_u_th: float = ranged(0.5, UNIT)
     gfe_n_step: int = ranged(3, NON_NEGATIVE_INT)
     gfe_time_unit: str = "task"
     gfe_tau: float = ranged(50.0, DECAY)
@@ -48,6 +54,10 @@ class AVDBEnvConfig(EnvConfig):
 
     def __post_init__(self) -> None:
         check_config(self, "--env.")
+        if self.cmg_mode is not None and self.cmg_mode not in CMG_MODES:
+            raise ConfigFieldError(f"--env.cmg_mode must be one of {', '.join(CMG_MODES)} (or unset: the memory makes no decisions), got {self.cmg_mode!r}")
+        if self.cmg_mode is not None and not self.cmg_feature:
+            raise ConfigFieldError("--env.cmg_mode needs the CMG: leave --env.cmg_feature=true")
         self.features = {
             "action": PolicyFeature(type=FeatureType.ACTION, shape=(1,)),
             "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(STATE_DIM,)),
@@ -85,5 +95,8 @@ class AVDBEnvConfig(EnvConfig):
             "goal_distance": self.goal_distance,
             "keep_in_view": self.keep_in_view,
             "render_mode": self.render_mode,
-            **({"gfe_n_step": self.gfe_n_step, "gfe_time_unit": self.gfe_time_unit, "gfe_tau": self.gfe_tau} if self.cmg_feature else {}),
+            **(self.cmg_kwargs() if self.cmg_feature else {}),
         }
+
+    def cmg_kwargs(self) -> dict:
+        return {"gfe_n_step": self.gfe_n_step, "gfe_time_unit": self.gfe_time_unit, "gfe_tau": self.gfe_tau, "cmg_mode": self.cmg_mode, "u_th": self.cmg_u_th}

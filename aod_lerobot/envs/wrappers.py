@@ -6,6 +6,14 @@ maintained by the robot's long-term memory over the episodes: one CMG per scan, 
 episodes in that scan, the memory of actions written when an episode succeeds. It is the same
 `LongTermMemory` that evaluation's `CMGAgent` uses, so a policy that takes the feature sees it built
 the same way in training rollouts, in the exported dataset and at evaluation.
+
+With a `mode` (lerobot-eval's `--env.cmg_mode=paper|lifelong`), `CMGObservation` also lets the memory
+decide as `aod eval --cmg` does (`cmg.algorithm`): the action the policy sent is replaced by the
+memory's where a plan, a remembered action or a veto applies (the veto without the policy's scores:
+the first possible action that did not fail here); `info["cmg_branch"]` says which branch acted and
+`info["cmg_action"]` what it did.
+The policy still saw the observation (its recurrent state steps as usual) and lerobot-eval records the
+action it sent.
 """
 
 from __future__ import annotations
@@ -19,6 +27,8 @@ from gymnasium import spaces
 from torchrl.data import Unbounded
 
 from aod_lerobot.avdb.scene import Scene
+from aod_lerobot.avdb.state import FEASIBLE
+from aod_lerobot.cmg.algorithm import MemoryDecisions
 from aod_lerobot.cmg.features import GFE_DIM
 from aod_lerobot.cmg.memory import CMGConfig, LongTermMemory
 from aod_lerobot.envs.batched import FAILURES
@@ -38,41 +48,62 @@ def start_episode(memory: LongTermMemory, scene: Scene, image: int, target: int,
 
 
 class CMGObservation(gym.Wrapper):
-    def __init__(self, env: gym.Env, config: CMGConfig | None = None, *, sequence_length: int | None = None) -> None:
+    def __init__(
+        self, env: gym.Env, config: CMGConfig | None = None, *, sequence_length: int | None = None, decide: bool = False, u_th: float = 0.5,
+    ) -> None:  # fmt: skip
         """`sequence_length`: start each scan's memory afresh after that many episodes in it (the
-        long-term evaluation's tasks per scan); None keeps it for the wrapper's whole life."""
+        long-term evaluation's tasks per scan); None keeps it for the wrapper's whole life. `decide`:
+        the memory takes its decisions (in `config.mode`, at IoU threshold `u_th`) over the policy's."""
         super().__init__(env)
         self.memory = LongTermMemory(config)
+        self.decisions = MemoryDecisions(self.memory, u_th) if decide else None
         self.sequence_length = sequence_length
         self.observation_space = spaces.Dict({**env.observation_space.spaces, "cmg": spaces.Box(0.0, np.inf, (GFE_DIM,), dtype=np.float32)})
         self._feature = np.zeros(GFE_DIM, dtype=np.float32)
+        self._feasible = np.ones(FEASIBLE.stop - FEASIBLE.start, dtype=np.float32)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict, dict]:
         obs, info = self.env.reset(seed=seed, options=options)
         base = self.env.unwrapped
         self._feature = start_episode(self.memory, base.scene, base.current_image, base.target_id, obs["agent_pos"], self.sequence_length,
                                       pixels=obs["pixels"])  # fmt: skip
+        self._feasible = np.asarray(obs["agent_pos"])[FEASIBLE]
+        if self.decisions is not None:
+            self.decisions.start_plans()
         return {**obs, "cmg": self._feature.copy()}, info
 
     def step(self, action: Any) -> tuple[dict, float, bool, bool, dict]:
-        self.memory.record(int(np.asarray(action).reshape(-1)[0]))
+        a = int(np.asarray(action).reshape(-1)[0])
+        branch = "policy"
+        if self.decisions is not None:
+            sent = a
+            a, branch = self.decisions.decide(self._feasible, lambda: (sent, None))
+            action = np.asarray(a, dtype=np.asarray(action).dtype).reshape(np.shape(action))
+        self.memory.record(a)
         obs, reward, terminated, truncated, info = self.env.step(action)
+        self._feasible = np.asarray(obs["agent_pos"])[FEASIBLE]
+        if self.decisions is not None:
+            info = {**info, "cmg_branch": branch, "cmg_action": a}
         if terminated or truncated:
-            self.memory.end_task(info)
+            self.memory.end_task(info, obs["pixels"], obs["agent_pos"])
             return {**obs, "cmg": self._feature.copy()}, reward, terminated, truncated, info
         self.memory.observe(obs["pixels"], obs["agent_pos"], info["odometry"])
         self._feature = self.memory.feature()
         return {**obs, "cmg": self._feature.copy()}, reward, terminated, truncated, info
 
 
-def make_cmg_env(*, gfe_n_step: int = 3, gfe_time_unit: str = "task", gfe_tau: float = 50.0, **kwargs: Any) -> gym.Env:
+def make_cmg_env(
+    *, gfe_n_step: int = 3, gfe_time_unit: str = "task", gfe_tau: float = 50.0, cmg_mode: str | None = None, u_th: float = 0.5, **kwargs: Any,
+) -> gym.Env:  # fmt: skip
     """`AODEnv(**kwargs)` with the CMG feature as `environment_state` (the `aod_lerobot/AOD-CMG-v0` id,
     which lerobot-eval builds through the avdb env type): one CMG per scan across the episodes, the
-    memory written on success, the feature computed with the policy's GFE settings."""
+    memory written on success, the feature computed with the policy's GFE settings; with `cmg_mode`
+    (paper, lifelong) the memory also decides, as `aod eval --cmg --cmg-mode` does."""
     from aod_lerobot.cmg.features import GFEConfig
     from aod_lerobot.envs.aod_env import AODEnv
 
-    env = CMGObservation(AODEnv(**kwargs), CMGConfig(gfe=GFEConfig(gfe_n_step, gfe_time_unit, gfe_tau)))
+    config = CMGConfig(gfe=GFEConfig(gfe_n_step, gfe_time_unit, gfe_tau), mode=cmg_mode or "paper")
+    env = CMGObservation(AODEnv(**kwargs), config, decide=cmg_mode is not None, u_th=u_th)
     return EnvironmentState(env)
 
 

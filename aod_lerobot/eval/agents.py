@@ -2,7 +2,8 @@
 
 An agent sees the observation and the env (for the task string, and for the expert's privileged
 state). `reset_scan` is called when a new scan starts, `reset_task` before each task, and an
-optional `end_task(env, info)` after it (the CMG writes its memory there).
+optional `end_task(env, info, obs)` after it, with the observation the task ended on (the CMG writes
+its memory there).
 """
 
 from __future__ import annotations
@@ -140,20 +141,70 @@ class LeRobotAgent:
             action = self.post(self.policy.select_action(batch))
         return int(action.reshape(-1)[0])
 
+    def act_scored(self, obs: dict[str, np.ndarray], env: AODEnv) -> tuple[int, np.ndarray | None]:
+        """One decision as `act` takes it, with the policy's score of every action (None for a policy
+        without `action_scores`): what the lifelong memory ranks alternatives by when it vetoes one."""
+        import torch
+
+        if not hasattr(self.policy, "action_scores"):
+            return self.act(obs, env), None
+        batch = self.batch(obs, env)
+        with torch.inference_mode():
+            scores = self.policy.action_scores(batch)
+            action = self.post(self.policy.choose(scores, batch))
+        return int(action.reshape(-1)[0]), scores.reshape(-1).float().cpu().numpy()
+
     def batch(self, obs: dict[str, np.ndarray], env: AODEnv) -> dict:
         """The policy's input for one observation, through its own preprocessor (as `act` feeds it)."""
+        if self.uses_cmg_feature and "cmg" not in obs:
+            raise AODInputError(f"{self.name} takes the CMG feature: run it wrapped in the CMG (aod eval --cmg)")
+        view = obs["view_features"][None] if self.reads_view_features and "view_features" in obs else None
+        cmg = obs["cmg"][None] if self.uses_cmg_feature else None
+        return self.stacked(obs["pixels"][None], obs["agent_pos"][None], [env.task_description], view, cmg)
+
+    def stacked(
+        self, pixels: np.ndarray, agent_pos: np.ndarray, tasks: list[str], view_features: np.ndarray | None = None, cmg: np.ndarray | None = None,
+    ) -> dict:  # fmt: skip
+        """The policy's input for a stack of B observations ((B, H, W, 3) pixels, (B, 16) states, B task
+        strings; optionally the frozen encoder's per-image features and the CMG feature), through its
+        own preprocessor."""
         import torch
         from lerobot.envs.utils import preprocess_observation
 
-        batch = preprocess_observation({"pixels": obs["pixels"][None], "agent_pos": obs["agent_pos"][None]})
-        batch["task"] = [env.task_description]
-        if self.reads_view_features and "view_features" in obs:  # the frozen encoder's output on these pixels, computed once per image
-            batch["observation.view_features"] = torch.from_numpy(obs["view_features"])[None].float()
-        if self.uses_cmg_feature:
-            if "cmg" not in obs:
-                raise AODInputError(f"{self.name} takes the CMG feature: run it wrapped in the CMG (aod eval --cmg)")
-            batch["observation.cmg"] = torch.from_numpy(obs["cmg"])[None].float()
+        batch = preprocess_observation({"pixels": pixels, "agent_pos": agent_pos})
+        batch["task"] = list(tasks)
+        if view_features is not None:  # the encoder's output on these pixels, computed once per image
+            batch["observation.view_features"] = torch.from_numpy(np.asarray(view_features)).float()
+        if cmg is not None:
+            batch["observation.cmg"] = torch.from_numpy(np.asarray(cmg)).float()
         return self.pre(batch)
+
+    def encode_images(self, pixels: np.ndarray, task: str, batch_size: int = 256) -> np.ndarray | None:
+        """(N, D) the policy's own encoder on each of `pixels` (through its preprocessor, as a decision
+        sees them), for a policy of this project: each reads `observation.view_features` in place of
+        running its `encoder` on the image, so a stack of decisions on the same images runs the encoder
+        once per image. None for a policy without an encoder (another project's, the image-free BC)."""
+        import torch
+
+        try:
+            encoder = self.policy.encoder
+        except (AttributeError, AODInputError):
+            return None
+        out = []
+        with torch.inference_mode():
+            for a in range(0, len(pixels), batch_size):
+                chunk = pixels[a : a + batch_size]
+                state = np.zeros((len(chunk), self.policy.config.input_features["observation.state"].shape[0]), np.float32)
+                out.append(encoder(self.stacked(chunk, state, [task] * len(chunk))["observation.image"]).float().cpu().numpy())
+        return np.concatenate(out)
+
+    def act_batch(self, pixels: np.ndarray, agent_pos: np.ndarray, tasks: list[str], view_features: np.ndarray | None = None) -> np.ndarray:
+        """(B,) the policy's actions for a stack of observations (`stacked`), one decision of each row."""
+        import torch
+
+        with torch.inference_mode():
+            action = self.post(self.policy.select_action(self.stacked(pixels, agent_pos, tasks, view_features)))
+        return np.asarray(action.reshape(-1).cpu(), dtype=np.int64)
 
 
 def gfe_config_of(policy_config: object) -> GFEConfig:
@@ -177,15 +228,16 @@ def make_agent(spec: str, seed: int = 0) -> Agent:
 
 
 def make_eval_agent(
-    spec: str, seed: int = 0, *, memory: bool = False, u_th: float = 0.5, resolution: tuple[int, int] = (160, 90),
+    spec: str, seed: int = 0, *, memory: bool = False, u_th: float = 0.5, resolution: tuple[int, int] = (160, 90), mode: str = "paper",
 ) -> tuple[Agent, tuple[int, int]]:  # fmt: skip
     """The agent `spec` names as the harness runs it, and the resolution it sees (a learned policy's
-    own, else `resolution`): with `memory`, wrapped in the CMG (Algorithm 1 at `u_th`); a policy that
-    reads the CMG feature is wrapped either way, its memory decisions off unless `memory`."""
+    own, else `resolution`): with `memory`, wrapped in the CMG (Algorithm 1 at `u_th`, or the
+    `lifelong` memory with `mode`); a policy that reads the CMG feature is wrapped either way, its
+    memory decisions off unless `memory`."""
     from aod_lerobot.cmg.wrapper import CMGAgent
 
     agent = make_agent(spec, seed=seed)
     res = getattr(agent, "resolution", resolution)
     if memory or getattr(agent, "uses_cmg_feature", False):
-        agent = CMGAgent(agent, u_th=u_th, use_memory=memory)
+        agent = CMGAgent(agent, u_th=u_th, use_memory=memory, mode=mode)
     return agent, res

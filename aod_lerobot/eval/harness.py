@@ -28,6 +28,7 @@ from tqdm.auto import tqdm
 
 from aod_lerobot.avdb.names import scan_seed
 from aod_lerobot.avdb.scene import ACTIONS
+from aod_lerobot.cmg.algorithm import BRANCHES
 from aod_lerobot.envs.aod_env import AODEnv
 from aod_lerobot.eval.agents import Agent
 from aod_lerobot.expert.strategies import ExpertPlanner
@@ -46,7 +47,7 @@ class TaskResult:
     path_length: int
     decision_time: float
     path: list[str] = field(default_factory=list)
-    branches: list[str] = field(default_factory=list)  # per decision: plan / memory / policy
+    branches: list[str] = field(default_factory=list)  # per decision: map / plan / memory / veto / policy (cmg.BRANCHES)
     optimal_length: int = 0  # the exact expert's path length for this task, done included
     nodes: list[int] = field(default_factory=list)  # per decision: the CMG node the robot was placed at (-1: no CMG)
     actions: list[str] = field(default_factory=list)  # per decision: the action taken
@@ -73,6 +74,8 @@ def metrics(results: list[TaskResult]) -> dict:
         "memory_share": _memory_share(results),
         "branch_share": _branch_share(results),
         "memory_hit_rate_by_task_index": _hit_rate_by_index(results),
+        "tasks_with_veto": sum("veto" in r.branches for r in results),
+        **_quarters(results),
     }
 
 
@@ -83,10 +86,35 @@ def _memory_share(results: list[TaskResult]) -> float:
 
 
 def _branch_share(results: list[TaskResult]) -> dict[str, float]:
-    """Share of all decisions taken by each branch of Algorithm 1 (policy alone: all "policy")."""
+    """Share of all decisions taken by each branch of the memory (policy alone: all "policy")."""
     steps = Counter(b for r in results for b in r.branches)
     total = sum(steps.values())
-    return {b: steps.get(b, 0) / total if total else 0.0 for b in ("plan", "memory", "policy")}
+    return {b: steps.get(b, 0) / total if total else 0.0 for b in BRANCHES}
+
+
+def _quarters(results: list[TaskResult]) -> dict[str, float]:
+    """SR over the first and the last quarter of each scan's task sequence, pooled over scans: whether
+    the robot got better at its home as it worked there."""
+    length = Counter(r.scene for r in results)
+    first = [r.success for r in results if r.index < length[r.scene] / 4]
+    last = [r.success for r in results if r.index >= 3 * length[r.scene] / 4]
+    return {"sr_first_quarter": float(np.mean(first)) if first else float("nan"), "sr_last_quarter": float(np.mean(last)) if last else float("nan")}
+
+
+def learning_curve(results: list[TaskResult], window: int | None = None) -> dict[str, dict[str, list[float]]]:
+    """Per scan, SR and APL (of the successes) in consecutive windows of its task sequence (the
+    long-term learning curve); `window` defaults to a twentieth of the sequence (at least 5 tasks)."""
+    curves = {}
+    for scene in dict.fromkeys(r.scene for r in results):
+        seq = sorted((r for r in results if r.scene == scene), key=lambda r: r.index)
+        w = window or max(5, len(seq) // 20)
+        chunks = [seq[i : i + w] for i in range(0, len(seq), w)]
+        curves[scene] = {
+            "task_index": [c[0].index + len(c) / 2 for c in chunks],
+            "sr": [float(np.mean([r.success for r in c])) for c in chunks],
+            "apl": [float(np.mean([r.path_length for r in c if r.success])) if any(r.success for r in c) else float("nan") for c in chunks],
+        }
+    return curves
 
 
 def _hit_rate_by_index(results: list[TaskResult]) -> list[float]:
@@ -100,15 +128,19 @@ def _hit_rate_by_index(results: list[TaskResult]) -> list[float]:
 ALL_TASKS = "all"
 
 
-def task_sequence(env: AODEnv, n: int | str, seed: int) -> list:
-    """A fixed, seeded sequence of `n` tasks of the env's current scan (with repeats only if needed);
-    `n = "all"`: every task the env samples from, each once, in a seeded order."""
-    tasks = env.task_list
-    rng = np.random.default_rng([seed, scan_seed(env.scene.name)])
+def sequence_order(n_tasks: int, scan: str, n: int | str, seed: int) -> np.ndarray:
+    """Indexes into a scan's task list of its seeded sequence of `n` tasks (with repeats only if needed);
+    `n = "all"`: every task once, in a seeded order."""
+    rng = np.random.default_rng([seed, scan_seed(scan)])
     if n == ALL_TASKS:
-        return [tasks[i] for i in rng.permutation(len(tasks))]
-    idx = rng.choice(len(tasks), size=int(n), replace=int(n) > len(tasks))
-    return [tasks[i] for i in idx]
+        return rng.permutation(n_tasks)
+    return rng.choice(n_tasks, size=int(n), replace=int(n) > n_tasks)
+
+
+def task_sequence(env: AODEnv, n: int | str, seed: int) -> list:
+    """The seeded sequence of `n` tasks of the env's current scan (`sequence_order`)."""
+    tasks = env.task_list
+    return [tasks[i] for i in sequence_order(len(tasks), env.scene.name, n, seed)]
 
 
 def run_long_term(
@@ -154,7 +186,7 @@ def run_long_term(
                 if term or trunc:
                     break
             if hasattr(agent, "end_task"):
-                agent.end_task(env, info)  # memory is written here, after the task, only on success
+                agent.end_task(env, info, obs)  # memory is written here, after the task (with the observation it ended on)
             optimal = len(planner.optimal(env.scene.index[task.start], env.target_id))  # states = moves + done
             r = TaskResult(task.scene, k, task.start, task.target, bool(info["is_success"]), info["failure"], info["steps"], dt, path, branches, optimal, nodes,
                            actions)  # fmt: skip
@@ -177,16 +209,20 @@ def _fmt(x: float, nd: int = 3) -> str:
 def markdown_table(summary: dict) -> str:
     rows = ["| scan | tasks | SR | SPL | APL | ADT (s) |", "|---|---|---|---|---|---|"]
     for name, m in summary["per_scan"].items():
-        rows.append(f"| {name} | {m['tasks']} | {_fmt(m['sr'])} | {_fmt(m['spl'])} | {_fmt(m['apl'])} | {_fmt(m['adt'], 6)} |")
-    rows.append(f"| **all** | {summary['tasks']} | {_fmt(summary['sr'])} | {_fmt(summary['spl'])} | {_fmt(summary['apl'])} | {_fmt(summary['adt'], 6)} |")
+        rows.append(f"| {name} | {m['tasks']} | {_fmt(m['sr'])} | {_fmt(m['spl'])} | {_fmt(m['apl'])} | {_fmt(m.get('adt', float('nan')), 6)} |")
+    adt = summary.get("adt", float("nan"))  # a batched evaluation measures no single decision's time
+    rows.append(f"| **all** | {summary['tasks']} | {_fmt(summary['sr'])} | {_fmt(summary['spl'])} | {_fmt(summary['apl'])} | {_fmt(adt, 6)} |")
     share = summary["branch_share"]
     rows.append(f"\nmemory share (steps decided by the CMG): {summary['memory_share']:.3f} "
-                f"(plan {share['plan']:.3f}, remembered action {share['memory']:.3f}, policy {share['policy']:.3f})")  # fmt: skip
+                f"(map plan {share['map']:.3f}, plan {share['plan']:.3f}, remembered action {share['memory']:.3f}, veto {share['veto']:.3f}, "
+                f"policy {share['policy']:.3f})")  # fmt: skip
+    rows.append(f"SR over the first / last quarter of each task sequence: {_fmt(summary['sr_first_quarter'])} / {_fmt(summary['sr_last_quarter'])}")
     return "\n".join(rows) + "\n"
 
 
 def write_results(out: str | Path, summary: dict, results: list[TaskResult]) -> Path:
-    """results.json, results.md, tasks.jsonl and the path-length plot (the paper's Fig. 8)."""
+    """results.json, results.md, tasks.jsonl, the path-length plot (the paper's Fig. 8) and the
+    long-term learning curve (SR and APL along each scan's task sequence)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -209,6 +245,20 @@ def write_results(out: str | Path, summary: dict, results: list[TaskResult]) -> 
     ax.set_ylabel("share of successful tasks")
     ax.set_title(f"{summary['policy']}: SR {_fmt(summary['sr'])}, APL {_fmt(summary['apl'])}")
     fig.savefig(out / "path_lengths.png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    curves = learning_curve(results)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
+    for scene, c in curves.items():
+        axes[0].plot(c["task_index"], c["sr"], "-", lw=1.5, label=scene)
+        axes[1].plot(c["task_index"], c["apl"], "-", lw=1.5, label=scene)
+    axes[0].set_ylabel("SR (per window of tasks)")
+    axes[0].set_ylim(0, 1.02)
+    axes[1].set_ylabel("APL of the successes")
+    for ax in axes:
+        ax.set_xlabel("task index within a scan")
+    axes[0].legend(fontsize=7)
+    fig.suptitle(f"{summary['policy']}: SR {_fmt(summary['sr_first_quarter'])} over the first quarter, {_fmt(summary['sr_last_quarter'])} over the last")
+    fig.savefig(out / "learning_curve.png", dpi=110, bbox_inches="tight")
     plt.close(fig)
     hits = summary["memory_hit_rate_by_task_index"]
     if any(hits):

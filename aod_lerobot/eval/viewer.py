@@ -18,7 +18,7 @@ from aod_lerobot.avdb.scene import MOVES, Scene, find_scans, load_scene
 from aod_lerobot.avdb.viz import annotated_view, plot_map
 from aod_lerobot.errors import AODInputError
 
-BRANCH_COLOURS = {"policy": "tab:blue", "plan": "tab:green", "memory": "tab:orange"}
+BRANCH_COLOURS = {"policy": "tab:blue", "plan": "tab:green", "memory": "tab:orange", "map": "tab:purple", "veto": "tab:red"}
 REQUIRED = ("scene", "start", "target", "success", "failure", "path", "branches")
 STRIP = 8  # frames in the PNG's strip: the first, the last and evenly spaced ones between
 

@@ -101,6 +101,9 @@ class OnlineRLPolicy(LoadsFromOwnFolder):
     def reset(self) -> None:
         """No memory between steps: nothing to clear."""
 
+    def keep_rows(self, index: Tensor) -> None:
+        """Batched evaluation (`eval.batched`) drops finished episodes' rows: no state per row to keep."""
+
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         raise AODInputError(f"{self.name} learns online from its own rollouts: train it with `aod train {self.name.removeprefix('aod_')}`, not lerobot-train")
 

@@ -100,6 +100,8 @@ def _plan_seed(plan: Plan, out: Path, p: Profile, seed: int) -> None:
         for part in row["parts"]:
             tasks = "all" if part.endswith("_all") else p.tasks_per_scene
             settings = {"tasks": tasks, "memory": row["memory"], "u_th": row["u_th"], "carried": row["carried"], "seed": seed}
+            if row["mode"] != "paper":  # settings recorded before the lifelong mode existed stay valid
+                settings["mode"] = row["mode"]
             plan.add(f"seed{seed}/eval/{label}/{part}", settings, deps, partial(_evaluate, out, p, spec, part, row, seed, d / "eval" / _slug(label) / part))
     if seed == 0:  # Table IV: one seed's networks
         rows = evaluations(p, seed)
@@ -254,7 +256,7 @@ def _evaluate(out: Path, p: Profile, spec: str, part: str, row: dict, seed: int,
     from aod_lerobot.eval.known_env import carry_memories
     from aod_lerobot.reproduce.stats import first_divergences
 
-    agent, resolution = make_eval_agent(spec, seed, memory=row["memory"], u_th=row["u_th"], resolution=p.resolution)
+    agent, resolution = make_eval_agent(spec, seed, memory=row["memory"], u_th=row["u_th"], resolution=p.resolution, mode=row["mode"])
     scans = _scans(out, p, part)
     carried = None
     if row["carried"]:

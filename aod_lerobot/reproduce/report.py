@@ -19,6 +19,8 @@ from aod_lerobot.reproduce.rows import (
     DEFAULT_U_TH,
     DRL,
     DRL_REWARD,
+    LIFELONG_BC,
+    LIFELONG_OURS,
     TABLE_III_ROWS,
     WARM,
     carried_label,
@@ -75,13 +77,12 @@ class Results:
         return holds, outside, f"{a} {mean_std(xa)} vs {b} {mean_std(xb)}"
 
 
-def mean_std(xs: list[float], nd: int = 3) -> str:
+def mean_std(xs: list[float], nd: int = 3, sign: bool = False) -> str:
     xs = [x for x in xs if x == x]
     if not xs:
         return "-"
-    if len(xs) == 1:
-        return f"{xs[0]:.{nd}f}"
-    return f"{statistics.mean(xs):.{nd}f} ± {statistics.stdev(xs):.{nd}f}"
+    mean = fmt(statistics.mean(xs), nd, sign)
+    return mean if len(xs) == 1 else f"{mean} ± {statistics.stdev(xs):.{nd}f}"
 
 
 def fmt(x: float, nd: int = 3, sign: bool = False) -> str:
@@ -193,6 +194,8 @@ def _claims(res: Results) -> list[tuple[str, bool, str]]:
         ("DQN", "DQN-C", "box reward > classification reward (DQN vs DQN-C)"),
         ("BC", "D3QN", "BC > every deep-RL row (vs D3QN)"),
         (DAGGER_BC, "BC", "BC + DAgger > BC (beyond the paper)"),
+        (LIFELONG_BC, "BC", "BC + lifelong memory > BC (beyond the paper)"),
+        (LIFELONG_OURS, "Ours", "GAIL-AOD + lifelong memory > Ours (beyond the paper)"),
     ):
         holds, outside, numbers = res.above(a, b)
         out.append((text, holds, numbers + ("; outside the spread" if outside else "; inside the spread" if holds else "")))
@@ -234,8 +237,9 @@ def _table_iii(res: Results) -> str:
     return ("## Table III: every method\n\n" + _table(_HEAD, rows)
             + f"\nExpert: the exact optimal planner under the same rules, for reference. Rows beyond the paper: {WARM} (its behaviour-cloning warm "
             f"start alone), {DAGGER_BC} (DAgger with the exact expert from BC), {DAGGER_GAIL} (the adversarial phase from a DAgger-trained warm "
-            "start), each \"+ CMG\" with Algorithm 1. BC, BC-G: their own CNN trained on images by stock lerobot-train; GAIL-AOD and DAgger rows: "
-            "the BC encoder, frozen; the deep-RL rows: the frozen trunk of the instance classifier (trained on instance labels, never on the "
+            f"start), each \"+ CMG\" with Algorithm 1; {LIFELONG_BC}, {LIFELONG_OURS}: the lifelong memory (`--cmg-mode lifelong`: failures "
+            "vetoed on a later visit, plans on the robot's own map). BC, BC-G: their own CNN trained on images by stock lerobot-train; GAIL-AOD "
+            "and DAgger rows: the BC encoder, frozen; the deep-RL rows: the frozen trunk of the instance classifier (trained on instance labels, never on the "
             f"expert's actions) with their reward ({encoders}).\n")  # fmt: skip
 
 

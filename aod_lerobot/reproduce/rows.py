@@ -19,9 +19,11 @@ DEFAULT_U_TH = 0.5  # eq. (7)'s threshold the main rows use (the paper's best)
 WARM = "GAIL-AOD (warm start)"
 DAGGER_BC = "BC + DAgger"
 DAGGER_GAIL = "GAIL-AOD (DAgger warm start)"
+LIFELONG_BC = "BC + lifelong memory"
+LIFELONG_OURS = "GAIL-AOD + lifelong memory"
 # Table III as this project reports it: the paper's rows, then the rows beyond the paper.
 TABLE_III_ROWS = ("Random", "Forward", *DRL, "BC", "GAIL-AOD", "BC-G", "Ours")
-BEYOND_ROWS = (WARM, DAGGER_BC, f"{DAGGER_BC} + CMG", DAGGER_GAIL, f"{DAGGER_GAIL} + CMG")
+BEYOND_ROWS = (WARM, DAGGER_BC, f"{DAGGER_BC} + CMG", DAGGER_GAIL, f"{DAGGER_GAIL} + CMG", LIFELONG_BC, LIFELONG_OURS)
 ALL_ROWS = (*TABLE_III_ROWS, *BEYOND_ROWS, "Expert")
 
 
@@ -58,14 +60,17 @@ def carried_label(u: float) -> str:
 
 def evaluations(p: Profile, seed: int) -> dict[str, dict]:
     """Every evaluated row of one seed: label -> what runs (a policy spec key), whether Algorithm 1
-    decides (`memory`), its u_th, the parts it runs on (`ke_all` / `ue_all`: every task of the test
+    decides (`memory`; `mode` lifelong: the lifelong memory, `cmg.algorithm`), its u_th, the parts it runs on (`ke_all` / `ue_all`: every task of the test
     scans, for the profile's `all_tasks_rows`) and whether KE carries scan 1's memory."""
     rows: dict[str, dict] = {}
 
-    def add(label: str, policy: str, memory: bool = False, u_th: float = DEFAULT_U_TH, parts: tuple[str, ...] = ("ke", "ue"), carried: bool = False) -> None:
+    def add(
+        label: str, policy: str, memory: bool = False, u_th: float = DEFAULT_U_TH, parts: tuple[str, ...] = ("ke", "ue"), carried: bool = False,
+        mode: str = "paper",
+    ) -> None:  # fmt: skip
         if label in p.all_tasks_rows:
             parts = (*parts, *(f"{x}_all" for x in parts))
-        rows[label] = {"policy": policy, "memory": memory, "u_th": u_th, "parts": parts, "carried": carried}
+        rows[label] = {"policy": policy, "memory": memory, "u_th": u_th, "parts": parts, "carried": carried, "mode": mode}
 
     add("Expert", "expert")
     add("Random", "random")
@@ -81,6 +86,8 @@ def evaluations(p: Profile, seed: int) -> dict[str, dict]:
     add(f"{DAGGER_BC} + CMG", "dagger/bc", memory=True)
     add(DAGGER_GAIL, "gail/dagger")
     add(f"{DAGGER_GAIL} + CMG", "gail/dagger", memory=True)
+    add(LIFELONG_BC, "bc", memory=True, mode="lifelong")
+    add(LIFELONG_OURS, "gail/optimal", memory=True, mode="lifelong")
     if seed < p.variant_seeds:
         for s in p.strategies:
             if s != "optimal":

@@ -69,6 +69,12 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
         self._frames: deque[Tensor] = deque(maxlen=self.config.history)
         self._actions: deque[Tensor] = deque(maxlen=self.config.history)
 
+    def keep_rows(self, index: Tensor) -> None:
+        """Only these batch rows' episodes go on (`eval.batched`): their past frames and actions stay."""
+        h = self.config.history
+        self._frames = deque([f[index] for f in self._frames], maxlen=h)
+        self._actions = deque([a[index] for a in self._actions], maxlen=h)
+
     @property
     def image_dim(self) -> int:
         return self.backbone.dim if self.backbone is not None else 0
@@ -137,9 +143,16 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs: object) -> Tensor:
         """(B, 1) int64 action indices; with `history`, the frames and actions of this task so far feed it."""
+        return self.action_scores(batch).argmax(-1, keepdim=True)
+
+    @torch.no_grad()
+    def action_scores(self, batch: dict[str, Tensor]) -> Tensor:
+        """(B, n_actions) logits of one decision, `select_action`'s greedy choice their argmax (a memory
+        that vetoes an action takes the next best). With `history`, this is the decision: the frame and
+        the greedy action join the task's past."""
         h = self.config.history
         if h == 0:
-            return self.logits(batch).argmax(-1, keepdim=True)
+            return self.logits(batch)
         current = self.frame_features(batch)  # (B, F)
         b = current.shape[0]
         past = list(self._frames)
@@ -147,7 +160,11 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
         acts = list(self._actions)
         zeros = torch.zeros(b, self.config.n_actions)
         actions = torch.stack([zeros] * (h - len(acts)) + acts, dim=1)
-        action = self._head(frames, actions, batch).argmax(-1, keepdim=True)
+        scores = self._head(frames, actions, batch)
         self._frames.append(current)
-        self._actions.append(F.one_hot(action[:, 0], self.config.n_actions).float())
-        return action
+        self._actions.append(F.one_hot(scores.argmax(-1), self.config.n_actions).float())
+        return scores
+
+    def choose(self, scores: Tensor, batch: dict[str, Tensor]) -> Tensor:
+        """`select_action`'s rule over `action_scores`: the greedy action."""
+        return scores.argmax(-1, keepdim=True)

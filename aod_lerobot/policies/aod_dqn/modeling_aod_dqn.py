@@ -44,7 +44,16 @@ class AODDQNPolicy(OnlineRLPolicy, PreTrainedPolicy):
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs: object) -> Tensor:
         """(B, 1) int64: the greedy action, or with probability `eval_epsilon` a random feasible move."""
-        greedy = self.q_values(batch).argmax(-1, keepdim=True)
+        return self.choose(self.action_scores(batch), batch)
+
+    @torch.no_grad()
+    def action_scores(self, batch: dict[str, Tensor]) -> Tensor:
+        """(B, n_actions) the Q-values; `choose` picks from them."""
+        return self.q_values(batch)
+
+    def choose(self, scores: Tensor, batch: dict[str, Tensor]) -> Tensor:
+        """`select_action`'s rule over `action_scores`: greedy, or with probability `eval_epsilon` a random feasible move."""
+        greedy = scores.argmax(-1, keepdim=True)
         eps = self.config.eval_epsilon
         if eps <= 0:
             return greedy

@@ -27,7 +27,15 @@ class AODReinforcePolicy(OnlineRLPolicy, PreTrainedPolicy):
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs: object) -> Tensor:
-        logits = self.logits(batch)
+        return self.choose(self.action_scores(batch), batch)
+
+    @torch.no_grad()
+    def action_scores(self, batch: dict[str, Tensor]) -> Tensor:
+        """(B, n_actions) the actor's logits; `choose` picks from them."""
+        return self.logits(batch)
+
+    def choose(self, scores: Tensor, batch: dict[str, Tensor]) -> Tensor:
+        """`select_action`'s rule over `action_scores`: sampled or greedy, as `action_selection` says."""
         if self.config.action_selection == "sample":
-            return torch.distributions.Categorical(logits=logits).sample().unsqueeze(-1)
-        return logits.argmax(-1, keepdim=True)
+            return torch.distributions.Categorical(logits=scores).sample().unsqueeze(-1)
+        return scores.argmax(-1, keepdim=True)

@@ -130,6 +130,11 @@ class GAILAODPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
         """A new task: the LSTM starts from zero."""
         self._hidden: tuple[Tensor, Tensor] | None = None
 
+    def keep_rows(self, index: Tensor) -> None:
+        """Only these batch rows' episodes go on (`eval.batched`): their LSTM state stays."""
+        if self._hidden is not None:
+            self._hidden = (self._hidden[0][:, index], self._hidden[1][:, index])
+
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         """Behaviour cloning over windows: cross-entropy on every real (non-padded) frame."""
         state = batch[OBS_STATE]
@@ -168,10 +173,18 @@ class GAILAODPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs: object) -> Tensor:
         """(B, 1) int64 actions; the LSTM state carries over to the next call until `reset()`."""
-        logits = self.step(batch)
+        return self.choose(self.action_scores(batch), batch)
+
+    @torch.no_grad()
+    def action_scores(self, batch: dict[str, Tensor]) -> Tensor:
+        """(B, n_actions) the actor's logits of one decision (the LSTM steps); `choose` picks from them."""
+        return self.step(batch)
+
+    def choose(self, scores: Tensor, batch: dict[str, Tensor]) -> Tensor:
+        """`select_action`'s rule over `action_scores`: sampled or greedy, as `action_selection` says."""
         if self.config.action_selection == "sample":
-            return torch.distributions.Categorical(logits=logits).sample().unsqueeze(-1)
-        return logits.argmax(-1, keepdim=True)
+            return torch.distributions.Categorical(logits=scores).sample().unsqueeze(-1)
+        return scores.argmax(-1, keepdim=True)
 
     # -- the networks, one step ----------------------------------------------------------------------
     def image_features(self, batch: dict[str, Tensor]) -> Tensor:

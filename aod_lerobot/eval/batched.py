@@ -1,0 +1,158 @@
+"""Every task of a scan at once, for policies without the CMG: the long-term harness's task sequences,
+SR / SPL / APL / failure reasons and per-task results, many tasks a step on the scan's lookup tables.
+
+Without a memory across tasks the order of a sequence changes nothing, so the tasks of a chunk
+(`batch_size`) start together and step together: one policy forward for every robot still going (the
+policy's own preprocessor on a stacked batch of the same observations `AODEnv` gives), then one
+table lookup per robot (`envs.batched.ScanTables`, built by the same code as `AODEnv`, with its rules:
+collision, the target lost, done, max steps). The policy's image encoder runs once per image of the
+scan (`LeRobotAgent.encode_images`), not once per decision. A finished robot leaves the batch; a policy that keeps a
+state per batch row (GAIL-AOD's LSTM, `aod_bc` with history) is told which rows stay
+(`keep_rows`), and one that cannot be told runs every row of its chunk to the end.
+
+Decision time is the forward's wall time shared among the robots it decided for: not the paper's
+ADT of one decision (the long-term harness measures that), so the summary reports it as `adt_batched`
+and leaves `adt` out.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from aod_lerobot.avdb.scene import ACTIONS, DONE
+from aod_lerobot.envs.aod_env import LoadedScan
+from aod_lerobot.envs.batched import scan_tables
+from aod_lerobot.errors import AODInputError
+from aod_lerobot.eval.agents import ExpertAgent, LeRobotAgent
+from aod_lerobot.eval.harness import TaskResult, metrics, sequence_order
+from aod_lerobot.expert.strategies import ExpertPlanner
+
+
+def can_batch(agent: object) -> bool:
+    """Whether `run_batched` runs this agent: a saved lerobot policy without the CMG feature, or the expert."""
+    return isinstance(agent, ExpertAgent) or (isinstance(agent, LeRobotAgent) and not agent.uses_cmg_feature)
+
+
+def run_batched(
+    agent: LeRobotAgent | ExpertAgent, scan_paths: list[Path], *, tasks_per_scene: int | str = 50, seed: int = 0, resolution: tuple[int, int] = (160, 90),
+    max_steps: int = 100, goal_distance: float = 1.0, batch_size: int = 256, progress: bool = True, image_features: dict[str, np.ndarray] | None = None,
+    loaded: dict[str, LoadedScan] | None = None,
+) -> tuple[dict, list[TaskResult]]:  # fmt: skip
+    """`run_long_term`'s summary and results for an agent without memory, many tasks at a time. `loaded`:
+    a cache of decoded scans kept by the caller across calls (several rows on the same scans)."""
+    if not can_batch(agent):
+        raise AODInputError(f"{getattr(agent, 'name', agent)}: batched evaluation runs a saved lerobot policy that reads no CMG feature, or the expert; "
+                            "run the long-term harness for the others")  # fmt: skip
+    results: list[TaskResult] = []
+    per_scan = {}
+    bar = tqdm(total=None, desc=f"eval (batched) {agent.name}", unit="task", disable=not progress)
+    for scan in scan_paths:
+        key = f"{Path(scan).resolve()}|{tuple(resolution)}|{goal_distance}"
+        loaded_scan = loaded.get(key) if loaded is not None else None
+        if loaded_scan is None:
+            loaded_scan = LoadedScan(Path(scan), tuple(resolution), goal_distance, True)
+            if loaded is not None:
+                loaded[key] = loaded_scan
+        scene = loaded_scan.scene
+        order = sequence_order(len(loaded_scan.task_list), scene.name, tasks_per_scene, seed)
+        tasks = [loaded_scan.task_list[i] for i in order]
+        expert = isinstance(agent, ExpertAgent)
+        tables = scan_tables(scene, loaded_scan.tasks, pixels=None if expert else loaded_scan.pixels, oracle=expert)
+        if image_features is not None:
+            features = np.asarray(image_features[scene.name], dtype=np.float32)
+        else:  # a policy's own encoder once per image, not once per decision
+            features = None if expert or not tasks else agent.encode_images(loaded_scan.pixels, tasks[0].target)
+        planner = ExpertPlanner(loaded_scan.tasks)
+        row_of = {int(t): k for k, t in enumerate(tables.targets)}
+        scan_results = []
+        for start in range(0, len(tasks), batch_size):
+            chunk = tasks[start : start + batch_size]
+            image = np.array([scene.index[t.start] for t in chunk], dtype=np.int64)
+            target = np.array([row_of[t.target_id] for t in chunk], dtype=np.int64)
+            steps, dt = _run_chunk(agent, tables, features, image, target, [t.target for t in chunk], max_steps)
+            for j, task in enumerate(chunk):
+                path, actions, failure = steps[j]
+                success = failure == ""
+                optimal = len(planner.optimal(scene.index[task.start], task.target_id))
+                scan_results.append(TaskResult(task.scene, start + j, task.start, task.target, success, failure, len(actions), float(dt[j]),
+                                               path, ["policy"] * len(actions), optimal, [-1] * len(actions), actions))  # fmt: skip
+            bar.update(len(chunk))
+            bar.set_postfix(sr=f"{np.mean([r.success for r in results + scan_results]):.2f}")
+        per_scan[scene.name] = _summary_of(scan_results)
+        results += scan_results
+    bar.close()
+    summary = {"policy": agent.name, **_summary_of(results), "per_scan": per_scan, "tasks_per_scene": tasks_per_scene, "seed": seed,
+               "scans": {Path(p).name: str(p) for p in scan_paths}, "evaluation": "batched"}  # fmt: skip
+    return summary, results
+
+
+def _summary_of(results: list[TaskResult]) -> dict:
+    m = metrics(results)
+    m["adt_batched"] = m.pop("adt")
+    return m
+
+
+def _run_chunk(
+    agent: LeRobotAgent | ExpertAgent, tables: object, features: np.ndarray | None, image: np.ndarray, target: np.ndarray, task_names: list[str],
+    max_steps: int,
+) -> tuple[list[tuple[list[str], list[str], str]], np.ndarray]:  # fmt: skip
+    """Every task of a chunk to its end: per task (the images visited, the actions, the failure or "") and
+    its share of the decision time."""
+    n = len(image)
+    names = tables.scene.image_names
+    paths = [[names[i]] for i in image]
+    actions: list[list[str]] = [[] for _ in range(n)]
+    failure = [""] * n
+    dt = np.zeros(n)
+    active = np.ones(n, dtype=bool)
+    policy = getattr(agent, "policy", None)
+    compact = policy is None or hasattr(policy, "keep_rows")  # else every row of the chunk runs to the end
+    if policy is not None:
+        policy.reset()
+    rows = np.arange(n)  # the rows the policy decided for last, in its batch order
+    while active.any():
+        ask = np.nonzero(active)[0] if compact else np.arange(n)
+        if policy is not None and compact and len(ask) < len(rows):
+            import torch
+
+            policy.keep_rows(torch.as_tensor(np.searchsorted(rows, ask)))
+        rows = ask
+        t0 = time.perf_counter()
+        if policy is None:
+            a = tables.expert_action[target[ask], image[ask]]
+        else:
+            pixels = tables.pixels[image[ask]]
+            state = tables.state[target[ask], image[ask]]
+            view = None if features is None else features[image[ask]]
+            a = agent.act_batch(pixels, state, [task_names[i] for i in ask], view)
+        live = active[ask]
+        dt[ask[live]] += (time.perf_counter() - t0) / max(1, int(live.sum()))
+        for i, act in zip(ask[live].tolist(), np.asarray(a)[live].tolist(), strict=True):
+            failure[i], done = _step(tables, image, target, i, int(act), len(actions[i]) + 1, max_steps)
+            actions[i].append(ACTIONS[int(act)])
+            paths[i].append(names[image[i]])
+            if done:
+                active[i] = False
+    return [(paths[i], actions[i], failure[i]) for i in range(n)], dt
+
+
+def _step(tables: object, image: np.ndarray, target: np.ndarray, i: int, a: int, steps: int, max_steps: int) -> tuple[str, bool]:
+    """AODEnv.step's rules on the tables for robot `i` (its image moved in place): (failure or "", finished)."""
+    t, cur = target[i], image[i]
+    if a == DONE:
+        if tables.goal[t, cur]:
+            return "", True
+        return ("done_too_far" if tables.in_view[t, cur] else "done_without_target"), True
+    nxt = tables.next_image[cur, a]
+    if nxt < 0:
+        return "collision", True
+    image[i] = nxt
+    if not tables.in_view[t, nxt]:
+        return "target_lost", True
+    if steps >= max_steps:
+        return "max_steps", True
+    return "", False

@@ -1,0 +1,301 @@
+"""The lifelong memory (`--cmg-mode lifelong`): failures remembered and vetoed, plans on the robot's own map."""
+
+from __future__ import annotations
+
+import json
+import math
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from aod_lerobot.avdb import ACTIONS
+from aod_lerobot.cmg import CMGAgent, CMGConfig, CMGFileError, ContextualizedMemoryGraph, LongTermMemory, failure_step
+from aod_lerobot.cmg.tracker import TaskTracker
+from aod_lerobot.eval import make_agent, run_long_term
+from aod_lerobot.eval.agents import ExpertAgent
+
+FORWARD, LEFT, RIGHT, DONE = ACTIONS.index("forward"), ACTIONS.index("left"), ACTIONS.index("right"), ACTIONS.index("done")
+ROT_CW, ROT_CCW = ACTIONS.index("rotate_cw"), ACTIONS.index("rotate_ccw")
+BOX = (0.4, 0.4, 0.6, 0.6)
+
+
+class FlawedExpert(ExpertAgent):
+    """A deterministic policy that reads only the current state: the exact expert, except that at a fixed
+    fifth of the (image, target) states its top score goes to another action (its second the expert's)."""
+
+    name = "flawed"
+
+    def act_scored(self, obs: dict, env) -> tuple[int, np.ndarray]:  # noqa: ANN001
+        good = super().act(obs, env)
+        scores = np.zeros(len(ACTIONS))
+        scores[good] = 1.0
+        if zlib.crc32(f"{env.current_image}/{env.target_id}".encode()) % 5 == 0:
+            scores[(good + 1 + zlib.crc32(str(env.current_image).encode()) % (len(ACTIONS) - 1)) % len(ACTIONS)] = 2.0
+        return int(np.argmax(scores)), scores
+
+    def act(self, obs: dict, env) -> int:  # noqa: ANN001
+        return self.act_scored(obs, env)[0]
+
+
+class Unscored:
+    """A policy that exposes no scores: it always says forward."""
+
+    name = "unscored"
+
+    def act(self, obs: dict, env) -> int:  # noqa: ANN001
+        return FORWARD
+
+
+class Scored(Unscored):
+    """Forward first, rotate_cw second, the rest below."""
+
+    def act_scored(self, obs: dict, env) -> tuple[int, np.ndarray]:  # noqa: ANN001
+        scores = np.linspace(0, 1, len(ACTIONS))
+        scores[FORWARD], scores[ROT_CW] = 10.0, 5.0
+        return FORWARD, scores
+
+
+def _at(g: ContextualizedMemoryGraph, node: int, box: tuple | None, inner: object, mode: str = "lifelong", target: int = 12) -> CMGAgent:
+    agent = CMGAgent(inner, mode=mode)
+    m = agent.memory
+    m.cmg, m.target, m._box = g, target, box
+    m.tracker = TaskTracker(g, g.poses[node])
+    m.tracker.node = node
+    agent.start_plans()
+    return agent
+
+
+def _obs(box: tuple, feasible: tuple = (1, 1, 1, 1, 1, 1)) -> dict:
+    return {"pixels": np.zeros((9, 16, 3), np.uint8), "agent_pos": np.array([*box, *feasible, 0, 0, 1, 0], np.float32)}
+
+
+def test_a_veto_fires_on_a_planted_failure_and_changes_the_action() -> None:
+    g = ContextualizedMemoryGraph(0.3, math.pi / 6)
+    node = g.locate((0, 0, 0), np.zeros(4))
+    g.fail(node, 12, FORWARD, BOX, "target_lost")
+    # The policy's top action failed here with this box: its next best (by its scores) acts instead.
+    assert _at(g, node, BOX, Scored())._decide(_obs(BOX), None) == (ROT_CW, "veto")
+    # The next best is not possible here: the one after it.
+    no_cw = tuple(int(a != ROT_CW) for a in range(DONE))  # the feasible-action mask over the six moves
+    decided = _at(g, node, BOX, Scored())._decide(_obs(BOX, no_cw), None)
+    assert decided[1] == "veto" and decided[0] not in (FORWARD, ROT_CW)
+    # The object moved (the box disagrees, IoU <= u_th): the failure says nothing about this view.
+    moved = (0.0, 0.0, 0.2, 0.2)
+    assert _at(g, node, moved, Scored())._decide(_obs(moved), None) == (FORWARD, "policy")
+    # Another target, or Algorithm 1 as published: no veto.
+    assert _at(g, node, BOX, Scored(), target=13)._decide(_obs(BOX), None) == (FORWARD, "policy")
+    assert _at(g, node, BOX, Scored(), mode="paper")._decide(_obs(BOX), None) == (FORWARD, "policy")
+    # A policy without scores: the first possible action that did not fail.
+    assert _at(g, node, BOX, Unscored())._decide(_obs(BOX), None) == (min(set(range(len(ACTIONS))) - {FORWARD}), "veto")
+    # Every action failed here: the policy's own.
+    for a in range(len(ACTIONS)):
+        g.fail(node, 12, a, BOX, "done_too_far")
+    assert _at(g, node, BOX, Scored())._decide(_obs(BOX), None) == (FORWARD, "policy")
+
+
+def test_the_failure_is_attributed_to_the_step_that_caused_it() -> None:
+    steps = [(0, BOX, FORWARD), (1, BOX, ROT_CW), (2, BOX, ROT_CCW), (1, BOX, FORWARD)]
+    for kind in ("done_too_far", "target_lost", "collision", "done_without_target"):
+        assert failure_step(steps, kind) == 3
+    # Ran out of steps: the move that first brought the robot back where it had stood (2 -> 1).
+    assert failure_step(steps, "max_steps") == 2
+    assert failure_step([(0, BOX, FORWARD), (1, BOX, FORWARD), (2, BOX, FORWARD)], "max_steps") is None
+    assert failure_step([(4, BOX, FORWARD), (4, BOX, FORWARD)], "max_steps") == 0  # a move that went nowhere
+    assert failure_step([], "target_lost") is None
+
+
+def test_failures_and_sightings_are_written_only_in_the_lifelong_mode(synth_root: Path) -> None:
+    from aod_lerobot.avdb.scene import load_scene
+
+    scene = load_scene(synth_root / "Home_001_1")
+    for mode, written in (("paper", False), ("lifelong", True)):
+        memory = LongTermMemory(CMGConfig(mode=mode))
+        memory.reset_scan(scene)
+        memory.start_task(tuple(scene.poses[0]), 12)
+        view = np.zeros(48, np.float32)
+        agent_pos = np.array([*BOX, 1, 1, 1, 1, 1, 1, 0, 0, 1, 0], np.float32)
+        node = memory.observe(None, agent_pos, view=view)
+        memory.record(DONE)
+        memory.end_task({"is_success": False, "failure": "done_too_far"})
+        assert (memory.cmg.vetoed(node, 12, BOX, 0.5) == {DONE}) is written
+        assert (12 in memory.cmg.seen.get(node, {})) is written
+        assert memory.cmg.memory == {}  # a failure is never a memory of actions
+
+
+def _map() -> tuple[ContextualizedMemoryGraph, list[int]]:
+    """Nodes 0..4. A success from 1 went forward to 2 and said done there (1, 2 remembered). A failed task
+    for the same target walked 0 -> 3 -> 1 (left, right) with the target in view: moves seen, never
+    remembered. Another target's task walked 0 -> 4 -> 2 (forward, forward): shorter, but the target
+    was never seen from 4."""
+    g = ContextualizedMemoryGraph(0.3, math.pi / 6)
+    nodes = [g.locate(p, np.zeros(4)) for p in [(0, 0, 0), (0.3, 0.3, 0), (0.6, 0.3, 0), (0, 0.3, 0), (0.3, 0, 0)]]
+    for u, a, v in [(1, FORWARD, 2), (0, LEFT, 3), (3, RIGHT, 1), (0, FORWARD, 4), (4, FORWARD, 2)]:
+        g.add_edge(nodes[u], a, nodes[v])
+    g.commit(12, [(nodes[1], BOX, FORWARD), (nodes[2], BOX, DONE)])
+    g.see(12, [(nodes[1], BOX, FORWARD), (nodes[2], BOX, DONE)])
+    g.see(12, [(nodes[0], BOX, LEFT), (nodes[3], BOX, RIGHT)])
+    g.see(7, [(nodes[0], BOX, FORWARD), (nodes[4], BOX, FORWARD)])
+    return g, nodes
+
+
+def test_map_planning_keeps_the_target_in_view_over_moves_never_remembered() -> None:
+    g, n = _map()
+    assert g.plan(n[0], 12) is None  # Algorithm 1: node 0 holds no memory for the target
+    assert g.map_plan(n[0], 12) == [LEFT, RIGHT, FORWARD, DONE]  # not through node 4, where it was never seen
+    # Once the target was seen from node 4 too, the shorter way.
+    g.see(12, [(n[4], BOX, FORWARD)])
+    assert g.map_plan(n[0], 12) == [FORWARD, FORWARD, DONE]
+    # A move that failed for this target, or collided, is never planned along.
+    g.fail(n[4], 12, FORWARD, BOX, "target_lost")
+    assert g.map_plan(n[0], 12) == [LEFT, RIGHT, FORWARD, DONE]
+    g.block(n[3], RIGHT)
+    assert g.map_plan(n[0], 12) is None
+    # A node the map has not seen the target from yet (this task's start) plans one step into the map.
+    g2, m = _map()
+    fresh = g2.locate((0.3, 0.6, 0), np.zeros(4))
+    g2.add_edge(fresh, ROT_CW, m[1])
+    assert g2.map_plan(fresh, 12) == [ROT_CW, FORWARD, DONE]
+    # Through the agent: the map branch acts first, and is dropped where the box disagrees with the one seen.
+    agent = _at(g2, m[0], BOX, Scored())
+    assert agent._decide(_obs(BOX), None) == (LEFT, "map") and agent.plan == [RIGHT, FORWARD, DONE]
+    agent.memory.tracker.node, agent.memory._box = m[3], (0.0, 0.0, 0.1, 0.1)
+    assert agent._decide(_obs((0.0, 0.0, 0.1, 0.1)), None) == (FORWARD, "policy") and not agent.plans_trusted
+    # As published, Algorithm 1 never plans from there.
+    assert _at(g2, m[0], BOX, Scored(), mode="paper")._decide(_obs(BOX), None) == (FORWARD, "policy")
+
+
+def test_a_lost_target_closes_every_known_move_into_that_view() -> None:
+    g, n = _map()
+    g.add_edge(n[3], ROT_CW, n[4])
+    assert g.vetoed(n[0], 12, BOX, 0.5) == set()
+    g.see(12, [(n[4], None, DONE)])  # a move ended at node 4 with the target out of view
+    assert g.vetoed(n[0], 12, BOX, 0.5) == {FORWARD} and g.vetoed(n[3], 12, BOX, 0.5) == {ROT_CW}
+    assert g.vetoed(n[0], 7, BOX, 0.5) == set()  # another target is still in view there
+    g.see(12, [(n[4], BOX, FORWARD)])  # seen in view there again (the object moved back)
+    assert g.vetoed(n[0], 12, BOX, 0.5) == set()
+
+
+def test_a_done_that_failed_at_an_end_state_ends_it() -> None:
+    g, n = _map()
+    assert g.map_plan(n[2], 12) == [DONE]
+    g.fail(n[2], 12, DONE, BOX, "done_too_far")  # the object moved away since
+    assert n[2] not in g.end_states[12] and g.map_plan(n[0], 12) is None and g.plan(n[1], 12) is None
+
+
+def test_a_success_clears_a_guessed_veto() -> None:
+    g, n = _map()
+    g.fail(n[1], 12, FORWARD, BOX, "max_steps")
+    assert g.map_plan(n[0], 12) is None
+    g.commit(12, [(n[1], BOX, FORWARD), (n[2], BOX, DONE)])
+    assert g.failures[n[1]][12] == {} and g.map_plan(n[0], 12) == [LEFT, RIGHT, FORWARD, DONE]
+
+
+def test_lifelong_memory_learns_the_home_behind_a_flawed_policy(synth_root: Path) -> None:
+    scan = [synth_root / "Home_001_1"]
+    alone, _ = run_long_term(FlawedExpert(), scan, tasks_per_scene=300, seed=0, progress=False)
+    paper, paper_results = run_long_term(CMGAgent(FlawedExpert()), scan, tasks_per_scene=300, seed=0, progress=False)
+    agent = CMGAgent(FlawedExpert(), mode="lifelong")
+    life, results = run_long_term(agent, scan, tasks_per_scene=300, seed=0, progress=False)
+    # Behind a deterministic policy of the current state, Algorithm 1 replays it: the same outcome.
+    assert paper["sr"] == alone["sr"] < 0.8
+    assert life["sr"] >= alone["sr"] + 0.15 and life["sr_last_quarter"] > life["sr_first_quarter"]
+    share = life["branch_share"]
+    assert share["map"] > 0 and share["veto"] > 0 and sum(share.values()) == pytest.approx(1.0)
+    assert life["tasks_with_veto"] == sum("veto" in r.branches for r in results) > 0
+    assert agent.cmg.failures and agent.cmg.seen
+    # The views where a move lost the target are on the map, out of view (the observation the task ended on).
+    lost = [r for r in results if r.failure == "target_lost"]
+    assert lost and any(box is None for at in agent.cmg.seen.values() for box in at.values())
+
+
+def test_memory_as_published_gives_the_paths_of_the_policy_alone(bc_checkpoint: Path, synth_root: Path) -> None:
+    """The property that makes BC + Algorithm 1 equal BC: the memory replays the policy's own successful
+    choices (pinned with the flawed expert, where plans do act, and with a trained aod_bc)."""
+    scan = [synth_root / "Home_002_1"]
+    for make in (FlawedExpert, lambda: make_agent(str(bc_checkpoint))):
+        inner = make()
+        res = getattr(inner, "resolution", (160, 90))
+        _, alone = run_long_term(make(), scan, tasks_per_scene=60, seed=1, resolution=res, progress=False)
+        summary, paper = run_long_term(CMGAgent(inner), scan, tasks_per_scene=60, seed=1, resolution=res, progress=False)
+        assert [r.path for r in paper] == [r.path for r in alone]
+        if isinstance(inner, FlawedExpert):
+            assert summary["branch_share"]["plan"] > 0  # the property is not vacuous
+
+
+def test_lifelong_memory_file_round_trip_and_version_2(tmp_path: Path) -> None:
+    g, n = _map()
+    g.scene = "Home_001_1"
+    g.fail(n[4], 12, FORWARD, BOX, "target_lost")
+    g.fail(n[0], 12, DONE, None, "done_without_target")
+    g.see(12, [(n[4], None, DONE)])
+    path = g.save(tmp_path / "m.json")
+    back = ContextualizedMemoryGraph.load(path)
+    assert back.to_json() == g.to_json() and back.map_plan(n[0], 12) == g.map_plan(n[0], 12)
+    data = json.loads(path.read_text())
+    old = {k: v for k, v in data.items() if k not in ("failures", "seen")}
+    path.write_text(json.dumps({**old, "version": 2}))  # written before the lifelong memory existed
+    v2 = ContextualizedMemoryGraph.load(path)
+    assert v2.failures == {} and v2.seen == {} and v2.memory == g.memory
+    with pytest.raises(CMGFileError, match="field 'failures' refers to node 9"):
+        ContextualizedMemoryGraph.from_json({**data, "failures": [[9, 12, FORWARD, list(BOX), "target_lost"]]}, "f.json")
+    with pytest.raises(CMGFileError, match="field 'seen' has a box of 3 numbers"):
+        ContextualizedMemoryGraph.from_json({**data, "seen": [[0, 12, [0, 0, 1]]]}, "f.json")
+    with pytest.raises(CMGFileError, match="field 'failures' has action index 9"):
+        ContextualizedMemoryGraph.from_json({**data, "failures": [[0, 12, 9, list(BOX), "target_lost"]]}, "f.json")
+
+
+def test_cli_lifelong_mode_and_learning_curve(synth_root: Path, tmp_path: Path) -> None:
+    from aod_lerobot.cli import main
+
+    scans = ["--scenes", str(synth_root / "Home_001_1"), "--tasks-per-scene", "20"]
+    assert main(["eval", "--policy", "forward", *scans, "--out", str(tmp_path / "x"), "--cmg-mode", "lifelong"]) == 2  # needs --cmg
+    out = tmp_path / "run"
+    assert main(["eval", "--policy", "forward", "--cmg", "--cmg-mode", "lifelong", *scans, "--memory-dir", str(tmp_path / "m"), "--out", str(out)]) == 0
+    summary = json.loads((out / "results.json").read_text())
+    assert summary["policy"] == "forward+cmg-lifelong" and "sr_last_quarter" in summary and (out / "learning_curve.png").is_file()
+    saved = ContextualizedMemoryGraph.load(tmp_path / "m" / "Home_001_1.cmg.json")
+    assert saved.failures and saved.seen  # every task of forward fails: each one left its failure behind
+
+
+def test_a_carried_lifelong_memory_of_another_home_is_refused(synth_root: Path, tmp_path: Path) -> None:
+    from aod_lerobot.avdb.scene import load_scene
+
+    agent = CMGAgent(FlawedExpert(), mode="lifelong", memory_dir=tmp_path)
+    run_long_term(agent, [synth_root / "Home_002_1"], tasks_per_scene=20, seed=0, progress=False)
+    other = ContextualizedMemoryGraph.load(tmp_path / "Home_002_1.cmg.json")
+    assert other.failures
+    with pytest.raises(CMGFileError, match="cannot be carried"):
+        CMGAgent(make_agent("expert"), mode="lifelong").memory.carry(other, load_scene(synth_root / "Home_001_2"))
+
+
+def test_the_avdb_env_lets_the_memory_decide_for_lerobot_eval(synth_root: Path) -> None:
+    """lerobot-eval's env: the memory overrides the action the policy sent, and says which branch acted."""
+    from aod_lerobot.envs.configuration_avdb import AVDBEnvConfig
+    from aod_lerobot.envs.wrappers import make_cmg_env
+    from aod_lerobot.errors import ConfigFieldError
+
+    cfg = AVDBEnvConfig(scene_dirs=[str(synth_root / "Home_001_1")], cmg_mode="lifelong", observation_width=80, observation_height=45)
+    env = make_cmg_env(**cfg.gym_kwargs)
+    base = env.unwrapped
+    policy = FlawedExpert()
+    branches, sent, taken = [], [], []
+    obs, info = env.reset(seed=0)
+    policy.reset_scan(base)
+    for _ in range(1500):
+        a = policy.act(obs, base)
+        obs, _, term, trunc, info = env.step(np.array([a]))
+        branches.append(info["cmg_branch"])
+        sent.append(a)
+        taken.append(info["cmg_action"])
+        if term or trunc:
+            obs, info = env.reset()
+    assert set(branches) <= {"map", "plan", "memory", "veto", "policy"} and {"map", "veto"} <= set(branches)
+    vetoed = [(s, t) for s, t, b in zip(sent, taken, branches, strict=True) if b == "veto"]
+    assert all(s != t for s, t in vetoed)
+    assert all(s == t for s, t, b in zip(sent, taken, branches, strict=True) if b == "policy")
+    with pytest.raises(ConfigFieldError, match="--env.cmg_mode must be one of"):
+        AVDBEnvConfig(cmg_mode="always")
+    with pytest.raises(ConfigFieldError, match="needs the CMG"):
+        AVDBEnvConfig(cmg_mode="paper", cmg_feature=False)
