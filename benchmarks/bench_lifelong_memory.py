@@ -142,7 +142,7 @@ def carried_table(cells: dict) -> str:
 
 def plot(cells: dict, out: Path, windows: int = 20) -> Path:
     """SR along the task sequence (each scan's sequence cut into `windows` equal parts, pooled over scans and
-    seeds, KE and UE together): the long-term learning curve per learner and memory."""
+    seeds, KE and UE together, each with a fresh memory): the long-term learning curve per learner and memory."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -153,8 +153,8 @@ def plot(cells: dict, out: Path, windows: int = 20) -> Path:
     for ax, learner in zip(axes[0], learners, strict=True):
         for mode, label in MODES.items():
             hits, counts = np.zeros(windows), np.zeros(windows)
-            for (lr, _, m, _), c in cells.items():
-                if lr != learner or m != mode:
+            for (lr, _, m, part), c in cells.items():
+                if lr != learner or m != mode or part not in ("ke", "ue"):  # fresh memories only: every mode has these parts
                     continue
                 for seq in c["per_scan"].values():
                     s = np.array([int(x) for x in seq["success"]])

@@ -43,7 +43,10 @@ def test_batched_keeps_each_rows_recurrent_state(gail_dataset: Path, synth_root:
 
     from aod_lerobot.policies.gail_aod.configuration_gail_aod import GAILAODConfig
 
+    import torch
+
     ds = LeRobotDataset("local/gail_test", root=gail_dataset)
+    torch.manual_seed(0)  # initial weights whose tasks end at different steps (some draws say done at once everywhere)
     cfg = GAILAODConfig(device="cpu", use_cmg_feature=False, action_selection="argmax")
     policy = make_policy(cfg, ds_meta=ds.meta)
     pre, post = make_pre_post_processors(cfg, dataset_stats=ds.meta.stats)
@@ -63,6 +66,7 @@ def test_batched_done_rules(bc_dataset: Path, synth_root: Path) -> None:
     from aod_lerobot.policies.aod_bc.configuration_aod_bc import AODBCConfig
 
     ds = LeRobotDataset("local/aod_bc_test", root=bc_dataset)
+    torch.manual_seed(0)
     cfg = AODBCConfig(device="cpu", dropout=0.0)
     policy = make_policy(cfg, ds_meta=ds.meta)
     with torch.no_grad():

@@ -116,14 +116,20 @@ def test_feature_survives_revisits_and_tells_places_apart(synth_root: Path) -> N
     assert np.median(lit) < 0.01 * np.median(norms)
 
 
-def _agent_at(g: ContextualizedMemoryGraph, node: int, target: int, box: tuple, u_th: float = 0.5, inner_action: int = ROT_CW) -> CMGAgent:
+def _agent_at(
+    g: ContextualizedMemoryGraph, node: int, target: int, box: tuple | None, u_th: float = 0.5, inner_action: int = ROT_CW, *, inner: object | None = None,
+    mode: str = "paper",
+) -> CMGAgent:  # fmt: skip
+    """A CMG agent standing at `node` of `g` for `target` with `box` in view; the wrapped policy says
+    `inner_action`, or is `inner`."""
+
     class Stub:
         name = "stub"
 
         def act(self, obs, env):  # noqa: ANN001, ANN202
             return inner_action
 
-    agent = CMGAgent(Stub(), u_th=u_th)
+    agent = CMGAgent(inner or Stub(), u_th=u_th, mode=mode)
     m = agent.memory
     m.cmg, m.target, m._box = g, target, box
     m.tracker = TaskTracker(g, g.poses[node])

@@ -9,10 +9,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_cmg import _agent_at, _obs
 
 from aod_lerobot.avdb import ACTIONS
 from aod_lerobot.cmg import CMGAgent, CMGConfig, CMGFileError, ContextualizedMemoryGraph, LongTermMemory, failure_step
-from aod_lerobot.cmg.tracker import TaskTracker
 from aod_lerobot.eval import make_agent, run_long_term
 from aod_lerobot.eval.agents import ExpertAgent
 
@@ -58,17 +58,7 @@ class Scored(Unscored):
 
 
 def _at(g: ContextualizedMemoryGraph, node: int, box: tuple | None, inner: object, mode: str = "lifelong", target: int = 12) -> CMGAgent:
-    agent = CMGAgent(inner, mode=mode)
-    m = agent.memory
-    m.cmg, m.target, m._box = g, target, box
-    m.tracker = TaskTracker(g, g.poses[node])
-    m.tracker.node = node
-    agent.start_plans()
-    return agent
-
-
-def _obs(box: tuple, feasible: tuple = (1, 1, 1, 1, 1, 1)) -> dict:
-    return {"pixels": np.zeros((9, 16, 3), np.uint8), "agent_pos": np.array([*box, *feasible, 0, 0, 1, 0], np.float32)}
+    return _agent_at(g, node, target, box, inner=inner, mode=mode)
 
 
 def test_a_veto_fires_on_a_planted_failure_and_changes_the_action() -> None:
