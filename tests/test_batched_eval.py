@@ -38,12 +38,11 @@ def test_batched_equals_the_harness_on_30_and_45_degree_scans(bc_checkpoint: Pat
 def test_batched_keeps_each_rows_recurrent_state(gail_dataset: Path, synth_root: Path) -> None:
     """GAIL-AOD's LSTM (an untrained, deterministic one without the CMG feature): finished tasks leave the
     batch and the others' LSTM rows stay theirs (`keep_rows`)."""
+    import torch
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.policies.factory import make_policy, make_pre_post_processors
 
     from aod_lerobot.policies.gail_aod.configuration_gail_aod import GAILAODConfig
-
-    import torch
 
     ds = LeRobotDataset("local/gail_test", root=gail_dataset)
     torch.manual_seed(0)  # initial weights whose tasks end at different steps (some draws say done at once everywhere)
