@@ -5,6 +5,7 @@ reports each branch's share."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -24,8 +25,6 @@ class CMGAgent(MemoryDecisions):
         mode: CMGMode | None = None,
     ) -> None:  # fmt: skip
         """`mode` (paper, lifelong) overrides `config`'s."""
-        import dataclasses
-
         self.inner = inner
         # The graph feature follows the wrapped policy's own settings (those it was trained with).
         config = config or CMGConfig(gfe=getattr(inner, "gfe_config", GFEConfig()))
