@@ -107,7 +107,7 @@ class MemoryDecisions:
             a = self.plan.pop(0)
             self.expected = cmg.edges.get((node, a), node)
             return a, self.plan_kind
-        vetoed = (cmg.vetoed(node, target, box, self.u_th) | {a for (n, a) in cmg.blocked if n == node}) if self.lifelong else set()
+        vetoed = (cmg.vetoed(node, target, box, self.u_th) | {a for a in range(len(ACTIONS)) if (node, a) in cmg.blocked}) if self.lifelong else set()
         mem = cmg.remembered(node, target)
         if agrees and possible(mem.action) and (node, mem.action) not in cmg.blocked and mem.action not in vetoed:
             return mem.action, "memory"

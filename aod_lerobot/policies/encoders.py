@@ -316,6 +316,13 @@ def target_ids(batch: dict, shape: tuple[int, ...]) -> Tensor:
     return ids.view(len(names), *([1] * len(shape))).expand(*shape, 1)
 
 
+def select_from_logits(logits: Tensor, selection: str) -> Tensor:
+    """(B, 1) the action a policy's `select_action` takes from its logits: sampled (`sample`) or greedy."""
+    if selection == "sample":
+        return torch.distributions.Categorical(logits=logits).sample().unsqueeze(-1)
+    return logits.argmax(-1, keepdim=True)
+
+
 def mlp(n_in: int, hidden: int, n_out: int) -> nn.Sequential:
     """Two hidden ReLU layers: the heads of the policies."""
     return nn.Sequential(nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, n_out))

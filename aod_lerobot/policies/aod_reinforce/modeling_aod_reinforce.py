@@ -7,7 +7,7 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor
 
 from aod_lerobot.policies.aod_reinforce.configuration_aod_reinforce import AODReinforceConfig
-from aod_lerobot.policies.encoders import mlp
+from aod_lerobot.policies.encoders import mlp, select_from_logits
 from aod_lerobot.policies.online import OnlineRLPolicy
 
 
@@ -36,6 +36,4 @@ class AODReinforcePolicy(OnlineRLPolicy, PreTrainedPolicy):
 
     def choose(self, scores: Tensor, batch: dict[str, Tensor]) -> Tensor:
         """`select_action`'s rule over `action_scores`: sampled or greedy, as `action_selection` says."""
-        if self.config.action_selection == "sample":
-            return torch.distributions.Categorical(logits=scores).sample().unsqueeze(-1)
-        return scores.argmax(-1, keepdim=True)
+        return select_from_logits(scores, self.config.action_selection)

@@ -25,7 +25,7 @@ from aod_lerobot.avdb.state import BOX, DISTANCE, FEASIBLE, state_inputs
 from aod_lerobot.cmg.features import GFE_DIM
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.policies.checks import check_dataset
-from aod_lerobot.policies.encoders import ObservationFusion, build_policy_encoder, mlp, target_ids
+from aod_lerobot.policies.encoders import ObservationFusion, build_policy_encoder, mlp, select_from_logits, target_ids
 from aod_lerobot.policies.gail_aod.configuration_gail_aod import OBS_CMG, OBS_IMAGE, OBS_IMAGE_FEATURES, OBS_STATE, GAILAODConfig
 from aod_lerobot.policies.saved import LoadsFromOwnFolder
 
@@ -182,9 +182,7 @@ class GAILAODPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
 
     def choose(self, scores: Tensor, batch: dict[str, Tensor]) -> Tensor:
         """`select_action`'s rule over `action_scores`: sampled or greedy, as `action_selection` says."""
-        if self.config.action_selection == "sample":
-            return torch.distributions.Categorical(logits=scores).sample().unsqueeze(-1)
-        return scores.argmax(-1, keepdim=True)
+        return select_from_logits(scores, self.config.action_selection)
 
     # -- the networks, one step ----------------------------------------------------------------------
     def image_features(self, batch: dict[str, Tensor]) -> Tensor:
