@@ -2,7 +2,7 @@
 
 synthetic split -> optimal expert data -> LeRobot dataset (images + the CMG feature) -> stock
 `lerobot-train` of `aod_bc` -> the same data with the BC encoder's per-image features -> `aod train
-gail`'s behaviour-cloning warm start (in-memory expert windows) -> `aod train gail`'s adversarial phase
+gail`'s generator started as that BC (`--policy.init_from_bc`) -> `aod train gail`'s adversarial phase
 (the batched env) -> `aod eval` of Random, Forward, Expert, BC, GAIL-AOD's warm start, GAIL-AOD and Ours
 (GAIL-AOD + CMG) on KE and UE -> the results table, with the time of every stage.
 """
@@ -20,7 +20,10 @@ from pathlib import Path
 from aod_lerobot.avdb.scene import load_scene
 from aod_lerobot.avdb.synth import make_split
 from aod_lerobot.avdb.viz import draw_map, draw_view
+from aod_lerobot.errors import AODInputError
 from aod_lerobot.procs import die_with_parent
+
+GAIL_STARTS = ("bc", "scratch")
 
 
 @dataclass
@@ -34,7 +37,11 @@ class DemoConfig:
     resolution: tuple[int, int] = (80, 45)  # chosen by the resolution study in BENCHMARKS.md
     train_steps: int = 2000  # lerobot-train steps of aod_bc
     batch_size: int = 64
-    gail_warm_steps: int = 2000  # behaviour-cloning steps of gail_aod's warm start (in-memory windows of the BC encoder's features)
+    # GAIL-AOD's generator starts as the BC ("bc": `--policy.init_from_bc`, the LSTM's and GFE's columns at
+    # zero) or fresh on the BC's encoder ("scratch"), then `gail_warm_steps` behaviour-cloning steps on
+    # expert windows. From scratch, 2,000 steps trailed BC by 0.14 / 0.21 SR (BENCHMARKS.md, issue 28).
+    gail_start: str = "bc"
+    gail_warm_steps: int = 0
     gail_steps: int = 40  # aod train gail iterations (4,096 frames each on the batched env)
     gail_lstm: int = 256
     tasks_per_scene: int = 50
@@ -190,9 +197,15 @@ def _train_gail(cfg: DemoConfig, features: Path, bc: Path) -> tuple[Path, Path]:
     aod = str(Path(sys.executable).with_name("aod"))
     common = ["--dataset.repo_id=local/aod_optimal_demo_features", f"--dataset.root={features}", f"--env.scene_dirs={scans}", f"--seed={cfg.seed}",
               f"--feature_cache_dir={cfg.out / 'feature_cache'}"]  # fmt: skip
-    recipe = {"features": _read_recipe(features), "warm_steps": cfg.gail_warm_steps, "lstm": cfg.gail_lstm, "seed": cfg.seed, "warm_start": "aod train gail"}
+    if cfg.gail_start not in GAIL_STARTS:
+        raise AODInputError(f"demo: gail_start must be one of {', '.join(GAIL_STARTS)}, got {cfg.gail_start!r}")
+    if cfg.gail_start == "scratch" and cfg.gail_warm_steps == 0:
+        raise AODInputError("demo: a generator started from scratch needs warm-start steps (--gail-warm-steps)")
+    recipe = {"features": _read_recipe(features), "warm_steps": cfg.gail_warm_steps, "lstm": cfg.gail_lstm, "seed": cfg.seed, "warm_start": "aod train gail",
+              "start": cfg.gail_start}  # fmt: skip
+    start = ["--policy.actor_reads_frame=true", f"--policy.init_from_bc={bc}"] if cfg.gail_start == "bc" else []
     cmd = [aod, "train", "gail", "--policy.type=gail_aod", f"--policy.pretrained_backbone_weights={bc}", f"--policy.lstm_hidden_size={cfg.gail_lstm}",
-           "--policy.push_to_hub=false", f"--gail.warm_start_steps={cfg.gail_warm_steps}", "--steps=0", "--env_eval_freq=1",
+           "--policy.push_to_hub=false", *start, f"--gail.warm_start_steps={cfg.gail_warm_steps}", "--steps=0", "--env_eval_freq=1",
            f"--output_dir={cfg.out / 'gail_warm'}", *common]  # fmt: skip
     warm = _trained(cfg.out / "gail_warm", recipe, cmd, cfg.out / "gail_warm.log", "GAIL-AOD warm start (aod train gail, behaviour cloning)")
     recipe = {**recipe, "gail_steps": cfg.gail_steps}

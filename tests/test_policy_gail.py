@@ -342,3 +342,52 @@ def test_ray_collector(gail_dataset: Path, synth_root: Path, tmp_path: Path) -> 
         assert (ckpt / "model.safetensors").is_file()
     finally:
         ray.shutdown()
+
+
+def test_init_from_bc_starts_as_that_bc_and_trains_through_torchrl(gail_dataset: Path, bc_checkpoint: Path, synth_root: Path, tmp_path: Path) -> None:
+    """The generator built with `init_from_bc` computes the BC's logits (its normaliser folded into the
+    state embedding, the LSTM's columns at zero), keeps them through save/load, and the torchrl
+    rollout's logits (the frame's stream through `generator_trunk`) are the lerobot step's."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.factory import make_policy
+
+    from aod_lerobot.errors import AODInputError
+    from aod_lerobot.eval.agents import LeRobotAgent
+    from aod_lerobot.policies.gail_aod.modeling_gail_aod import GAILAODPolicy
+
+    bc = LeRobotAgent(bc_checkpoint)  # sizes of the defaults, as the BC's: only the LSTM is small
+    kw = {"use_cmg_feature": False, "actor_reads_frame": True, "init_from_bc": str(bc_checkpoint)}
+    policy = make_policy(GAILAODConfig(device="cpu", lstm_hidden_size=32, **kw), ds_meta=_meta(gail_dataset)).eval()
+    assert policy.config.pretrained_backbone_weights == str(bc_checkpoint)
+    frames = LeRobotDataset("local/gail_test", root=gail_dataset).hf_dataset.with_format("torch")[:40]
+    batch = {"observation.image": frames["observation.image"].float(), "observation.state": frames["observation.state"].float()}
+    if batch["observation.image"].shape[-1] == 3:
+        batch["observation.image"] = batch["observation.image"].permute(0, 3, 1, 2)
+    if batch["observation.image"].max() > 1.5:
+        batch["observation.image"] = batch["observation.image"] / 255.0
+    with torch.no_grad():
+        want = bc.policy.logits(bc.pre(dict(batch)))
+        policy.reset()
+        got = policy.step(dict(batch))
+    torch.testing.assert_close(got, want, atol=1e-4, rtol=1e-4)
+    policy.save_pretrained(tmp_path / "p")
+    again = GAILAODPolicy.from_pretrained(tmp_path / "p").eval()
+    with torch.no_grad():
+        torch.testing.assert_close(again.step(dict(batch)), want, atol=1e-4, rtol=1e-4)
+    # The torchrl modules read the frame's stream too: rollout logits = step logits.
+    td, _ = _rollout(policy, synth_root, 12)
+    starts, logits = td["is_init"].squeeze(-1), []
+    with torch.no_grad():
+        for t in range(len(td)):
+            if starts[t]:
+                policy.reset()
+            logits.append(policy.step({k: td[t][k][None] for k in ("observation.image", "observation.state")})[0])
+    torch.testing.assert_close(td["logits"], torch.stack(logits), atol=1e-5, rtol=1e-5)
+    with pytest.raises(AODInputError, match="actor_reads_frame"):
+        GAILAODConfig(init_from_bc=str(bc_checkpoint))
+    with pytest.raises(AODInputError, match="takes its encoder from that folder"):
+        GAILAODConfig(init_from_bc=str(bc_checkpoint), actor_reads_frame=True, pretrained_backbone_weights=str(tmp_path / "other"))
+    with pytest.raises(AODInputError, match="state_feature_dim 64 .gail_aod needs 16."):
+        make_policy(GAILAODConfig(device="cpu", lstm_hidden_size=32, state_embed_dim=16, **kw), ds_meta=_meta(gail_dataset))
+    with pytest.raises(AODInputError, match="must be a saved policy"):
+        make_policy(GAILAODConfig(device="cpu", **{**kw, "init_from_bc": str(tmp_path)}), ds_meta=_meta(gail_dataset))

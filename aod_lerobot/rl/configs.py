@@ -282,7 +282,9 @@ class GAILTrainConfig(RLTrainConfig):
 
     @property
     def min_steps(self) -> int:
-        return 0 if self.gail.warm_start_steps > 0 else 1
+        # --steps=0 writes the generator's start alone: a warm start, or the BC it was built as.
+        starts = self.gail.warm_start_steps > 0 or bool(getattr(self.policy, "init_from_bc", None) and not self.policy.pretrained_path)
+        return 0 if starts else 1
 
     @property
     def needs_dataset(self) -> bool:

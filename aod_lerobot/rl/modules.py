@@ -2,7 +2,8 @@
 `save_pretrained` writes (no copies of the weights).
 
 For `gail_aod`: [image encoder ->] ObservationFusion -> torchrl `LSTMModule` (over the policy's `nn.LSTM`,
-its hidden state carried in the tensordict and reset by `is_init`) -> Fusion with the CMG stream ->
+its hidden state carried in the tensordict and reset by `is_init`) -> Fusion with the CMG stream (and the
+frame's own stream, `actor_reads_frame`) ->
 a `ProbabilisticActor` over a categorical of the actor head's logits, and a value module over the
 critic head.
 """
@@ -33,7 +34,8 @@ def generator_trunk(policy: GAILAODPolicy, from_features: bool) -> tuple[Seq, LS
     mods.append(Mod(policy.step_input, in_keys=[OBS_IMAGE_FEATURES, OBS_STATE, *identity], out_keys=["lstm_input"]))
     lstm = LSTMModule(lstm=policy.lstm, in_keys=["lstm_input", *RECURRENT_KEYS], out_keys=["n1", *(("next", k) for k in RECURRENT_KEYS)])
     mods.append(lstm)
-    mods.append(Mod(policy.fusion, in_keys=["n1", OBS_CMG] if policy.config.uses_cmg else ["n1"], out_keys=["features"]))
+    streams = ["n1", *(["lstm_input"] if policy.config.actor_reads_frame else []), *([OBS_CMG] if policy.config.uses_cmg else [])]
+    mods.append(Mod(policy.fusion, in_keys=streams, out_keys=["features"]))
     return Seq(*mods), lstm
 
 

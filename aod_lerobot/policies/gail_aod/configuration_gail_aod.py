@@ -53,6 +53,13 @@ class GAILAODConfig(PreTrainedConfig):
       the target's distance from the depth image (`observation.state[14:16]`); `use_identity` (False):
       an embedding of the target's instance (from the task string in lerobot batches,
       `observation.target_id` in torchrl rollouts). The paper's inputs stay the default.
+    - `actor_reads_frame` (False): the actor and critic heads also read the current frame's observation
+      stream (image features + state embedding), past the LSTM: N = concat(N1, frame, N2). A
+      memoryless policy is then a special case of the generator, which `init_from_bc` uses.
+    - `init_from_bc` (None): a saved `aod_bc` folder (history 0, no CMG input) the generator starts as:
+      its encoder, its state embedding (its normaliser folded in) and its head become the frame path of
+      the actor; N1's and N2's columns start at zero, so the new policy's logits are the BC's until
+      training moves them (needs `actor_reads_frame`). Read only when the policy is built fresh.
 
     Optimisation of the adversarial phase (`aod train gail`) uses Adam at `optimizer_lr` (3e-4, the
     paper's) for generator and discriminator; the rest of its hyper-parameters live in the training
@@ -83,6 +90,8 @@ class GAILAODConfig(PreTrainedConfig):
     discriminator_hidden_dim: int = ranged(256, COUNT)
     discriminator_absorbing: bool = True
     mask_infeasible_actions: bool = False
+    actor_reads_frame: bool = False
+    init_from_bc: str | None = None
     gfe_n_step: int = ranged(3, NON_NEGATIVE_INT)
     gfe_time_unit: str = "task"
     gfe_tau: float = ranged(50.0, DECAY)
@@ -105,6 +114,15 @@ class GAILAODConfig(PreTrainedConfig):
             raise AODInputError(f"gail_aod: discriminator_input must be one of {', '.join(DISCRIMINATOR_INPUTS)}, got {self.discriminator_input!r}")
         if self.window < 1:
             raise AODInputError(f"gail_aod: window must be >= 1, got {self.window}")
+        if self.init_from_bc:
+            if not self.actor_reads_frame:
+                raise AODInputError("gail_aod: --policy.init_from_bc starts the actor's frame path as the BC's head: it needs --policy.actor_reads_frame=true")
+            # The BC's head was trained on its own encoder's features: the encoder comes from the same folder.
+            if self.pretrained_backbone_weights is None:
+                self.pretrained_backbone_weights = self.init_from_bc
+            elif str(self.pretrained_backbone_weights) != str(self.init_from_bc):
+                raise AODInputError(f"gail_aod: --policy.init_from_bc={self.init_from_bc} takes its encoder from that folder, but "
+                                    f"--policy.pretrained_backbone_weights={self.pretrained_backbone_weights} names another")  # fmt: skip
 
     def get_optimizer_preset(self) -> AdamConfig:
         return AdamConfig(lr=self.optimizer_lr, weight_decay=self.optimizer_weight_decay)

@@ -16,6 +16,8 @@ action is a cross-entropy target.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import torch
 import torch.nn.functional as F  # noqa: N812
 from lerobot.policies.pretrained import PreTrainedPolicy
@@ -35,16 +37,28 @@ TRANSITION_STATE = [*range(BOX.start, FEASIBLE.stop), *range(DISTANCE.start, DIS
 
 
 class Fusion(nn.Module):
-    """N = concat(N1, N2) (eq. 4); N2 is the GFE, layer-normalised (its scale grows with the sub-CMG)."""
+    """N = concat(N1, N2) (eq. 4); N2 is the GFE, layer-normalised (its scale grows with the sub-CMG).
+    With `reads_frame`, the frame's observation stream (the LSTM's input) joins between them."""
 
-    def __init__(self, cmg_dim: int) -> None:
+    def __init__(self, cmg_dim: int, reads_frame: bool = False) -> None:
         super().__init__()
         self.norm = nn.LayerNorm(cmg_dim) if cmg_dim else None
+        self.reads_frame = reads_frame
 
-    def forward(self, n1: Tensor, cmg: Tensor | None = None) -> Tensor:
-        if self.norm is None:
-            return n1
-        return torch.cat([n1, self.norm(cmg)], dim=-1)
+    def forward(self, n1: Tensor, *streams: Tensor) -> Tensor:
+        """`streams`: the frame's stream when `reads_frame`, then the GFE when there is one (torchrl's
+        modules pass tensors by position)."""
+        streams = list(streams)
+        parts = [n1]
+        if self.reads_frame:
+            parts.append(streams.pop(0))
+        if self.norm is not None:
+            parts.append(self.norm(streams.pop(0)))
+        return torch.cat(parts, dim=-1) if len(parts) > 1 else n1
+
+    def inputs(self, n1: Tensor, frame: Tensor, cmg: Tensor | None) -> Tensor:
+        """N from all three streams, each taken only when this fusion reads it."""
+        return self(n1, *([frame] if self.reads_frame else []), *([cmg] if self.norm is not None else []))
 
 
 class ActorHead(nn.Module):
@@ -106,8 +120,9 @@ class GAILAODPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
         self.step_input = ObservationFusion(self.state_index, config.state_embed_dim, identity_dim)
         self.lstm = nn.LSTM(img_dim + config.state_embed_dim + identity_dim, config.lstm_hidden_size, batch_first=True)
         cmg_dim = GFE_DIM if config.uses_cmg else 0
-        self.fusion = Fusion(cmg_dim)
-        n = config.lstm_hidden_size + cmg_dim
+        self.fusion = Fusion(cmg_dim, config.actor_reads_frame)
+        frame_dim = img_dim + config.state_embed_dim + identity_dim
+        n = config.lstm_hidden_size + (frame_dim if config.actor_reads_frame else 0) + cmg_dim
         self.actor = ActorHead(n, config.head_hidden_dim, config.n_actions, config.mask_infeasible_actions)
         self.critic = CriticHead(n, config.head_hidden_dim)
         self.register_buffer("transition_index", torch.tensor(TRANSITION_STATE, dtype=torch.long), persistent=False)
@@ -116,6 +131,8 @@ class GAILAODPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
         else:
             d_obs = len(self.state_index) + (img_dim if config.discriminator_input == "state+image" else 0)
         self.discriminator = Discriminator(d_obs + int(config.discriminator_absorbing), config.n_actions, config.discriminator_hidden_dim)
+        if config.init_from_bc and not from_saved:
+            start_as_bc(self, config.init_from_bc)
         if dataset_meta is not None:
             check_dataset(self, dataset_meta)
         self.reset()
@@ -155,9 +172,10 @@ class GAILAODPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
 
         feats = self.image_features(batch)
         ids = target_ids(batch, (b, w)) if self.config.use_identity else None
-        n1, _ = self.lstm(self.step_input(shifted(feats), shifted(state), ids))
+        x = self.step_input(shifted(feats), shifted(state), ids)
+        n1, _ = self.lstm(x)
         cmg = shifted(batch[OBS_CMG]) if self.config.uses_cmg else None
-        logits = self.actor(self.fusion(n1, cmg), shifted(state))
+        logits = self.actor(self.fusion.inputs(n1, x, cmg), shifted(state))
         target = shifted(batch[ACTION].long().reshape(b, w, -1))[..., 0]
         ce = F.cross_entropy(logits[real], target[real], reduction="none")
         loss = ce.mean() if reduction == "mean" else ce
@@ -197,11 +215,12 @@ class GAILAODPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
         """One step of the generator for a batch of single frames: the actor's logits."""
         state = batch[OBS_STATE]
         ids = target_ids(batch, (state.shape[0],)) if self.config.use_identity else None
-        n1, self._hidden = self.lstm(self.step_input(self.image_features(batch), state, ids)[:, None], self._hidden)
+        x = self.step_input(self.image_features(batch), state, ids)
+        n1, self._hidden = self.lstm(x[:, None], self._hidden)
         cmg = batch.get(OBS_CMG) if self.config.uses_cmg else None
         if self.config.uses_cmg and cmg is None:
             raise AODInputError(f"{self.name} takes the CMG feature ({OBS_CMG}): run it wrapped in the CMG (aod eval --cmg)")
-        return self.actor(self.fusion(n1[:, 0], cmg), state)
+        return self.actor(self.fusion.inputs(n1[:, 0], x, cmg), state)
 
     def discriminator_observation(
         self, state: Tensor, image_features: Tensor | None = None, next_state: Tensor | None = None, end: Tensor | None = None
@@ -231,6 +250,55 @@ class GAILAODPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
         obs = torch.zeros(n, d_in)
         obs[:, -1] = 1.0
         return obs, torch.zeros(n, self.config.n_actions)
+
+
+@torch.no_grad()
+def start_as_bc(policy: GAILAODPolicy, folder: str | Path) -> None:
+    """Make the generator compute a saved `aod_bc` policy's logits: the BC's state layer (its MEAN_STD
+    normaliser folded into the weights, since gail_aod reads the state raw) becomes the state embedding,
+    its head the actor's layers on the frame columns, and the columns of N1 and N2 start at zero. The
+    encoder is the BC's already (`init_from_bc` names it as the backbone weights)."""
+    from lerobot.processor import PolicyProcessorPipeline
+
+    from aod_lerobot.policies.aod_bc.modeling_aod_bc import AODBCPolicy
+
+    folder = Path(folder)
+    if not (folder / "config.json").is_file():
+        raise AODInputError(f"gail_aod: --policy.init_from_bc={folder} is not a saved policy folder (no config.json)")
+    bc = AODBCPolicy.from_pretrained(folder)
+    c, bcc = policy.config, bc.config
+    wanted = {"history": (bcc.history, 0), "use_image": (bcc.use_image, True), "CMG input": (bc.cmg_mlp is not None, False),
+              "use_pose": (bcc.use_pose, c.use_pose), "use_distance": (bcc.use_distance, c.use_distance), "use_identity": (bcc.use_identity, c.use_identity),
+              "state_feature_dim": (bcc.state_feature_dim, c.state_embed_dim), "hidden_dim": (bcc.hidden_dim, c.head_hidden_dim),
+              "image_feature_dim": (bcc.image_feature_dim, c.image_feature_dim), "encoder": (bcc.encoder, c.encoder)}  # fmt: skip
+    if c.use_identity:
+        wanted["identity_dim"] = (bcc.identity_dim, c.identity_dim)
+    wrong = [f"{k} {have!r} (gail_aod needs {need!r})" for k, (have, need) in wanted.items() if have != need]
+    if wrong:
+        raise AODInputError(f"gail_aod: --policy.init_from_bc={folder} cannot start this generator: its " + ", ".join(wrong))
+    pre = PolicyProcessorPipeline.from_pretrained(folder, config_filename="policy_preprocessor.json")
+    norm = next((s for s in pre.steps if getattr(s, "stats", None) and OBS_STATE in s.stats), None)
+    if norm is None:
+        raise AODInputError(f"gail_aod: {folder}/policy_preprocessor.json has no normaliser statistics of {OBS_STATE}")
+    idx = bc.state_index
+    mean = torch.as_tensor(norm.stats[OBS_STATE]["mean"], dtype=torch.float32)[idx]
+    std = torch.as_tensor(norm.stats[OBS_STATE]["std"], dtype=torch.float32)[idx]
+    # (x - mean) / (std + eps) folded into W x + b. A column constant in the BC's data (std 0) reads 0
+    # there, as the BC saw it, instead of a 1e8 weight.
+    scale = torch.where(std > 0, 1.0 / (std + norm.eps), torch.zeros_like(std))
+    w, b = bc.state_mlp[0].weight, bc.state_mlp[0].bias
+    embed = policy.step_input.embed[0]
+    embed.weight.copy_(w * scale)
+    embed.bias.copy_(b - (w * scale) @ mean)
+    if c.use_identity:
+        policy.step_input.identity.load_state_dict(bc.identity.state_dict())
+    first, n1 = policy.actor.net[0], c.lstm_hidden_size
+    frame = bc.head[0].in_features
+    first.weight.zero_()
+    first.weight[:, n1 : n1 + frame] = bc.head[0].weight
+    first.bias.copy_(bc.head[0].bias)
+    for mine, theirs in ((policy.actor.net[2], bc.head[3]), (policy.actor.net[4], bc.head[5])):
+        mine.load_state_dict(theirs.state_dict())
 
 
 def onehot(action: Tensor, n: int) -> Tensor:
