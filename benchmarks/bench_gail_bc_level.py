@@ -21,13 +21,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
 import statistics
 import time
 from pathlib import Path
 
-from common import aod, demo_scans, mean_std
+from common import aod, demo_scans, keep_json, mean_std
 
 from aod_lerobot.eval import run_long_term
 from aod_lerobot.eval.agents import make_eval_agent
@@ -87,13 +86,6 @@ def tail_mean(rows: list[dict], key: str) -> float:
     return statistics.mean(vals) if vals else float("nan")
 
 
-def keep(path: Path, cell: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(cell))
-    tmp.replace(path)
-
-
 def table(out: Path) -> str:
     cells = [json.loads(f.read_text()) for f in sorted((out / "cells").glob("*.json"))]
     bc = {c["seed"]: c for c in cells if c["row"] == "BC"}
@@ -132,7 +124,7 @@ def main() -> None:
         seed, bc = int(seed_s), Path(folder)
         cell = args.out / "cells" / f"bc__s{seed}.json"
         if not cell.is_file():
-            keep(cell, {"row": "BC", "seed": seed, "spec": str(bc), **evaluate_all(str(bc), parts)})
+            keep_json(cell, {"row": "BC", "seed": seed, "spec": str(bc), **evaluate_all(str(bc), parts)})
         feats = features_of(seed, bc, args.demo, args.out)
         common = ["--dataset.repo_id=local/features", f"--dataset.root={feats}", f"--env.scene_dirs={scans}", f"--seed={seed}",
                   f"--feature_cache_dir={args.demo / 'feature_cache'}", "--eval_tasks_per_scene=20", "--policy.lstm_hidden_size=256"]  # fmt: skip
@@ -149,7 +141,7 @@ def main() -> None:
             else:
                 seconds = float("nan")
             c = {"row": row, "seed": seed, "spec": str(run / CKPT), "flags": flags, "train_s": seconds, "frames": 0}
-            keep(cell, {**c, **evaluate_all(str(run / CKPT), parts)})
+            keep_json(cell, {**c, **evaluate_all(str(run / CKPT), parts)})
         for row in phase_rows:
             start, flags = PHASES[row]
             warm = args.out / f"seed{seed}" / slug(start) / CKPT
@@ -166,7 +158,7 @@ def main() -> None:
             val = [r for r in metrics if r.get("kind") == "val"]
             c = {"row": row, "seed": seed, "spec": str(run / CKPT), "flags": flags, "train_s": train[-1]["seconds"], "frames": train[-1]["frames"],
                  "val_sr": [v["sr"] for v in val], **{g: tail_mean(train, g) for g in GAUGES}}  # fmt: skip
-            keep(cell, {**c, **evaluate_all(str(run / CKPT), parts)})
+            keep_json(cell, {**c, **evaluate_all(str(run / CKPT), parts)})
     print(table(args.out))
 
 

@@ -19,7 +19,7 @@ import argparse
 import json
 from pathlib import Path
 
-from common import demo_scans, mean_std, train_lerobot
+from common import demo_scans, keep_json, mean_std, train_lerobot
 
 from aod_lerobot.demo import DemoConfig
 from aod_lerobot.eval import run_long_term
@@ -196,9 +196,7 @@ def main() -> None:
 
 
 def save(results: dict, store: Path) -> None:
-    tmp = store.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(results, indent=2))
-    tmp.replace(store)
+    keep_json(store, results, indent=2)
 
 
 if __name__ == "__main__":

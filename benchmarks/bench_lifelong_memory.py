@@ -18,12 +18,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 from pathlib import Path
 
 import numpy as np
-from common import demo_scans, mean_std
+from common import demo_scans, keep_json, mean_std
 
 from aod_lerobot.eval import run_long_term
 from aod_lerobot.eval.agents import make_eval_agent
@@ -199,10 +198,7 @@ def main() -> None:
                 carry = args.demo / "scenes" if part == "ke_carried" else None
                 cell = {"learner": learner, "seed": seed, "mode": mode, "part": part, "spec": spec, "tasks_per_scene": tasks,
                         **run_cell(spec, mode, ue if part == "ue" else ke, tasks, carry)}  # fmt: skip
-                path.parent.mkdir(parents=True, exist_ok=True)
-                tmp = path.with_suffix(f".{os.getpid()}.tmp")
-                tmp.write_text(json.dumps(cell))
-                tmp.replace(path)
+                keep_json(path, cell)
                 print(f"  SR {cell['sr']:.3f} (first quarter {cell['sr_first_quarter']:.3f}, last {cell['sr_last_quarter']:.3f}), "
                       f"memory share {cell['memory_share']:.3f}, {cell['seconds']:.0f} s", flush=True)  # fmt: skip
     cells = load_cells(args.out)

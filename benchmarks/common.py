@@ -4,6 +4,7 @@ and table formatting. Run the scripts from the repository root (`.venv/bin/pytho
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
 import subprocess
@@ -62,3 +63,12 @@ def evaluate(spec: str, scans: list[Path], tasks: int | str, seed: int = 0, *, c
     agent, res = make_eval_agent(spec, seed, memory=cmg and memory)
     summary, _ = run_long_term(agent, scans, tasks_per_scene=tasks, seed=seed, resolution=res, progress=False)
     return summary
+
+
+def keep_json(path: Path, obj: object, indent: int | None = None) -> None:
+    """Write `obj` as JSON to `path` through a temporary file of this process, renamed into place: a kept
+    result is whole or absent, also with several benchmark processes sharing one output folder."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(obj, indent=indent))
+    tmp.replace(path)
