@@ -122,12 +122,13 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    from aod_lerobot.reproduce import load_profile
-    from aod_lerobot.reproduce.run import run_reproduce
+    from aod_lerobot.reproduce.run import load_plan_file, run_reproduce
 
-    profile = load_profile(args.profile)
-    command = "aod reproduce " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["reproduce"] else f"aod reproduce --out {args.out} --profile {args.profile}"
-    print(f"wrote {run_reproduce(args.out, profile, args.seeds, command=command)}")
+    profile = load_plan_file(args.profile)
+    out = args.out or Path("runs") / "reproduce" / profile.profile
+    keep = args.keep or Path("docs") / "reproduction" / profile.profile
+    command = "aod reproduce " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["reproduce"] else f"aod reproduce --profile {args.profile}"
+    print(f"wrote {run_reproduce(out, profile, args.seeds, keep=keep, rerun=args.rerun, ray=args.ray, command=command)}")
     return 0
 
 
@@ -392,10 +393,17 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("flags", nargs=argparse.REMAINDER, help="--policy.type/--policy.path, --dataset.*, --env.*, --steps, --output_dir, ...")
     tr.set_defaults(func=_cmd_train)
 
-    rep = sub.add_parser("reproduce", help="the paper's experiments end to end: every table and figure, in OUT/REPORT.md")
-    rep.add_argument("--out", type=Path, default=Path("runs/paper"))
-    rep.add_argument("--profile", default="quick", help="tiny, quick or full (configs/reproduce/), or a profile file")
-    rep.add_argument("--seeds", type=COUNT.arg(), default=None, help="training seeds (default: the profile's)")
+    rep = sub.add_parser("reproduce", help="the paper's experiments end to end: every table and figure, in KEEP/REPORT.md")
+    rep.add_argument("--profile", default="quick", help="tiny, quick or full, or a study (configs/reproduce/NAME.json), or such a file")
+    rep.add_argument("--seeds", type=NON_NEGATIVE_INT.arg(), nargs="+", default=None,
+                     help="the training seeds to run, e.g. 0, or 1 2 (default: 0 to the profile's seeds - 1); the report covers every seed kept")  # fmt: skip
+    rep.add_argument("--out", type=Path, default=None, help="work folder: scans, datasets, checkpoints (default runs/reproduce/PROFILE)")
+    rep.add_argument("--keep", type=Path, default=None,
+                     help="kept results: each step's record, the figures, REPORT.md; commit it (default docs/reproduction/PROFILE)")  # fmt: skip
+    rep.add_argument("--rerun", action="append", default=[], metavar="GLOB",
+                     help="run the steps matching this pattern again although their records are current (after a code change), e.g. 'seed*/drl/*'")  # fmt: skip
+    rep.add_argument("--ray", default=None, metavar="ADDRESS", help="run the steps as Ray tasks on this cluster ('auto', 'HOST:PORT'; 'local': a cluster "
+                     "of this machine's cores); the work folder must be one every worker sees")  # fmt: skip
     rep.set_defaults(func=_cmd_reproduce)
 
     demo = sub.add_parser("demo", help="the main job on the embedded default (synthetic split)")

@@ -191,6 +191,7 @@ def _train_gail(cfg: DemoConfig, features: Path, bc: Path) -> tuple[Path, Path]:
     """GAIL-AOD's warm start (`aod train gail --steps=0`: behaviour cloning alone, written as a checkpoint)
     and its adversarial phase from that checkpoint."""
     from aod_lerobot.avdb.synth.generate import load_split
+    from aod_lerobot.policies.gail_aod.configuration_gail_aod import start_as_bc_flags
 
     split = load_split(cfg.split)
     scans = json.dumps([str(cfg.out / "scenes" / s) for s in split["train"]])
@@ -203,7 +204,7 @@ def _train_gail(cfg: DemoConfig, features: Path, bc: Path) -> tuple[Path, Path]:
         raise AODInputError("demo: a generator started from scratch needs warm-start steps (--gail-warm-steps)")
     recipe = {"features": _read_recipe(features), "warm_steps": cfg.gail_warm_steps, "lstm": cfg.gail_lstm, "seed": cfg.seed, "warm_start": "aod train gail",
               "start": cfg.gail_start}  # fmt: skip
-    start = ["--policy.actor_reads_frame=true", f"--policy.init_from_bc={bc}"] if cfg.gail_start == "bc" else []
+    start = start_as_bc_flags(bc) if cfg.gail_start == "bc" else []
     cmd = [aod, "train", "gail", "--policy.type=gail_aod", f"--policy.pretrained_backbone_weights={bc}", f"--policy.lstm_hidden_size={cfg.gail_lstm}",
            "--policy.push_to_hub=false", *start, f"--gail.warm_start_steps={cfg.gail_warm_steps}", "--steps=0", "--env_eval_freq=1",
            f"--output_dir={cfg.out / 'gail_warm'}", *common]  # fmt: skip

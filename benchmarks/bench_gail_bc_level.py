@@ -4,7 +4,7 @@ job's test scans.
 
     .venv/bin/python benchmarks/bench_gail_bc_level.py --bc 0=runs/main1/bc/checkpoints/last/pretrained_model \
         --bc 1=runs/bc_seed1/checkpoints/last/pretrained_model --bc 2=runs/bc_seed2/checkpoints/last/pretrained_model \
-        [--demo runs/main1] [--out runs/bench_gail_bc_level] [--warm ROW ...] [--phase ROW ...] [--frames 300000]
+        [--demo runs/main1] [--out runs/bench_gail_bc_level] [--warm ROW ...] [--phase ROW ...] [--frames 300000] [--ours]
     .venv/bin/python benchmarks/bench_gail_bc_level.py --out runs/bench_gail_bc_level --table
 
 `--bc SEED=FOLDER`: the seed's BC (stock lerobot-train); everything of that seed — its feature dataset (the
@@ -31,10 +31,11 @@ from common import aod, demo_scans, keep_json, mean_std
 from aod_lerobot.eval import run_long_term
 from aod_lerobot.eval.agents import make_eval_agent
 from aod_lerobot.eval.batched import can_batch, run_batched
+from aod_lerobot.policies.gail_aod.configuration_gail_aod import start_as_bc_flags
 from aod_lerobot.rl.logging import read_metrics
 
 CKPT = Path("checkpoints") / "last" / "pretrained_model"
-BC_INIT = ["--policy.actor_reads_frame=true", "--policy.init_from_bc={bc}"]
+BC_INIT = start_as_bc_flags("{bc}")
 # row -> flags of `aod train gail --steps=0` ({bc}: the seed's BC folder)
 WARM: dict[str, list[str]] = {
     "the paper's generator, 2,000 window steps (before)": ["--gail.warm_start_steps=2000"],
@@ -50,6 +51,7 @@ PHASES: dict[str, tuple[str, list[str]]] = {
     "the success reward alone (no D)": ("BC-initialised (the BC itself, N1 and N2 at zero)", ["--gail.reward=env"]),
     "D alone (no success reward)": ("BC-initialised (the BC itself, N1 and N2 at zero)", ["--gail.success_reward_weight=0"]),
 }
+OURS = "Ours: GAIL-AOD (D + success reward) + CMG (Algorithm 1)"
 GAUGES = ("d_auc", "d_rank_auc", "agreement", "p_done_goal")
 
 
@@ -70,10 +72,10 @@ def features_of(seed: int, bc: Path, demo: Path, out: Path) -> Path:
     return root
 
 
-def evaluate_all(spec: str, parts: dict[str, list[Path]]) -> dict[str, dict]:
+def evaluate_all(spec: str, parts: dict[str, list[Path]], memory: bool = False) -> dict[str, dict]:
     out = {}
     for part, scans in parts.items():
-        agent, res = make_eval_agent(spec, 0)
+        agent, res = make_eval_agent(spec, 0, memory=memory)
         t0 = time.perf_counter()
         run = run_batched if can_batch(agent) else run_long_term
         summary, _ = run(agent, scans, tasks_per_scene="all", seed=0, resolution=res, progress=False)
@@ -89,7 +91,7 @@ def tail_mean(rows: list[dict], key: str) -> float:
 def table(out: Path) -> str:
     cells = [json.loads(f.read_text()) for f in sorted((out / "cells").glob("*.json"))]
     bc = {c["seed"]: c for c in cells if c["row"] == "BC"}
-    rows = ["BC", *WARM, *PHASES]
+    rows = ["BC", *WARM, *PHASES, OURS]
     lines = ["| row | seeds | KE SR | UE SR | mean of KE, UE | Δ vs the seed's BC (mean) | D AUC | D rank AUC | agreement | P(done) at goals | "
              "train s | frames |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for row in rows:
@@ -113,6 +115,7 @@ def main() -> None:
     ap.add_argument("--warm", nargs="*", default=None, help="warm-start rows to run (numbers of WARM; default all)")
     ap.add_argument("--phase", nargs="*", default=None, help="adversarial rows to run (numbers of PHASES; default all)")
     ap.add_argument("--frames", type=int, default=300_000)
+    ap.add_argument("--ours", action="store_true", help="also the default phase's policy behind Algorithm 1 (the paper's Ours)")
     ap.add_argument("--table", action="store_true")
     args = ap.parse_args()
     ke, ue, scans = demo_scans(args.demo)
@@ -159,6 +162,11 @@ def main() -> None:
             c = {"row": row, "seed": seed, "spec": str(run / CKPT), "flags": flags, "train_s": train[-1]["seconds"], "frames": train[-1]["frames"],
                  "val_sr": [v["sr"] for v in val], **{g: tail_mean(train, g) for g in GAUGES}}  # fmt: skip
             keep_json(cell, {**c, **evaluate_all(str(run / CKPT), parts)})
+        ours = args.out / "cells" / f"ours__s{seed}.json"
+        gail = args.out / f"seed{seed}" / slug(next(iter(PHASES))) / CKPT
+        if args.ours and not ours.is_file() and (gail / "model.safetensors").is_file():
+            print(f"seed {seed}: {OURS}", flush=True)
+            keep_json(ours, {"row": OURS, "seed": seed, "spec": str(gail), **evaluate_all(str(gail), parts, memory=True)})
     print(table(args.out))
 
 

@@ -24,6 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 GAIL_RUN = "tests/test_reliability.py::test_a_real_adversarial_run_trains_d_warms_the_critic_and_logs_every_gauge"
 DQN_WIRING = "tests/test_reliability.py::test_dqn_wiring_double_q_prioritized_replay_and_dueling"
 STEP_KEYS = "tests/test_reproduce.py::test_step_keys_move_with_every_setting_that_changes_a_steps_output"
+PLAN_KEEPS = "tests/test_reproduce.py::test_plan_keeps_records_apart_from_files_and_rebuilds_only_what_a_new_step_reads"
 
 # name -> (file, text, replacement, tests that must fail)
 MUTANTS: dict[str, tuple[str, str, str, list[str]]] = {
@@ -58,6 +59,18 @@ MUTANTS: dict[str, tuple[str, str, str, list[str]]] = {
         "sampler = ProportionalPrioritizedSampler(d.buffer_size, alpha=d.prioritized_alpha, beta=d.prioritized_beta)",
         "from torchrl.data import RandomSampler; sampler = RandomSampler()",
         [DQN_WIRING],
+    ),
+    "reproduce: a finished step whose files are missing is not rebuilt": (
+        "aod_lerobot/reproduce/plan.py",
+        "if dep not in need and not all(p.exists() for p in self.steps[dep].products):",
+        "if False:",
+        [PLAN_KEEPS],
+    ),
+    "reproduce: --rerun does not reach the steps that read a forced step": (
+        "aod_lerobot/reproduce/plan.py",
+        " or any(d in forced for d in step.deps):",
+        ":",
+        [PLAN_KEEPS],
     ),
     "reproduce: GAIL step keys drop gail_lstm": ("aod_lerobot/reproduce/pipeline.py", '"lstm": p.gail_lstm, ', "", [STEP_KEYS]),
     "reproduce: training keys drop val_tasks_per_scene": (

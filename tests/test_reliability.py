@@ -321,7 +321,7 @@ def test_numbers_outside_their_range_are_refused_at_the_door(gail_dataset: Path,
         (["expert", "generate", "--scenes", scan, "--strategy", "optimal", "--out", str(out), "--max-tasks", "0"], "--max-tasks"),
         (["dataset", "export", "--trajectories", "t", "--repo-id", "x/y", "--root", str(out), "--cmg-sequence-length", "0"], "--cmg-sequence-length"),
         (["show", "episode", "--tasks", "t", "--index", "-1", "--out", str(out)], "--index"),
-        (["reproduce", "--out", str(out), "--seeds", "0"], "--seeds"),
+        (["reproduce", "--out", str(out), "--seeds", "-1"], "--seeds"),
         (["demo", "--out", str(out), "--train-steps", "0"], "--train-steps"),
     ]
     for args, *needles in cases:

@@ -4,6 +4,7 @@ what is finished and redoes only what a changed setting touches."""
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -11,14 +12,17 @@ import pytest
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.reproduce import load_profile
 from aod_lerobot.reproduce.pipeline import build_plan
+from aod_lerobot.reproduce.plan import Plan
 from aod_lerobot.reproduce.rows import BEYOND_ROWS, DRL, TABLE_III_ROWS, evaluations
-from aod_lerobot.reproduce.run import run_reproduce
+from aod_lerobot.reproduce.run import kept_seeds, load_plan_file, run_reproduce
+from aod_lerobot.reproduce.study import build_study_plan
 
 
-def test_tiny_profile_end_to_end_and_resumable(tmp_path: Path) -> None:
-    out = tmp_path / "paper"
+def test_tiny_profile_end_to_end_on_a_local_ray_cluster_and_resumable(tmp_path: Path) -> None:
+    out, keep = tmp_path / "work", tmp_path / "paper"
     profile = load_profile("tiny")
-    report = run_reproduce(out, profile, progress=False, command="aod reproduce --profile tiny")
+    report = run_reproduce(out, profile, keep=keep, ray="local", ray_cpus=2, progress=False, command="aod reproduce --profile tiny")
+    assert report == keep / "REPORT.md"
     text = report.read_text()
     assert text.splitlines()[0] == "# Reproduction report: profile `tiny`" and text.split("\n## ")[1].startswith("Summary")
     for section in ("## Split `tiny`", "## Table III", "## Table III on every task", "## Table IV", "## Table V", "## Table VI", "## Table VII",
@@ -29,30 +33,38 @@ def test_tiny_profile_end_to_end_and_resumable(tmp_path: Path) -> None:
     for row in (*TABLE_III_ROWS, *BEYOND_ROWS, "Expert"):
         assert f"| {row} |" in table_iii, row
     assert str(tmp_path) not in text and "/root/" not in text and "commit " in text  # no machine's absolute path; the code it ran
+    assert "- seed 0: " in text and "- shared steps: " in text  # which commit and machine made each seed
     assert "(0.907)" in table_iii  # the paper's column beside ours
     for fig in ("fig7_validation_sr.png", "fig8_path_lengths.png", "fig10_n_step.png", "episode_Ours.png", "episode_BC.png"):
-        assert (out / "figures" / fig).is_file(), fig
+        assert (keep / "figures" / fig).is_file(), fig
     # Every row really ran: a results file per evaluation, a checkpoint per training.
     for label, row in evaluations(profile, 0).items():
         for part in row["parts"]:
-            marker = json.loads((out / "steps" / "seed0" / "eval" / label / f"{part}.json").read_text())
+            marker = json.loads((keep / "steps" / "seed0" / "eval" / label / f"{part}.json").read_text())
             tasks = marker["result"]["tasks"]
             assert (tasks == 6) if not part.endswith("_all") else tasks > 6, (label, part)
-    expert = json.loads((out / "steps" / "seed0" / "eval" / "Expert" / "ke.json").read_text())["result"]
-    assert expert["sr"] == 1.0
+    expert = json.loads((keep / "steps" / "seed0" / "eval" / "Expert" / "ke.json").read_text())["result"]
+    assert expert["sr"] == 1.0 and expert["evaluated"] == "batched" and expert["adt"] == expert["adt"]  # ADT from the harness's sample
+    assert json.loads((keep / "steps" / "seed0" / "eval" / "Ours" / "ke.json").read_text())["result"]["evaluated"] == "harness"
+    assert json.loads((keep / "steps" / "seed0" / "bc.json").read_text())["commit"]
     for method in DRL:
         assert (out / "seed0" / "drl" / method / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
     carried = json.loads((out / "seed0" / "eval" / "Ours_u_th=0.5__memory_from_scan_1" / "ke" / "results.json").read_text())
     assert carried["memory_from"]["Home_001_2"]["from"] == "Home_001_1"
 
     # A rerun reuses every finished step.
-    plan = build_plan(out, profile, [0])
+    plan = build_plan(out, profile, [0], keep=keep)
     plan.run(progress=False)
     assert len(plan.reused) == len(plan.steps)
+    # A clone with the kept records and no work folder runs nothing, and its report keeps the figures drawn from files it lacks.
+    kept_fig9 = (keep / "figures" / "episode_Ours.png").read_bytes()
+    again = run_reproduce(tmp_path / "clone_work", profile, [0], keep=keep, progress=False, command="aod reproduce --profile tiny")
+    assert not (tmp_path / "clone_work" / "scenes").exists() and "## Fig. 9" in again.read_text()
+    assert (keep / "figures" / "episode_Ours.png").read_bytes() == kept_fig9
     # A changed evaluation setting redoes the evaluations (and the report), never a training.
     changed = tmp_path / "tiny5.json"
     changed.write_text(json.dumps({**json.loads(Path(profile.source).read_text()), "tasks_per_scene": 5}))
-    plan = build_plan(out, load_profile(changed), [0])
+    plan = build_plan(out, load_profile(changed), [0], keep=keep)
     plan.run(progress=False)
     redone = set(plan.steps) - set(plan.reused)
     assert redone and all("/eval/" in name for name in redone)
@@ -110,7 +122,7 @@ def test_step_keys_move_with_every_setting_that_changes_a_steps_output(tmp_path:
         "dataset_episodes": (named("expert/"), 30),
         "bc_steps": (named("seed0/bc"), 21),
         "batch_size": (named("seed0/bc"), 8),
-        "gail_warm_steps": (named("/gail_warm/"), 11),
+        "gail_warm_steps": ({f"seed0/gail_warm/{s}" for s in ("paper", "astar", "heuristic")}, 11),  # the others start as the BC
         "gail_lstm": (named("/gail_warm/"), 16),
         "gail_frames": ({"seed0/gail/optimal", "seed0/gail/dagger"}, 4096 * 3),
         "variant_frames": (named("/gail/", not_=("/gail/optimal", "/gail/dagger")), 4096 * 2),
@@ -130,3 +142,94 @@ def test_step_keys_move_with_every_setting_that_changes_a_steps_output(tmp_path:
         assert moved == downstream(acted_on), (field, sorted(moved ^ downstream(acted_on))[:8])
     # The fields left out above change which steps there are, not their keys: a split or seed count plans other steps.
     assert set(plan_of({**base, "n_steps": [3]}).steps) < set(ref_plan.steps)
+
+
+def test_plan_keeps_records_apart_from_files_and_rebuilds_only_what_a_new_step_reads(tmp_path: Path) -> None:
+    """Records under KEEP, products under OUT: on another machine (a fresh OUT) a finished step runs again
+    only when a step that must run reads its files; `rerun` patterns force a step; a torn record reruns it."""
+    calls: list[str] = []
+
+    def step(name: str, out: Path, product: bool) -> Callable[[], dict]:
+        def fn() -> dict:
+            calls.append(name)
+            if product:
+                (out / name).write_text(name)
+            return {"value": name}
+
+        return fn
+
+    def plan_of(out: Path, names: list[str]) -> Plan:
+        out.mkdir(exist_ok=True)
+        plan = Plan(out, tmp_path / "keep", {"commit": "abc"})
+        deps = {"scan": [], "data": ["scan"], "seed0/eval": ["data"], "seed1/eval": ["data"]}
+        for n in names:
+            plan.add(n, {"n": n}, deps[n], step(n, out, n in ("scan", "data")), [out / n] if n in ("scan", "data") else [])
+        return plan
+
+    plan_of(tmp_path / "a", ["scan", "data", "seed0/eval"]).run(progress=False)
+    assert calls == ["scan", "data", "seed0/eval"] and not (tmp_path / "a" / "steps").exists()
+    assert json.loads((tmp_path / "keep" / "steps" / "seed0" / "eval.json").read_text())["commit"] == "abc"
+    calls.clear()
+    same = plan_of(tmp_path / "b", ["scan", "data", "seed0/eval"])  # another machine, same seed: nothing to do
+    same.run(progress=False)
+    assert calls == [] and same.results["seed0/eval"] == {"value": "seed0/eval"}
+    more = plan_of(tmp_path / "b", ["scan", "data", "seed0/eval", "seed1/eval"])  # seed 1 there: its inputs' files rebuilt first
+    more.run(progress=False)
+    assert calls == ["scan", "data", "seed1/eval"] and sorted(more.rebuilt) == ["data", "scan"] and more.reused == ["seed0/eval"]
+    calls.clear()
+    forced = plan_of(tmp_path / "b", ["scan", "data", "seed0/eval", "seed1/eval"])
+    forced.run(progress=False, rerun=["seed*/eval"])
+    assert calls == ["seed0/eval", "seed1/eval"]  # the files are here now: no rebuild
+    calls.clear()
+    plan_of(tmp_path / "b", ["scan", "data", "seed0/eval", "seed1/eval"]).run(progress=False, rerun=["data"])
+    assert calls == ["data", "seed0/eval", "seed1/eval"]  # what reads a forced step reruns with it
+    calls.clear()
+    (tmp_path / "keep" / "steps" / "data.json").write_text("{torn")
+    torn = plan_of(tmp_path / "b", ["scan", "data", "seed0/eval", "seed1/eval"])
+    torn.run(progress=False)
+    assert calls == ["data"]  # same key again: its readers' records stay current
+    assert kept_seeds(tmp_path / "keep") == [0, 1]
+
+
+def test_tiny_study_every_kind_of_row_kept_and_extended(tmp_path: Path) -> None:
+    """A study plan (`configs/reproduce/tiny_study.json`): bc, gail from a bc row, dagger and an eval row with
+    the lifelong memory, each evaluated on train, KE and UE; adding a row runs only that row's steps."""
+    out, keep = tmp_path / "work", tmp_path / "kept"
+    study = load_plan_file("tiny_study")
+    report = run_reproduce(out, study, keep=keep, progress=False, command="aod reproduce --profile tiny_study")
+    text = report.read_text()
+    assert text.startswith("# Study `tiny_study`") and "- seed 0: " in text and (keep / "figures" / "validation_sr.png").is_file()
+    for row in study.rows:
+        line = next(x for x in text.splitlines() if x.startswith(f"| {row.row} | "))
+        assert line.split(" | ")[1] == "1", line  # one seed, every part evaluated
+    gail = json.loads((keep / "steps" / "seed0" / "GAIL-AOD_from_BC.json").read_text())["result"]
+    assert gail["frames"] >= 4096 and (out / "seed0" / "GAIL-AOD_from_BC" / "phase" / "checkpoints" / "last" / "pretrained_model").is_dir()
+    lifelong = json.loads((keep / "steps" / "seed0" / "eval" / "BC___lifelong_memory" / "ke.json").read_text())["result"]
+    bc = json.loads((keep / "steps" / "seed0" / "eval" / "BC" / "ke.json").read_text())["result"]
+    assert lifelong["evaluated"] == "harness" and bc["evaluated"] == "batched" and bc["tasks"] == lifelong["tasks"] == 6  # one KE scan
+
+    data = json.loads(Path(study.source).read_text())
+    data["rows"].append({"row": "BC + CMG", "train": "eval", "start": "BC", "memory": True})
+    more = tmp_path / "more.json"
+    more.write_text(json.dumps(data))
+    plan = build_study_plan(out, load_plan_file(more), [0], keep=keep)
+    plan.run(progress=False)
+    assert set(plan.steps) - set(plan.reused) == {f"seed0/eval/BC___CMG/{p}" for p in ("train", "ke", "ue")}
+
+
+def test_study_errors_name_the_file_the_row_and_the_field(tmp_path: Path) -> None:
+    data = json.loads(Path(load_plan_file("tiny_study").source).read_text())
+    bad = tmp_path / "bad.json"
+    rows = data["rows"]
+    for change, message in (
+        ({"rows": [*rows, {"row": "x", "train": "gail", "start": "nowhere", "frames": 10}]}, r"row 'x': field 'start' must name a bc row above it"),
+        ({"rows": [*rows, {"row": "x", "train": "dqn"}]}, r"row 'x': field 'train' must be one of bc, gail, dagger, eval"),
+        ({"rows": [*rows, {"row": "x", "train": "bc"}]}, r"row 'x': field 'steps' must be an integer >= 1, got None"),
+        ({"rows": [*rows, {"row": "x", "train": "bc", "steps": 2, "lr": 1}]}, r"row 'x': unknown field\(s\) \['lr'\]"),
+        ({"rows": [*rows, {"row": "B C", "train": "bc", "steps": 2}, {"row": "B+C", "train": "bc", "steps": 2}]}, r"row .B\+C.: planned twice"),
+        ({"reference": "nobody"}, r"field 'reference' must name a row"),
+        ({"tasks_per_scene": 0}, r"field 'tasks_per_scene' must be an integer >= 1"),
+    ):
+        bad.write_text(json.dumps({**data, **change}))
+        with pytest.raises(AODInputError, match="bad.json: " + message):
+            load_plan_file(bad)

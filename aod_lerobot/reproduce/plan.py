@@ -1,19 +1,32 @@
-"""A plan of named steps that is safe to interrupt and rerun.
+"""A plan of named steps that is safe to interrupt, rerun, and run a seed at a time on several machines.
 
 Each step has its own settings and the steps it reads. Its key is a hash of both, its inputs' keys
 included, so a changed setting reruns that step and everything downstream and nothing else. A step
-that finished writes `OUT/steps/<name>.json` (its key, result and time), renamed into place; a
-rerun skips every step whose file has the current key.
+that finished writes its record `KEEP/steps/<name>.json` (its key, result, time, and the commit and
+machine that ran it), renamed into place; a rerun skips every step whose record has the current key.
+
+Records are small and meant to be committed (`KEEP` is `docs/reproduction/<profile>/` for
+`aod reproduce`); what a step writes for the steps after it (scans, datasets, checkpoints: its
+`products`) stays in the work folder `OUT` and is not. So a clone with the records of seed 0 and
+nothing else runs `--seeds 1` as: every seed-1 step, and every finished step whose products seed 1
+reads but this machine lacks (the scans, the expert data) again, to rebuild them. A code change
+that changes results is not in any key: `rerun` (glob patterns of step names: those steps and every
+step that reads them) or deleting a record is how a user says so.
+
+Steps run one after another in this process, or as Ray tasks (`RayExecutor`): each step as soon as
+the steps it reads have finished, so seeds and rows run side by side on a cluster. Records are written
+by this process either way; `OUT` must be one folder every worker sees.
 """
 
 from __future__ import annotations
 
+import fnmatch
 import hashlib
 import json
 import os
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -26,23 +39,28 @@ class Step:
     settings: dict
     deps: list[str]
     fn: Callable[[], dict]
+    products: tuple[Path, ...] = ()  # what the steps after it read from OUT
 
 
 @dataclass
 class Plan:
     out: Path
+    keep: Path | None = None  # where records live; None: OUT
+    stamp: dict = field(default_factory=dict)  # written into every record this run makes (commit, machine)
     steps: dict[str, Step] = field(default_factory=dict)
     results: dict[str, dict] = field(default_factory=dict)
+    records: dict[str, dict] = field(default_factory=dict)
     seconds: dict[str, float] = field(default_factory=dict)
     reused: list[str] = field(default_factory=list)
+    rebuilt: list[str] = field(default_factory=list)  # finished elsewhere, run again for their products
 
-    def add(self, name: str, settings: dict, deps: list[str], fn: Callable[[], dict]) -> str:
+    def add(self, name: str, settings: dict, deps: list[str], fn: Callable[[], dict], products: Iterable[Path] = ()) -> str:
         unknown = [d for d in deps if d not in self.steps]
         if unknown:
             raise ValueError(f"step {name!r} reads {unknown}, which are not planned before it")
         if name in self.steps:
             raise ValueError(f"step {name!r} planned twice")
-        self.steps[name] = Step(name, settings, deps, fn)
+        self.steps[name] = Step(name, settings, deps, fn, tuple(products))
         return name
 
     def key(self, name: str) -> str:
@@ -51,27 +69,60 @@ class Plan:
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
     def marker(self, name: str) -> Path:
-        return self.out / "steps" / f"{name}.json"
+        return (self.keep or self.out) / "steps" / f"{name}.json"
 
-    def run(self, *, progress: bool = True) -> dict[str, dict]:
-        bar = tqdm(total=len(self.steps), desc="reproduce", unit="step", disable=not progress)
-        for name, step in self.steps.items():
-            bar.set_description(name)
-            key = self.key(name)
+    def load(self, rerun: Iterable[str] = ()) -> list[str]:
+        """Read every record that has its step's current key (and is not asked to rerun); returns the
+        names of the steps without one, in plan order."""
+        patterns = list(rerun)
+        forced: set[str] = set()
+        for name, step in self.steps.items():  # a forced step's readers read its new output: forced too
+            if any(fnmatch.fnmatchcase(name, p) for p in patterns) or any(d in forced for d in step.deps):
+                forced.add(name)
+        missing = []
+        for name in self.steps:
             done = self._read(name)
-            if done is not None and done.get("key") == key:
-                self.results[name], self.seconds[name] = done["result"], done["seconds"]
-                self.reused.append(name)
-            else:
+            if done is None or done.get("key") != self.key(name) or name in forced:
+                missing.append(name)
+                continue
+            self.records[name], self.results[name], self.seconds[name] = done, done["result"], done["seconds"]
+        return missing
+
+    def to_run(self, rerun: Iterable[str] = ()) -> list[str]:
+        """The steps this machine must run: those without a current record, and every finished step
+        whose products are missing here while a step that must run reads them (transitively)."""
+        need = set(self.load(rerun))
+        for name in reversed(list(self.steps)):  # deps are planned before their readers: one backward pass closes the set
+            if name not in need:
+                continue
+            for dep in self.steps[name].deps:
+                if dep not in need and not all(p.exists() for p in self.steps[dep].products):
+                    need.add(dep)
+                    self.rebuilt.append(dep)
+        return [n for n in self.steps if n in need]
+
+    def run(self, *, progress: bool = True, rerun: Iterable[str] = (), executor: RayExecutor | None = None) -> dict[str, dict]:
+        names = self.to_run(rerun)
+        self.reused = [n for n in self.steps if n not in names]
+        bar = tqdm(total=len(self.steps), initial=len(self.reused), desc="reproduce", unit="step", disable=not progress)
+        bar.set_postfix(reused=len(self.reused))
+        if executor is None:
+            for name in names:
+                bar.set_description(name)
                 t0 = time.perf_counter()
-                result = step.fn()
-                self.results[name], self.seconds[name] = result, time.perf_counter() - t0
-                self._write(name, {"key": key, "settings": step.settings, "deps": step.deps, "result": result, "seconds": self.seconds[name],
-                                   "finished": time.strftime("%Y-%m-%d %H:%M:%S")})  # fmt: skip
-            bar.update(1)
-            bar.set_postfix(reused=len(self.reused))
+                self.finish(name, self.steps[name].fn(), time.perf_counter() - t0)
+                bar.update(1)
+        else:
+            executor.run(self, names, lambda name: (bar.set_description(name), bar.update(1)))
         bar.close()
         return self.results
+
+    def finish(self, name: str, result: dict, seconds: float) -> None:
+        step = self.steps[name]
+        self.results[name], self.seconds[name] = result, seconds
+        self.records[name] = {"key": self.key(name), "settings": step.settings, "deps": step.deps, "result": result, "seconds": seconds,
+                              "finished": time.strftime("%Y-%m-%d %H:%M:%S"), **self.stamp}  # fmt: skip
+        self._write(name, self.records[name])
 
     def _read(self, name: str) -> dict | None:
         path = self.marker(name)
@@ -87,3 +138,49 @@ class Plan:
         with os.fdopen(fd, "w") as fh:
             json.dump(record, fh, indent=1, default=str)
         os.replace(tmp, path)
+
+
+def _timed(fn: Callable[[], dict]) -> tuple[dict, float]:
+    t0 = time.perf_counter()
+    return fn(), time.perf_counter() - t0
+
+
+class RayExecutor:
+    """Runs a plan's steps as Ray tasks, each once the steps it reads have finished. `address`: a
+    running cluster's (`ray start --head` prints it; "auto" finds one), or "local" for a cluster of
+    `num_cpus` workers on this machine. A task takes one CPU; a training inside it runs on that CPU."""
+
+    def __init__(self, address: str, num_cpus: int | None = None) -> None:
+        import ray
+
+        self.ray = ray
+        kwargs = {"num_cpus": num_cpus or os.cpu_count()} if address == "local" else {"address": address}
+        self.started = not ray.is_initialized()
+        if self.started and address == "local":
+            # Ray starts its workers at a lower priority (nice 15); here they are the work, not a background to it.
+            os.environ.setdefault("RAY_worker_niceness", "0")
+        if self.started:
+            # The workers import this package from the same environment; their prints stay in Ray's logs.
+            ray.init(**kwargs, include_dashboard=False, log_to_driver=False, configure_logging=False)
+        self.remote = ray.remote(num_cpus=1, max_retries=0)(_timed)
+
+    def run(self, plan: Plan, names: list[str], on_done: Callable[[str], object]) -> None:
+        waiting = list(names)
+        pending: dict[object, str] = {}
+        todo = set(names)
+        while waiting or pending:
+            for name in [n for n in waiting if not any(d in todo for d in plan.steps[n].deps)]:
+                waiting.remove(name)
+                pending[self.remote.remote(plan.steps[name].fn)] = name
+            if not pending:
+                raise RuntimeError(f"steps {waiting} wait on steps that never run")
+            ready, _ = self.ray.wait(list(pending), num_returns=1)
+            name = pending.pop(ready[0])
+            result, seconds = self.ray.get(ready[0])  # a failed step raises here, naming its log as in-process
+            plan.finish(name, result, seconds)
+            todo.discard(name)
+            on_done(name)
+
+    def shutdown(self) -> None:
+        if self.started:  # a connection someone else opened stays theirs
+            self.ray.shutdown()

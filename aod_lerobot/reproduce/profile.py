@@ -7,12 +7,23 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, fields
 from pathlib import Path
+from typing import Protocol
 
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.ranges import COUNT, NON_NEGATIVE_INT, UNIT, check_values, optional, required
 
 PROFILES_DIR = Path(__file__).resolve().parents[2] / "configs" / "reproduce"
 DEFAULT_N = 3  # the sub-CMG radius the main rows (Ours, GAIL-AOD) use, as in the paper
+
+
+class PlanSettings(Protocol):
+    """What the pipeline's steps read of a profile or a study (`reproduce.study`)."""
+
+    split: str
+    resolution: tuple[int, int]
+    dataset_episodes: int | None
+    tasks_per_scene: int | str
+    val_tasks_per_scene: int
 
 
 @dataclass(frozen=True)
@@ -53,8 +64,10 @@ def load_profile(name_or_path: str | Path) -> Profile:
     if not path.suffix:
         path = PROFILES_DIR / f"{name_or_path}.json"
     if not path.is_file():
-        known = ", ".join(sorted(p.stem for p in PROFILES_DIR.glob("*.json")))
-        raise AODInputError(f"reproduction profile {str(name_or_path)!r}: no file {path} (profiles: {known})")
+        files = sorted(PROFILES_DIR.glob("*.json"))
+        studies = [f.stem for f in files if '"rows"' in f.read_text()]  # reproduce.study's files
+        known = ", ".join(f.stem for f in files if f.stem not in studies)
+        raise AODInputError(f"reproduction profile {str(name_or_path)!r}: no file {path} (profiles: {known}; studies: {', '.join(studies)})")
     try:
         data = json.loads(path.read_text())
     except json.JSONDecodeError as exc:

@@ -94,7 +94,7 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(["| " + " | ".join(header) + " |", "|" + "---|" * len(header), *("| " + " | ".join(r) + " |" for r in rows)]) + "\n"
 
 
-def _machine() -> str:
+def machine() -> str:
     import os
 
     import torch
@@ -104,7 +104,7 @@ def _machine() -> str:
     return f"{platform.node()}: {cpu}, {os.cpu_count()} CPU cores, {gpu}; Python {platform.python_version()}, torch {torch.__version__}"
 
 
-def _commit() -> str:
+def commit() -> str:
     import subprocess
 
     try:
@@ -126,7 +126,12 @@ def relative(path: str | Path, out: Path) -> str:
     return path.name
 
 
-def write_report(out: Path, p: Profile, plan: Plan, seeds: list[int], *, command: str, wall_s: float) -> Path:
+def write_report(
+    out: Path, p: Profile, plan: Plan, seeds: list[int], *, command: str, wall_s: float, work: Path | None = None, ran: Plan | None = None,
+) -> Path:  # fmt: skip
+    """`out/REPORT.md` and `out/figures/` from `plan`'s results over `seeds` (records read or made);
+    `work`: the folder of the steps' files (default `out`), `ran`: the plan this run ran, if not `plan`."""
+    work, ran = work or out, ran or plan
     res = Results(plan, seeds)
     figures = out / "figures"
     figures.mkdir(parents=True, exist_ok=True)
@@ -134,13 +139,15 @@ def write_report(out: Path, p: Profile, plan: Plan, seeds: list[int], *, command
     parts = [
         f"# Reproduction report: profile `{p.profile}`\n",
         f"{p.description}\n",
-        f"- command: `{command}`",
-        f"- code: commit {_commit()}; date: {time.strftime('%Y-%m-%d %H:%M')}; machine: {_machine()}",
-        f"- seeds: {len(seeds)} (every training repeated per seed; cells are mean ± std over seeds, one number for one seed)",
-        f"- steps: {len(plan.steps)} ({len(plan.reused)} reused from an earlier run); compute of all steps {total / 60:.1f} min, "
-        f"this run {wall_s / 60:.1f} min",
+        f"- command (the last that wrote this report): `{command}`",
+        f"- report written: {time.strftime('%Y-%m-%d %H:%M')}; code: commit {commit()}; machine: {machine()}",
+        f"- seeds: {len(seeds)} ({', '.join(map(str, seeds))}; every training repeated per seed; cells are mean ± std over seeds, one number for one seed)",
+        *provenance(plan, seeds),
+        f"- steps: {len(plan.steps)}; this run ran {len(ran.steps) - len(ran.reused)} of its {len(ran.steps)} ({len(ran.rebuilt)} finished before, "
+        f"rebuilt for their files); compute of all steps {total / 60:.1f} min, this run {wall_s / 60:.1f} min",
         f"- profile file: `{relative(p.source, out)}`; tasks per test scan: {p.tasks_per_scene} (and every task for {', '.join(p.all_tasks_rows)}); "
-        "ADT is milliseconds on this CPU (the paper's: seconds on an RTX 3090)",
+        "ADT is milliseconds on this CPU (the paper's: seconds on an RTX 3090); rows without memory are evaluated on the batched env, their ADT "
+        "in the long-term harness on a sample of each scan's tasks",
         "- the paper's numbers are real AVDB; ours are the synthetic split named below: compare orderings and gaps, not absolute values\n",
         _summary(res, p),
         _split_section(plan, p),
@@ -156,7 +163,7 @@ def write_report(out: Path, p: Profile, plan: Plan, seeds: list[int], *, command
         _orderings(plan, res, p),
         _goal(res),
         _failures(res, plan, seeds),
-        _episodes(res, out, figures),
+        _episodes(res, work, figures),
         _times(plan),
     ]
     path = out / "REPORT.md"
@@ -164,6 +171,20 @@ def write_report(out: Path, p: Profile, plan: Plan, seeds: list[int], *, command
     tmp.write_text("\n".join(parts))
     tmp.replace(path)
     return path
+
+
+def provenance(plan: Plan, seeds: list[int]) -> list[str]:
+    """Which code and machine made each seed's results (and the steps every seed shares), from the records."""
+    lines = []
+    for who, prefix in [("shared steps", None), *((f"seed {s}", f"seed{s}/") for s in seeds)]:
+        names = [n for n in plan.steps if (n.startswith(prefix) if prefix else not n.startswith("seed"))]
+        recs = [plan.records[n] for n in names if n in plan.records]
+        commits = sorted({r.get("commit", "not recorded") for r in recs})
+        machines = sorted({r.get("machine", "not recorded").split(":")[0] for r in recs})
+        dates = sorted(r["finished"][:10] for r in recs if "finished" in r)
+        when = f"{dates[0]} to {dates[-1]}" if dates and dates[0] != dates[-1] else (dates[0] if dates else "-")
+        lines.append(f"- {who}: {len(recs)} of {len(names)} steps; commit {', '.join(commits) or '-'}; machine {', '.join(machines) or '-'}; {when}")
+    return lines
 
 
 def _summary(res: Results, p: Profile) -> str:
@@ -235,8 +256,9 @@ def _table_iii(res: Results) -> str:
     rows = [_row(res, m, paper.TABLE_III.get(m)) for m in (*TABLE_III_ROWS, *BEYOND_ROWS)] + [_row(res, "Expert", None)]
     encoders = ", ".join(f"{m}: {DRL_REWARD[m]} reward" for m in DRL)
     return ("## Table III: every method\n\n" + _table(_HEAD, rows)
-            + f"\nExpert: the exact optimal planner under the same rules, for reference. Rows beyond the paper: {WARM} (its behaviour-cloning warm "
-            f"start alone), {DAGGER_BC} (DAgger with the exact expert from BC), {DAGGER_GAIL} (the adversarial phase from a DAgger-trained warm "
+            + f"\nExpert: the exact optimal planner under the same rules, for reference. Rows beyond the paper: {WARM} (the generator before its "
+            "adversarial phase: the seed's BC itself, `--policy.init_from_bc`, GFE and LSTM columns at zero), "
+            f"{DAGGER_BC} (DAgger with the exact expert from BC), {DAGGER_GAIL} (the adversarial phase from a DAgger-trained warm "
             f"start), each \"+ CMG\" with Algorithm 1; {LIFELONG_BC}, {LIFELONG_OURS}: the lifelong memory (`--cmg-mode lifelong`: failures "
             "vetoed on a later visit, plans on the robot's own map). BC, BC-G: their own CNN trained on images by stock lerobot-train; GAIL-AOD "
             "and DAgger rows: the BC encoder, frozen; the deep-RL rows: the frozen trunk of the instance classifier (trained on instance labels, never on the "
@@ -304,7 +326,10 @@ def _table_v(plan: Plan, res: Results, p: Profile) -> str:
                      f"{res.cell(label, 'ue', 'apl', 2)} ({fmt(pr[3], 2)})"])  # fmt: skip
     return ("## Table V: GAIL-AOD + CMG trained on each expert strategy's data\n\n"
             + _table(["expert strategy", "expert APL", "expert states with target in view", "KE SR (paper)", "KE APL (paper)", "UE SR (paper)",
-                      "UE APL (paper)"], rows))  # fmt: skip
+                      "UE APL (paper)"], rows)
+            + "\nEach strategy's generator starts from scratch on the BC's encoder with the profile's warm-start steps on its own data, except "
+            "the optimal one (Ours), which starts as the BC trained on that same optimal data (`reproduce.rows.gail_start`): the optimal row's "
+            "start is stronger, so compare the other strategies with each other.\n")  # fmt: skip
 
 
 TABLE_VI_ROWS = {(False, False): "GAIL-AOD without GFE", (True, False): "GAIL-AOD", (False, True): "GAIL-AOD without GFE + Algorithm 1", (True, True): "Ours"}
@@ -334,7 +359,7 @@ def _table_vii(res: Results, p: Profile) -> str:
             "in each test scan (Table III's protocol).\n")  # fmt: skip
 
 
-def _plot(path: Path, draw) -> str:  # noqa: ANN001
+def save_plot(path: Path, draw) -> str:  # noqa: ANN001
     import matplotlib
 
     matplotlib.use("Agg")
@@ -369,7 +394,7 @@ def _fig7(plan: Plan, seeds: list[int], figures: Path) -> str:
         return fig, axes
 
     return ("## Fig. 7: validation SR along training (mean and deviation over seeds), against frames and against wall time\n\n"
-            + _plot(figures / "fig7_validation_sr.png", draw)
+            + save_plot(figures / "fig7_validation_sr.png", draw)
             + "\nGAIL-AOD and the DAgger rows start from behaviour-cloning warm starts; the deep-RL baselines from scratch. Validation runs the "
             "long-term harness on seeded tasks of the train scans, never the test scans.\n")  # fmt: skip
 
@@ -396,7 +421,7 @@ def _fig8(res: Results, figures: Path) -> str:
         axes[1].legend(fontsize=6)
         return fig, axes
 
-    return "## Fig. 8: path lengths of successful tasks\n\n" + _plot(figures / "fig8_path_lengths.png", draw)
+    return "## Fig. 8: path lengths of successful tasks\n\n" + save_plot(figures / "fig8_path_lengths.png", draw)
 
 
 def _fig10(res: Results, p: Profile, figures: Path) -> str:
@@ -414,7 +439,7 @@ def _fig10(res: Results, p: Profile, figures: Path) -> str:
 
     rows = [[str(n), res.cell(n_label(n), "ke", "sr"), res.cell(n_label(n), "ke", "apl", 2), res.cell(n_label(n), "ue", "sr"),
              res.cell(n_label(n), "ue", "apl", 2)] for n in ns]  # fmt: skip
-    return ("## Fig. 10: GAIL-AOD + CMG trained and evaluated at each n-step\n\n" + _plot(figures / "fig10_n_step.png", draw) + "\n"
+    return ("## Fig. 10: GAIL-AOD + CMG trained and evaluated at each n-step\n\n" + save_plot(figures / "fig10_n_step.png", draw) + "\n"
             + _table(["n", "KE SR", "KE APL", "UE SR", "UE APL"], rows)
             + "\nThe paper reports n = 3 best (its Fig. 10 values are not in our text).\n")  # fmt: skip
 
@@ -502,9 +527,10 @@ def _goal(res: Results) -> str:
 
 STAGES = {"scenes": "scans and their statistics", "expert": "expert planning (4 strategies)", "dataset": "LeRobot datasets of images",
           "features": "LeRobot datasets of the BC encoder's features", "bc": "BC (lerobot-train)", "bcg": "BC-G (lerobot-train)",
-          "gail_warm": "GAIL-AOD warm starts (lerobot-train)", "gail": "GAIL-AOD adversarial phases (aod train gail)",
+          "gail_warm": "GAIL-AOD warm starts (aod train gail: as the BC, or behaviour cloning for Table V)",
+          "gail": "GAIL-AOD adversarial phases (aod train gail)",
           "classifier": "the -C rewards' classifier (aod train classifier)", "drl": "deep-RL baselines (aod train dqn / reinforce)",
-          "eval": "evaluations (the long-term harness)", "cost": "Table IV measurements"}  # fmt: skip
+          "eval": "evaluations (batched env without memory, else the long-term harness)", "cost": "Table IV measurements"}  # fmt: skip
 
 
 def stage_of(step: str) -> str:
@@ -523,27 +549,37 @@ def _times(plan: Plan) -> str:
     return "## Where the time went\n\n" + _table(["stage", "steps", "minutes", "share"], rows)
 
 
-def _episodes(res: Results, out: Path, figures: Path) -> str:
-    """Fig. 9 / Fig. 14: the same hard KE task (the longest for the exact expert) drawn for each method."""
+def _episodes(res: Results, work: Path, figures: Path) -> str:
+    """Fig. 9 / Fig. 14: the same hard KE task (the longest for the exact expert) drawn for each method,
+    from the per-task files of the first seed this machine has them for. They stay in the work folder
+    (not kept); the drawings are, with `figures/fig9.json` naming the task, so a report written on a
+    machine without those files shows the kept drawings."""
     import json
 
     from aod_lerobot.eval.viewer import show_episode
 
-    ours = res.runs("Ours", "ke")
-    if not ours:
+    methods = ("REINFORCE", "DQN", "D3QN-C", "BC", "BC-G", "GAIL-AOD", "Ours")
+    kept = figures / "fig9.json"
+    seeds = [s for s in res.seeds if (r := res.r.get(f"seed{s}/eval/Ours/ke")) and (work / r["tasks_file"]).is_file()]
+    if seeds:
+        seed = seeds[0]
+        records = [json.loads(x) for x in (work / res.r[f"seed{seed}/eval/Ours/ke"]["tasks_file"]).read_text().splitlines()]
+        index = max(range(len(records)), key=lambda i: records[i]["optimal_length"])
+        fig = {"seed": seed, "index": index, **{k: records[index][k] for k in ("scene", "target", "start", "optimal_length")}, "methods": []}
+        for m in methods:
+            run = res.r.get(f"seed{seed}/eval/{m}/ke")
+            if run and (work / run["tasks_file"]).is_file():
+                show_episode(work / run["tasks_file"], index, figures / f"episode_{m.replace(' ', '_')}.png", work / "scenes")
+                fig["methods"].append(m)
+        kept.write_text(json.dumps(fig, indent=1))
+    elif kept.is_file():
+        fig = json.loads(kept.read_text())
+    else:
         return ""
-    records = [json.loads(x) for x in (out / ours[0]["tasks_file"]).read_text().splitlines()]
-    index = max(range(len(records)), key=lambda i: records[i]["optimal_length"])
-    rec = records[index]
-    lines = [f"## Fig. 9: one hard KE task for every method (seed 0): {rec['scene']}, target {rec['target']}, start {rec['start']}, "
-             f"exact expert {rec['optimal_length']} steps\n",
+    lines = [f"## Fig. 9: one hard KE task for every method (seed {fig['seed']}): {fig['scene']}, target {fig['target']}, start {fig['start']}, "
+             f"exact expert {fig['optimal_length']} steps\n",
              "Drawn by `aod show episode --tasks RUN/tasks.jsonl --index N --out FILE.png`: frames with the target's box, the path on the map, "
              "each decision coloured by the branch that took it.\n"]  # fmt: skip
-    for m in ("REINFORCE", "DQN", "D3QN-C", "BC", "BC-G", "GAIL-AOD", "Ours"):
-        runs = res.runs(m, "ke")
-        if not runs:
-            continue
-        png = figures / f"episode_{m.replace(' ', '_')}.png"
-        show_episode(out / runs[0]["tasks_file"], index, png, out / "scenes")
-        lines.append(f"**{m}**\n\n![{m}](figures/{png.name})\n")
+    for m in fig["methods"]:
+        lines.append(f"**{m}**\n\n![{m}](figures/episode_{m.replace(' ', '_')}.png)\n")
     return "\n".join(lines)

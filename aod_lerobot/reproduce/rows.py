@@ -38,6 +38,14 @@ def gail_variants(p: Profile, seed: int) -> dict[str, tuple[str, int, bool]]:
     return out
 
 
+def gail_start(strategy: str) -> str:
+    """How a GAIL-AOD of this expert strategy starts: as the seed's BC ("bc", issue 28: the BC's logits,
+    then the adversarial phase) when both learn from the optimal data; from scratch on the BC's encoder
+    with the profile's warm-start steps ("scratch") for Table V's other strategies, whose rows would
+    otherwise carry what a BC learnt from the optimal expert."""
+    return "bc" if strategy == "optimal" else "scratch"
+
+
 def strategy_label(strategy: str) -> str:
     """The row of GAIL-AOD + CMG trained on `strategy`'s expert data (Table V)."""
     return "Ours" if strategy == "optimal" else f"Ours [{strategy} expert]"

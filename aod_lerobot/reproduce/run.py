@@ -1,20 +1,58 @@
-"""`aod reproduce`: run (or resume) the plan, then write the report."""
+"""`aod reproduce`: run (or resume) the plan of a profile or a study for some seeds, then write the report
+over every seed kept."""
 
 from __future__ import annotations
 
+import re
 import time
+from collections.abc import Iterable
 from pathlib import Path
 
 from aod_lerobot.reproduce.pipeline import build_plan
-from aod_lerobot.reproduce.profile import Profile
-from aod_lerobot.reproduce.report import write_report
+from aod_lerobot.reproduce.plan import RayExecutor
+from aod_lerobot.reproduce.profile import PROFILES_DIR, Profile, load_profile
+from aod_lerobot.reproduce.report import commit, machine, write_report
+from aod_lerobot.reproduce.study import Study, build_study_plan, is_study, load_study, write_study_report
 
 
-def run_reproduce(out: Path, p: Profile, seeds: int | None = None, *, progress: bool = True, command: str = "") -> Path:
-    """Run (or resume) the whole plan under `out` and write `out/REPORT.md`; returns its path."""
+def kept_seeds(keep: Path) -> list[int]:
+    """The seeds with step records under `keep` (made by any machine)."""
+    return sorted(int(m.group(1)) for d in (keep / "steps").glob("seed*") if d.is_dir() and (m := re.fullmatch(r"seed(\d+)", d.name)))
+
+
+def load_plan_file(name_or_path: str | Path) -> Profile | Study:
+    """A reproduction profile or a study, by name (`configs/reproduce/NAME.json`) or by path."""
+    path = Path(name_or_path)
+    if not path.suffix:
+        path = PROFILES_DIR / f"{name_or_path}.json"
+    return load_study(path) if path.is_file() and is_study(path) else load_profile(name_or_path)
+
+
+def run_reproduce(
+    out: Path, p: Profile | Study, seeds: Iterable[int] | None = None, *, keep: Path | None = None, rerun: Iterable[str] = (), ray: str | None = None,
+    ray_cpus: int | None = None, progress: bool = True, command: str = "",
+) -> Path:  # fmt: skip
+    """Run (or resume) the plan of `seeds` (default: the profile's 0..seeds-1) with its files under
+    `out` and its records under `keep` (default `out`), then write `keep/REPORT.md` over every seed
+    whose records `keep` holds with the current settings; returns the report's path. `rerun`: glob
+    patterns of step names to run again whatever their records say; `ray`: run the steps as Ray tasks
+    on that cluster ("local": one of `ray_cpus` workers here)."""
+    keep = keep or out
     out.mkdir(parents=True, exist_ok=True)
-    seed_list = list(range(seeds or p.seeds))
-    plan = build_plan(out, p, seed_list)
+    keep.mkdir(parents=True, exist_ok=True)
+    seed_list = sorted(set(seeds)) if seeds is not None else list(range(p.seeds))
+    build = build_study_plan if isinstance(p, Study) else build_plan
+    plan = build(out, p, seed_list, keep=keep, stamp={"commit": commit(), "machine": machine()})
+    executor = RayExecutor(ray, ray_cpus) if ray else None
     t0 = time.perf_counter()
-    plan.run(progress=progress)
-    return write_report(out, p, plan, seed_list, command=command, wall_s=time.perf_counter() - t0)
+    try:
+        plan.run(progress=progress, rerun=rerun, executor=executor)
+    finally:
+        if executor is not None:
+            executor.shutdown()
+    every = sorted(set(seed_list) | set(kept_seeds(keep)))
+    report = build(out, p, every, keep=keep)
+    report.load()  # the other seeds' current records; a record of other settings is left out (rerun that seed)
+    if isinstance(p, Study):
+        return write_study_report(keep, p, report, every, command=command, ran=plan)
+    return write_report(keep, p, report, every, command=command, wall_s=time.perf_counter() - t0, work=out, ran=plan)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamConfig
@@ -164,3 +165,9 @@ class GAILAODConfig(PreTrainedConfig):
 
     def gfe_config(self) -> GFEConfig:
         return GFEConfig(self.gfe_n_step, self.gfe_time_unit, self.gfe_tau)
+
+
+def start_as_bc_flags(bc: str | Path) -> list[str]:
+    """The `aod train gail` flags of a generator that starts as the saved `aod_bc` at `bc` (issue 28's
+    warm start: the BC's logits exactly, the LSTM's and GFE's columns at zero)."""
+    return ["--policy.actor_reads_frame=true", f"--policy.init_from_bc={bc}"]

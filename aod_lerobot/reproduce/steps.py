@@ -1,0 +1,211 @@
+"""The reproduction's steps: each a function of the plan's settings that writes its files under `OUT`
+and returns its result (a JSON-able dict for its record). `reproduce.pipeline` (the paper's plan) and
+`reproduce.study` (the learner studies) plan them."""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+import sys
+import zlib
+from collections.abc import Iterator
+from contextlib import contextmanager, redirect_stderr, redirect_stdout
+from pathlib import Path
+
+from aod_lerobot.avdb.synth.generate import load_split, make_split
+from aod_lerobot.demo import lerobot_train_command
+from aod_lerobot.reproduce.profile import PlanSettings
+
+CHECKPOINT = Path("checkpoints") / "last" / "pretrained_model"
+WEIGHTS = CHECKPOINT / "model.safetensors"  # written last by a saved policy: a training's product
+ADT_TASKS = 5  # tasks per scan of the long-term harness that measure ADT for a row evaluated batched
+
+
+def sample_key(scene: str, start: str, target: str) -> int:
+    """A stable order of tasks, the same for every strategy, so that each one's dataset holds the same tasks."""
+    return zlib.crc32(f"{scene}/{start}/{target}".encode())
+
+
+def slug(label: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_=." else "_" for c in label)
+
+
+def scans_of(out: Path, p: PlanSettings, part: str) -> list[Path]:
+    key = {"ke": "ke_test", "ue": "ue_test", "train": "train"}[part.removesuffix("_all")]
+    return [out / "scenes" / s for s in load_split(p.split)[key]]
+
+
+# -- steps --------------------------------------------------------------------------------------
+def make_scenes(out: Path, p: PlanSettings) -> dict:
+    from aod_lerobot.reproduce.stats import split_statistics
+
+    parts = make_split(p.split, out / "scenes", progress=False)
+    return {"parts": {k: [x.name for x in v] for k, v in parts.items()}, "statistics": split_statistics(parts, out / "pictures")}
+
+
+def expert_data(out: Path, p: PlanSettings, strategy: str) -> dict:
+    from aod_lerobot.expert import generate, write_trajectories
+    from aod_lerobot.expert.generate import write_trajectory_meta
+
+    train = scans_of(out, p, "train")
+    report = generate(train, strategy, progress=False)
+    path = out / "expert" / f"{strategy}.jsonl"
+    write_trajectories(path, report.trajectories)
+    write_trajectory_meta(path, train, report, 1.0)
+    from aod_lerobot.expert.sample import stratified_sample
+
+    ordered = sorted(report.trajectories, key=lambda t: sample_key(t.scene, t.start, t.target))
+    sample = stratified_sample(ordered, p.dataset_episodes, lambda t: t.scene, order=lambda t: sample_key(t.scene, t.start, t.target))
+    write_trajectories(path.with_name(f"{strategy}_sample.jsonl"), sample)
+    write_trajectory_meta(path.with_name(f"{strategy}_sample.jsonl"), train, report, 1.0)
+    s = report.summary()
+    lengths = [len(t) for t in report.trajectories]
+    return {"tasks": s["tasks"], "trajectories": s["trajectories"], "apl": s["apl"], "in_view_share": s["in_view_share"], "sample": len(sample),
+            "max_length": max(lengths, default=0), "skipped": dict(s["skipped"])}  # fmt: skip
+
+
+def image_dataset(out: Path, p: PlanSettings) -> dict:
+    from aod_lerobot.datasets import export_dataset
+
+    r = export_dataset(out / "expert" / "optimal_sample.jsonl", "local/aod_optimal", out / "lerobot" / "optimal_images", resolution=p.resolution,
+                       overwrite=True, cmg_feature=True, progress=False)  # fmt: skip
+    return {"episodes": r["episodes"], "frames": r["frames"], "seconds": r["seconds"]}
+
+
+def feature_dataset(out: Path, p: PlanSettings, strategy: str, n: int, bc: Path, root: Path) -> dict:
+    from aod_lerobot.cmg import GFEConfig
+    from aod_lerobot.datasets import export_dataset
+
+    r = export_dataset(out / "expert" / f"{strategy}_sample.jsonl", "local/features", root, resolution=p.resolution, overwrite=True, cmg_feature=True,
+                       gfe=GFEConfig(n_step=n), image_features=str(bc), images=False, feature_cache_dir=out / "feature_cache", progress=False)  # fmt: skip
+    return {"episodes": r["episodes"], "frames": r["frames"], "seconds": r["seconds"]}
+
+
+@contextmanager
+def _logged(log: Path, cmd: list[str]) -> Iterator[None]:
+    """Everything a training prints goes to `log` (the command it stands for on the first line), and
+    the logging handlers it installs go away with it, so that the plan's progress display stays one line."""
+    root = logging.getLogger()
+    handlers, level = list(root.handlers), root.level
+    log.parent.mkdir(parents=True, exist_ok=True)
+    with log.open("w") as fh, redirect_stdout(fh), redirect_stderr(fh):
+        fh.write(" ".join(cmd) + "\n")
+        try:
+            yield
+        except BaseException as exc:
+            raise RuntimeError(f"{cmd[0]} {' '.join(cmd[1:3])} failed; see {log}") from exc
+        finally:
+            root.handlers[:] = handlers
+            root.setLevel(level)
+
+
+def _fresh(run: Path) -> None:
+    if run.exists():
+        shutil.rmtree(run)  # the trainers refuse an existing output folder unless resuming
+    run.parent.mkdir(parents=True, exist_ok=True)
+
+
+def lerobot_train(policy_type: str, dataset: Path, run: Path, steps: int, batch: int, seed: int, extra: list[str]) -> dict:
+    """Stock lerobot-train, in this process: the same entry point as the console script (its `train`,
+    after registering plugins), without paying its start-up per training."""
+    from lerobot.scripts import lerobot_train as stock_train
+    from lerobot.utils.import_utils import register_third_party_plugins
+
+    _fresh(run)
+    cmd = lerobot_train_command(policy_type, dataset, "local/" + dataset.name, run, steps, batch, seed, extra)
+    saved = sys.argv
+    with _logged(run.with_name(run.name + ".log"), ["lerobot-train", *cmd[1:]]):
+        sys.argv = ["lerobot-train", *cmd[1:]]
+        try:
+            register_third_party_plugins()
+            stock_train.train()
+        finally:
+            sys.argv = saved
+    return {"checkpoint": f"{run.parent.name}/{run.name}/{CHECKPOINT}"}
+
+
+def aod_train(out: Path, p: PlanSettings, algo: str, flags: list[str], run: Path, steps: int | None, seed: int, *, frames: int | None = None) -> dict:
+    """`aod train <algo>` with these flags, in this process: `steps` iterations, or a frame budget."""
+    from aod_lerobot.rl.logging import read_metrics
+    from aod_lerobot.rl.train import main as train_main
+
+    _fresh(run)
+    scans = json.dumps([str(x) for x in scans_of(out, p, "train")])
+    w, h = p.resolution
+    length = [f"--collector.total_frames={frames}"] if frames is not None else [f"--steps={steps}"]
+    budget = frames // 4096 if frames is not None else steps
+    argv = [*flags, f"--env.scene_dirs={scans}", f"--env.observation_width={w}", f"--env.observation_height={h}", *length,
+            f"--save_freq={max(1, budget or 1)}", f"--env_eval_freq={max(1, (budget or 4) // 8)}", f"--eval_tasks_per_scene={p.val_tasks_per_scene}",
+            f"--output_dir={run}", f"--seed={seed}"]  # fmt: skip
+    with _logged(run.with_name(run.name + ".log"), ["aod", "train", algo, *argv]):
+        train_main(algo, argv)
+    rows = read_metrics(run)
+    val = [(r["step"], r["frames"], r["seconds"], r["sr"]) for r in rows if r.get("kind") == "val"]
+    train = [r for r in rows if r.get("kind") == "train"]
+    return {"checkpoint": str((run / CHECKPOINT).relative_to(out)), "val_sr": val, "frames": train[-1]["frames"] if train else 0,
+            "seconds": train[-1]["seconds"] if train else 0.0, "failures": _rollout_failures(train)}  # fmt: skip
+
+
+def _rollout_failures(train: list[dict]) -> dict:
+    """Why the last iterations' rollouts ended in failure (the batched env's failure codes)."""
+    keys = sorted({k for r in train for k in r if k.startswith("fail_")})
+    tail = train[-max(1, len(train) // 10) :]
+    return {k.removeprefix("fail_"): sum(r.get(k, 0) for r in tail) for k in keys}
+
+
+def train_classifier(out: Path, p: PlanSettings) -> dict:
+    from aod_lerobot.rl.train import main as train_main
+
+    run = out / "classifier"
+    _fresh(run)
+    scans = json.dumps([str(x) for x in scans_of(out, p, "train")])
+    argv = [f"--env.scene_dirs={scans}", f"--env.split_file={p.split}", f"--env.scenes_root={out / 'scenes'}", f"--steps={p.classifier_steps}",
+            f"--output_dir={run}"]  # fmt: skip
+    with _logged(out / "classifier.log", ["aod", "train", "classifier", *argv]):
+        train_main("classifier", argv)
+    return {"accuracy": json.loads((run / "metrics.json").read_text())["accuracy"]}
+
+
+def evaluate(out: Path, p: PlanSettings, spec: str, part: str, row: dict, seed: int, dest: Path, tasks: int | str) -> dict:
+    """One row on one part's scans (`part`: train, ke or ue, a suffix `_all` allowed), `tasks` per scan."""
+    from aod_lerobot.eval import run_long_term, write_results
+    from aod_lerobot.eval.agents import make_eval_agent
+    from aod_lerobot.eval.batched import can_batch, run_batched
+    from aod_lerobot.eval.known_env import carry_memories
+    from aod_lerobot.reproduce.stats import first_divergences
+
+    agent, resolution = make_eval_agent(spec, seed, memory=row["memory"], u_th=row["u_th"], resolution=p.resolution, mode=row["mode"])
+    scans = scans_of(out, p, part)
+    carried = None
+    if row["carried"]:
+        carried = carry_memories(agent, scans, out / "scenes", tasks_per_scene=p.tasks_per_scene, seed=seed, resolution=resolution,
+                                 save_to=dest / "memory_from", progress=False)  # fmt: skip
+    if not row["memory"] and can_batch(agent):
+        # Without memory the tasks are independent: all at once on the batched env (the harness's sequences and
+        # outcomes, `eval.batched`), and ADT — one decision's time — from the harness on a sample.
+        summary, results = run_batched(agent, scans, tasks_per_scene=tasks, seed=seed, resolution=resolution, progress=False)
+        sample_agent, _ = make_eval_agent(spec, seed, resolution=p.resolution)
+        sample, _ = run_long_term(sample_agent, scans, tasks_per_scene=ADT_TASKS, seed=seed, resolution=resolution, progress=False)
+        summary |= {"adt": sample["adt"], "adt_tasks": sample["tasks"], "evaluated": "batched"}
+    else:
+        summary, results = run_long_term(agent, scans, tasks_per_scene=tasks, seed=seed, resolution=resolution, progress=False)
+        summary["evaluated"] = "harness"
+    if carried is not None:
+        summary["memory_from"] = carried
+    write_results(dest, summary, results)
+    keep = ("sr", "spl", "apl", "adt", "tasks", "successes", "failures", "path_length_bins", "memory_share", "branch_share", "evaluated")
+    return {**{k: summary[k] for k in keep}, "tasks_file": str((dest / "tasks.jsonl").relative_to(out)), "optimal_apl": _optimal_apl(results),
+            "divergence": first_divergences(results, scans)}  # fmt: skip
+
+
+def _optimal_apl(results: list) -> float:
+    """The exact expert's mean length over the tasks this method solved (APL on the same tasks)."""
+    ok = [r.optimal_length for r in results if r.success]
+    return sum(ok) / len(ok) if ok else float("nan")
+
+
+def decision_cost_of(checkpoint: Path) -> dict:
+    from aod_lerobot.eval.cost import decision_cost
+
+    return decision_cost(checkpoint)

@@ -1,0 +1,265 @@
+"""Studies: the learner comparisons of BENCHMARKS.md as plans of the reproduction's engine.
+
+A study (`configs/reproduce/<study>.json`, run by `aod reproduce --profile <study>`) is a list of rows on
+one split's optimal expert data, each trained per seed and evaluated on every task of the test scans
+(and a sample of the train scans', for the train-to-test gap). A row is one of
+- `bc`: stock lerobot-train of `aod_bc` on the image dataset (`steps`, `batch_size`, its `flags`);
+- `gail`: GAIL-AOD started as the `bc` row `start` names (`--policy.init_from_bc`, on a dataset of that
+  BC encoder's features), then `frames` env frames of `aod train gail`; `--policy.*` flags build the
+  generator, the others steer the adversarial phase;
+- `dagger`: `steps` iterations of `aod train dagger` from the `bc` row `start` names;
+- `eval`: no training: the row `start` names evaluated again, e.g. behind the CMG (`memory`, `mode`, `u_th`).
+Every step, its record and the kept folder work as the reproduction's (`reproduce.plan`): rows and seeds
+are added to a kept study by running it again, and a row whose settings changed reruns alone.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+from dataclasses import dataclass, fields
+from functools import partial
+from pathlib import Path
+
+from aod_lerobot.cmg.memory import CMG_MODES
+from aod_lerobot.errors import AODInputError
+from aod_lerobot.policies.gail_aod.configuration_gail_aod import start_as_bc_flags
+from aod_lerobot.ranges import COUNT, UNIT, optional, required
+from aod_lerobot.reproduce.plan import Plan
+from aod_lerobot.reproduce.profile import DEFAULT_N
+from aod_lerobot.reproduce.rows import DEFAULT_U_TH
+from aod_lerobot.reproduce.steps import CHECKPOINT, WEIGHTS, aod_train, evaluate, expert_data, feature_dataset, image_dataset, lerobot_train, make_scenes, slug
+
+TRAINERS = ("bc", "gail", "dagger", "eval")
+PARTS = ("train", "ke", "ue")
+
+
+@dataclass(frozen=True)
+class StudyRow:
+    row: str
+    train: str  # one of TRAINERS
+    start: str | None = None  # the row a gail / dagger / eval row starts from
+    steps: int | None = None  # bc: lerobot-train steps; dagger: iterations
+    frames: int | None = None  # gail: env frames of the adversarial phase
+    batch_size: int = 64
+    flags: tuple[str, ...] = ()
+    memory: bool = False
+    mode: str = "paper"
+    u_th: float = DEFAULT_U_TH
+
+
+@dataclass(frozen=True)
+class Study:
+    """The same settings a `Profile` gives the pipeline's step functions (split, resolution, sample, tasks),
+    plus the rows."""
+
+    profile: str  # the study's name: `aod reproduce --profile NAME`
+    description: str
+    split: str
+    resolution: tuple[int, int] = required(COUNT, each=True)
+    dataset_episodes: int | None = required(optional(COUNT))
+    seeds: int = required(COUNT)
+    tasks_per_scene: int | str = required(COUNT)  # per test scan, or "all"
+    train_tasks_per_scene: int = required(COUNT)  # per train scan: the train-to-test gap
+    val_tasks_per_scene: int = required(COUNT)  # aod train's validation along training
+    gail_lstm: int = required(COUNT)
+    reference: str = ""  # the row every other is compared with (Δ)
+    rows: tuple[StudyRow, ...] = ()
+    source: str = ""
+
+    def row(self, name: str) -> StudyRow:
+        return next(r for r in self.rows if r.row == name)
+
+
+def is_study(path: Path) -> bool:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return False
+    return isinstance(data, dict) and "rows" in data
+
+
+def load_study(path: Path) -> Study:
+    """A study file, checked whole: any unknown, missing or mistyped field is an error naming the file,
+    the row and the field."""
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise AODInputError(f"{path}: not valid JSON ({exc})") from exc
+    names = {f.name for f in fields(Study)} - {"source"}
+    unknown, missing = sorted(set(data) - names), sorted(names - set(data) - {"reference"})
+    if unknown or missing:
+        raise AODInputError(f"{path}: " + "; ".join(x for x in (unknown and f"unknown field(s) {unknown}", missing and f"missing field(s) {missing}") if x))
+    from aod_lerobot.avdb.synth.generate import load_split
+    from aod_lerobot.ranges import check_values
+
+    try:
+        load_split(data["split"])
+    except (FileNotFoundError, json.JSONDecodeError) as exc:
+        raise AODInputError(f"{path}: field 'split' must name a split of configs/splits or a split file, got {data['split']!r}") from exc
+    check_values(Study, {k: v for k, v in data.items() if not (k == "tasks_per_scene" and v == "all")}, lambda n: f"field {n!r}", f"{path}: ")
+    if not isinstance(data["rows"], list) or not data["rows"]:
+        raise AODInputError(f"{path}: field 'rows' must be a non-empty list of rows")
+    rows: list[StudyRow] = []
+    row_fields = {f.name for f in fields(StudyRow)}
+    for i, raw in enumerate(data["rows"]):
+        where = f"{path}: rows[{i}]"
+        if not isinstance(raw, dict) or not isinstance(raw.get("row"), str) or not raw["row"]:
+            raise AODInputError(f"{where}: a row is an object with a non-empty 'row' name")
+        where = f"{path}: row {raw['row']!r}"
+        if bad := sorted(set(raw) - row_fields):
+            raise AODInputError(f"{where}: unknown field(s) {bad}")
+        row = StudyRow(**{**raw, "flags": tuple(raw.get("flags", ()))})
+        _check_row(where, row, {r.row: r for r in rows})
+        rows.append(row)
+    if data.get("reference") and data["reference"] not in {r.row for r in rows}:
+        raise AODInputError(f"{path}: field 'reference' must name a row, got {data['reference']!r}")
+    return Study(**{**data, "resolution": tuple(data["resolution"]), "rows": tuple(rows), "source": str(path)})
+
+
+def _check_row(where: str, row: StudyRow, before: dict[str, StudyRow]) -> None:
+    if slug(row.row) in {slug(r) for r in before}:  # step and file names are the slug
+        raise AODInputError(f"{where}: planned twice (or the same as another row but for punctuation)")
+    if row.train not in TRAINERS:
+        raise AODInputError(f"{where}: field 'train' must be one of {', '.join(TRAINERS)}, got {row.train!r}")
+    if row.train != "bc":
+        # DAgger from a GAIL-AOD would need its feature dataset's flags: the reproduction's `gail/dagger` row does that one.
+        kinds = {"gail": ("bc",), "dagger": ("bc",), "eval": ("bc", "gail", "dagger")}[row.train]
+        if row.start not in before or before[row.start].train not in kinds:
+            raise AODInputError(f"{where}: field 'start' must name a {' or '.join(kinds)} row above it, got {row.start!r}")
+    need = {"bc": "steps", "gail": "frames", "dagger": "steps"}.get(row.train)
+    if need and not (isinstance(getattr(row, need), int) and getattr(row, need) >= 1):
+        raise AODInputError(f"{where}: field {need!r} must be an integer >= 1, got {getattr(row, need)!r}")
+    if not all(isinstance(f, str) and f.startswith("--") for f in row.flags):
+        raise AODInputError(f"{where}: field 'flags' must be a list of --flag=value strings, got {list(row.flags)!r}")
+    if row.mode not in CMG_MODES:
+        raise AODInputError(f"{where}: field 'mode' must be one of {', '.join(CMG_MODES)}, got {row.mode!r}")
+    if not UNIT.contains(row.u_th):
+        raise AODInputError(f"{where}: field 'u_th' must be {UNIT.describe()}, got {row.u_th!r}")
+
+
+def build_study_plan(out: Path, s: Study, seeds: list[int], *, keep: Path | None = None, stamp: dict | None = None) -> Plan:
+    """Scans, the optimal expert data and its image dataset once; per seed each row's training and its
+    evaluation on the train scans (a sample) and on every task of the test scans."""
+    from aod_lerobot.avdb.synth.generate import load_split
+
+    plan = Plan(out, keep, stamp or {})
+    split = load_split(s.split)
+    scans = [out / "scenes" / x for part in ("train", "ke_test", "ue_test") for x in split[part]]
+    plan.add("scenes", {"split": split}, [], partial(make_scenes, out, s), scans)
+    plan.add("expert/optimal", {"strategy": "optimal", "episodes": s.dataset_episodes}, ["scenes"], partial(expert_data, out, s, "optimal"),
+             [out / "expert" / "optimal.jsonl", out / "expert" / "optimal_sample.jsonl"])  # fmt: skip
+    images = out / "lerobot" / "optimal_images"
+    plan.add("dataset/images", {"resolution": s.resolution}, ["expert/optimal"], partial(image_dataset, out, s), [images / "meta" / "info.json"])
+    cache = f"--feature_cache_dir={out / 'feature_cache'}"
+    for seed in seeds:
+        d = out / f"seed{seed}"
+        for row in s.rows:
+            name, run = f"seed{seed}/{slug(row.row)}", d / slug(row.row)
+            settings = {"train": row.train, "start": row.start, "steps": row.steps, "frames": row.frames, "flags": list(row.flags), "seed": seed}
+            if row.train == "bc":
+                plan.add(name, {**settings, "batch": row.batch_size}, ["dataset/images"],
+                         partial(lerobot_train, "aod_bc", images, run, row.steps, row.batch_size, seed, ["--policy.use_cmg_feature=false", *row.flags]),
+                         [run / WEIGHTS])  # fmt: skip
+            elif row.train == "gail":
+                bc = d / slug(row.start) / CHECKPOINT
+                feats, root = f"seed{seed}/features/{slug(row.start)}", d / "lerobot" / f"features_{slug(row.start)}"
+                if feats not in plan.steps:
+                    plan.add(feats, {"n_step": DEFAULT_N, "resolution": s.resolution}, [f"seed{seed}/{slug(row.start)}"],
+                             partial(feature_dataset, out, s, "optimal", DEFAULT_N, bc, root), [root / "meta" / "info.json"])  # fmt: skip
+                data = ["--dataset.repo_id=local/features", f"--dataset.root={root}", cache]
+                policy = [f for f in row.flags if f.startswith("--policy.")]
+                start = ["--policy.type=gail_aod", f"--policy.pretrained_backbone_weights={bc}", f"--policy.lstm_hidden_size={s.gail_lstm}",
+                         "--policy.push_to_hub=false", *start_as_bc_flags(bc), *policy, *data]  # fmt: skip
+                plan.add(f"{name}/start", {"policy": policy, "lstm": s.gail_lstm, "seed": seed, "val_tasks": s.val_tasks_per_scene}, [feats],
+                         partial(aod_train, out, s, "gail", start, run / "start", 0, seed), [run / "start" / WEIGHTS])  # fmt: skip
+                phase = [f"--policy.path={run / 'start' / CHECKPOINT}", *data, *(f for f in row.flags if not f.startswith("--policy."))]
+                plan.add(name, {**settings, "val_tasks": s.val_tasks_per_scene}, [f"{name}/start"],
+                         partial(aod_train, out, s, "gail", phase, run / "phase", None, seed, frames=row.frames), [run / "phase" / WEIGHTS])  # fmt: skip
+            elif row.train == "dagger":
+                flags = [f"--policy.path={_checkpoint(s, d, row.start)}", cache, *row.flags]
+                plan.add(name, {**settings, "val_tasks": s.val_tasks_per_scene}, [f"seed{seed}/{slug(row.start)}"],
+                         partial(aod_train, out, s, "dagger", flags, run, row.steps, seed), [run / WEIGHTS])  # fmt: skip
+            spec = _checkpoint(s, d, row.start if row.train == "eval" else row.row)
+            trained = f"seed{seed}/{slug(row.start if row.train == 'eval' else row.row)}"
+            how = {"memory": row.memory, "u_th": row.u_th, "carried": False, "mode": row.mode}
+            for part in PARTS:
+                tasks = s.train_tasks_per_scene if part == "train" else s.tasks_per_scene
+                plan.add(f"seed{seed}/eval/{slug(row.row)}/{part}", {"tasks": tasks, "memory": row.memory, "mode": row.mode, "u_th": row.u_th, "seed": seed},
+                         [trained], partial(evaluate, out, s, str(spec), part, how, seed, d / "eval" / slug(row.row) / part, tasks))  # fmt: skip
+    return plan
+
+
+def _checkpoint(s: Study, d: Path, name: str) -> Path:
+    """Where row `name`'s policy is saved (an eval row's: the row it evaluates)."""
+    row = s.row(name)
+    if row.train == "eval":
+        return _checkpoint(s, d, row.start)
+    return d / slug(name) / ("phase" if row.train == "gail" else "") / CHECKPOINT
+
+
+def study_table(s: Study, plan: Plan, seeds: list[int]) -> str:
+    """One line per row: SR per part (mean ± std over the seeds that have it), the train-to-test gap, Δ of
+    the KE/UE mean against the reference row per seed, and what bounds the training."""
+    from aod_lerobot.reproduce.report import mean_std
+
+    def sr(row: str, part: str, seed: int) -> float | None:
+        r = plan.results.get(f"seed{seed}/eval/{slug(row)}/{part}")
+        return r["sr"] if r else None
+
+    head = "| row | seeds | train-scan SR | KE SR | UE SR | gap (train − UE) | Δ mean of KE, UE vs the reference | train s | steps / frames |"
+    lines = [head, "|---|---|---|---|---|---|---|---|---|"]
+    for row in s.rows:
+        have = [x for x in seeds if all(sr(row.row, p, x) is not None for p in PARTS)]
+        if not have:
+            lines.append(f"| {row.row} | 0 | - | - | - | - | - | - | - |")
+            continue
+        cells = [mean_std([sr(row.row, p, x) for x in have]) for p in PARTS]
+        gap = mean_std([sr(row.row, "train", x) - sr(row.row, "ue", x) for x in have])
+        ref = [x for x in have if s.reference and all(sr(s.reference, p, x) is not None for p in ("ke", "ue"))]
+        delta = (mean_std([(sr(row.row, "ke", x) + sr(row.row, "ue", x) - sr(s.reference, "ke", x) - sr(s.reference, "ue", x)) / 2 for x in ref], sign=True)
+                 if ref and row.row != s.reference else "-")  # fmt: skip
+        trained = s.row(row.start) if row.train == "eval" else row
+        secs = [plan.seconds.get(f"seed{x}/{slug(trained.row)}", float("nan")) for x in have]
+        budget = f"{trained.frames:,} frames" if trained.train == "gail" else f"{trained.steps:,} steps"
+        lines.append(f"| {row.row} | {len(have)} | {' | '.join(cells)} | {gap} | {delta} | {statistics.mean(secs):.0f} | {budget} |")
+    return "\n".join(lines)
+
+
+def write_study_report(keep: Path, s: Study, plan: Plan, seeds: list[int], *, command: str, ran: Plan | None = None) -> Path:
+    """`keep/REPORT.md`: the study's table, its provenance per seed and the validation curves of its `aod train` rows."""
+    import time
+
+    from aod_lerobot.reproduce.report import commit, machine, provenance, relative, save_plot
+
+    ran = ran or plan
+    figures = keep / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
+
+    def draw(plt):  # noqa: ANN001, ANN202
+        fig, ax = plt.subplots(figsize=(7, 4))
+        for row in s.rows:
+            curves = [plan.results[k]["val_sr"] for x in seeds if (k := f"seed{x}/{slug(row.row)}") in plan.results and plan.results[k].get("val_sr")]
+            if curves:
+                n = min(len(c) for c in curves)
+                ax.plot([statistics.mean(c[i][1] for c in curves) / 1e3 for i in range(n)], [statistics.mean(c[i][3] for c in curves) for i in range(n)],
+                        "-o", ms=2.5, label=row.row)  # fmt: skip
+        ax.set_xlabel("env frames (thousands)")
+        ax.set_ylabel("validation SR (train scans)")
+        ax.set_ylim(0, 1)
+        ax.legend(fontsize=7)
+        return fig, ax
+
+    text = [f"# Study `{s.profile}`\n", f"{s.description}\n", f"- command (the last that wrote this report): `{command}`",
+            f"- report written: {time.strftime('%Y-%m-%d %H:%M')}; code: commit {commit()}; machine: {machine()}",
+            f"- study file: `{relative(s.source, keep)}`; split `{s.split}`; tasks per test scan: {s.tasks_per_scene}, per train scan: "
+            f"{s.train_tasks_per_scene} (task seed = training seed: every row of a seed on the same sequences)",
+            f"- seeds: {len(seeds)} ({', '.join(map(str, seeds))})", *provenance(plan, seeds),
+            f"- steps: {len(plan.steps)}; this run ran {len(ran.steps) - len(ran.reused)} of its {len(ran.steps)}\n",
+            study_table(s, plan, seeds), "", "Validation SR along training (the `aod train` rows; mean over seeds):\n",
+            save_plot(figures / "validation_sr.png", draw)]  # fmt: skip
+    path = keep / "REPORT.md"
+    tmp = path.with_suffix(".md.tmp")
+    tmp.write_text("\n".join(text) + "\n")
+    tmp.replace(path)
+    return path
