@@ -16,6 +16,7 @@ from aod_lerobot.avdb.synth.generate import load_split
 from aod_lerobot.demo import lerobot_train_command
 from aod_lerobot.eval import run_long_term
 from aod_lerobot.eval.agents import make_eval_agent
+from aod_lerobot.procs import die_with_parent
 from aod_lerobot.reproduce.report import fmt, mean_std  # noqa: F401 - the benchmark scripts take them from here
 
 _SPS = re.compile(r"smp/s:(\d+)")
@@ -37,7 +38,7 @@ def train_lerobot(policy_type: str, dataset: Path, repo_id: str, out: Path, step
         shutil.rmtree(out)
     cmd = lerobot_train_command(policy_type, dataset, repo_id, out, steps, batch, seed, extra)
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    proc = subprocess.run(cmd, capture_output=True, text=True, preexec_fn=die_with_parent)
     seconds = time.perf_counter() - t0
     if proc.returncode != 0:
         raise RuntimeError(proc.stdout[-3000:] + proc.stderr[-3000:])
@@ -52,7 +53,8 @@ def train_lerobot(policy_type: str, dataset: Path, repo_id: str, out: Path, step
 def aod(args: list[str]) -> float:
     """Run the `aod` command; returns its wall time."""
     t0 = time.perf_counter()
-    proc = subprocess.run([str(Path(sys.executable).with_name("aod")), *args], capture_output=True, text=True)
+    # A killed benchmark must not leave its training running into the folder the next call starts afresh.
+    proc = subprocess.run([str(Path(sys.executable).with_name("aod")), *args], capture_output=True, text=True, preexec_fn=die_with_parent)
     if proc.returncode != 0:
         raise RuntimeError(proc.stdout[-3000:] + proc.stderr[-3000:])
     return time.perf_counter() - t0

@@ -94,3 +94,23 @@ def test_cli_batched(bc_checkpoint: Path, synth_root: Path, tmp_path: Path) -> N
     h, b = (json.loads((tmp_path / d / "results.json").read_text()) for d in ("h", "b"))
     assert h["sr"] == b["sr"] and h["failures"] == b["failures"] and b["evaluation"] == "batched"
     assert main([*args, "--batched", "--cmg", "--out", str(tmp_path / "x")]) == 2  # the memory needs the harness
+
+
+def test_the_harness_runs_a_saved_policys_encoder_once_per_image(bc_checkpoint: Path, synth_root: Path) -> None:
+    """A saved policy's encoder output is kept per image (`LeRobotAgent._features`): the same decisions as
+    running it at every step, and at most one encoder pass per distinct image visited."""
+    scan = synth_root / "Home_002_1"
+    runs = {}
+    for cached in (False, True):
+        agent = LeRobotAgent(bc_checkpoint)
+        if not cached:
+            agent._features = None
+        calls = []
+        encoder = agent.policy.encoder
+        hook = encoder.register_forward_hook(lambda module, args, out, calls=calls: calls.append(out.shape[0]))
+        _, results = run_long_term(agent, [scan], tasks_per_scene=30, seed=1, resolution=agent.resolution, progress=False)
+        hook.remove()
+        runs[cached] = ([(r.path, r.actions, r.failure) for r in results], sum(calls), {i for r in results for i in r.path[:-1]})
+    assert runs[True][0] == runs[False][0]
+    decisions = sum(len(actions) for _, actions, _ in runs[False][0])
+    assert runs[False][1] == decisions and runs[True][1] <= len(runs[True][2]) < decisions

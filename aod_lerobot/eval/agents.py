@@ -108,6 +108,16 @@ class LeRobotAgent:
         policy = get_policy_class(cfg.type).from_pretrained(path, config=cfg)
         pre, post = make_pre_post_processors(cfg, pretrained_path=str(path), preprocessor_overrides={"device_processor": {"device": device}})
         self._setup(policy, pre, post, f"{cfg.type}:{path}")
+        # A saved policy's weights never change while it is evaluated: its encoder's output on an image is
+        # kept and handed back as `observation.view_features` (as `encode_images` feeds the batched path),
+        # so the harness runs the encoder once per image rather than once per decision. Not for
+        # `from_policy`, whose policy may be training between two calls; nor for a policy whose preprocessor
+        # rescales the features it was trained on (an `aod_bc` on a feature dataset: its STATE normaliser),
+        # since on pixels it sees its encoder's output as it is.
+        from lerobot.configs.types import FeatureType, NormalizationMode
+
+        rescaled = self.reads_view_features and cfg.normalization_mapping.get(FeatureType.STATE.value) != NormalizationMode.IDENTITY
+        self._features: dict[tuple[str, tuple[int, int], int], np.ndarray] | None = None if rescaled else {}
 
     @classmethod
     def from_policy(cls, policy: object, preprocessor: object, postprocessor: object, name: str | None = None) -> LeRobotAgent:
@@ -126,6 +136,7 @@ class LeRobotAgent:
         self.uses_cmg_feature = "observation.cmg" in cfg.input_features
         self.reads_view_features = "observation.view_features" in cfg.input_features
         self.gfe_config = gfe_config_of(cfg)
+        self._features = None
 
     def reset_scan(self, env: AODEnv) -> None:
         self.policy.reset()
@@ -159,8 +170,23 @@ class LeRobotAgent:
         if self.uses_cmg_feature and "cmg" not in obs:
             raise AODInputError(f"{self.name} takes the CMG feature: run it wrapped in the CMG (aod eval --cmg)")
         view = obs["view_features"][None] if self.reads_view_features and "view_features" in obs else None
+        if view is None and self._features is not None:
+            view = self._image_features(obs, env)
         cmg = obs["cmg"][None] if self.uses_cmg_feature else None
         return self.stacked(obs["pixels"][None], obs["agent_pos"][None], [env.task_description], view, cmg)
+
+    def _image_features(self, obs: dict[str, np.ndarray], env: AODEnv) -> np.ndarray | None:
+        """(1, D) the encoder's features of the env's current image, computed on its first visit (batch of
+        one, as a decision computes them); None, and no cache from then on, for a policy without an encoder."""
+        key = (str(env.scene.root), tuple(env.resolution), env.current_image)
+        feats = self._features.get(key)
+        if feats is None:
+            feats = self.encode_images(obs["pixels"][None], env.task_description)
+            if feats is None:
+                self._features = None
+                return None
+            self._features[key] = feats
+        return feats
 
     def stacked(
         self, pixels: np.ndarray, agent_pos: np.ndarray, tasks: list[str], view_features: np.ndarray | None = None, cmg: np.ndarray | None = None,
