@@ -17,7 +17,7 @@ from pathlib import Path
 from aod_lerobot.avdb.synth.generate import load_split
 from aod_lerobot.policies.gail_aod.configuration_gail_aod import start_as_bc_flags
 from aod_lerobot.reproduce.plan import Plan
-from aod_lerobot.reproduce.profile import Profile
+from aod_lerobot.reproduce.profile import PlanSettings, Profile
 from aod_lerobot.reproduce.rows import DRL, DRL_REWARD, evaluations, gail_start, gail_variants
 from aod_lerobot.reproduce.steps import (
     CHECKPOINT,
@@ -38,18 +38,24 @@ from aod_lerobot.reproduce.steps import (
 def build_plan(out: Path, p: Profile, seeds: list[int], *, keep: Path | None = None, stamp: dict | None = None) -> Plan:
     """The plan of these seeds: files under `out`, step records under `keep` (default `out`)."""
     plan = Plan(out, keep, stamp or {})
-    split = load_split(p.split)
-    scans = [out / "scenes" / s for part in ("train", "ke_test", "ue_test") for s in split[part]]
-    plan.add("scenes", {"split": split}, [], partial(make_scenes, out, p), scans)
-    for s in p.strategies:
-        plan.add(f"expert/{s}", {"strategy": s, "episodes": p.dataset_episodes}, ["scenes"], partial(expert_data, out, p, s),
-                 [out / "expert" / f"{s}.jsonl", out / "expert" / f"{s}_sample.jsonl"])  # fmt: skip
-    plan.add("dataset/images", {"resolution": p.resolution}, ["expert/optimal"], partial(image_dataset, out, p),
-             [out / "lerobot" / "optimal_images" / "meta" / "info.json"])  # fmt: skip
+    plan_data(plan, out, p, p.strategies)
     plan.add("classifier", {"steps": p.classifier_steps}, ["scenes"], partial(train_classifier, out, p), [out / "classifier" / "metrics.json"])
     for seed in seeds:
         _plan_seed(plan, out, p, seed)
     return plan
+
+
+def plan_data(plan: Plan, out: Path, p: PlanSettings, strategies: tuple[str, ...]) -> None:
+    """The steps every seed reads: the split's scans, each strategy's expert data and the optimal data's
+    image dataset (`lerobot/optimal_images`); a study (`reproduce.study`) plans the same."""
+    split = load_split(p.split)
+    scans = [out / "scenes" / s for part in ("train", "ke_test", "ue_test") for s in split[part]]
+    plan.add("scenes", {"split": split}, [], partial(make_scenes, out, p), scans)
+    for s in strategies:
+        plan.add(f"expert/{s}", {"strategy": s, "episodes": p.dataset_episodes}, ["scenes"], partial(expert_data, out, p, s),
+                 [out / "expert" / f"{s}.jsonl", out / "expert" / f"{s}_sample.jsonl"])  # fmt: skip
+    plan.add("dataset/images", {"resolution": p.resolution}, ["expert/optimal"], partial(image_dataset, out, p),
+             [out / "lerobot" / "optimal_images" / "meta" / "info.json"])  # fmt: skip
 
 
 def _plan_seed(plan: Plan, out: Path, p: Profile, seed: int) -> None:

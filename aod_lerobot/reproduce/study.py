@@ -25,10 +25,11 @@ from aod_lerobot.cmg.memory import CMG_MODES
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.policies.gail_aod.configuration_gail_aod import start_as_bc_flags
 from aod_lerobot.ranges import COUNT, UNIT, optional, required
+from aod_lerobot.reproduce.pipeline import plan_data
 from aod_lerobot.reproduce.plan import Plan
 from aod_lerobot.reproduce.profile import DEFAULT_N
 from aod_lerobot.reproduce.rows import DEFAULT_U_TH
-from aod_lerobot.reproduce.steps import CHECKPOINT, WEIGHTS, aod_train, evaluate, expert_data, feature_dataset, image_dataset, lerobot_train, make_scenes, slug
+from aod_lerobot.reproduce.steps import CHECKPOINT, WEIGHTS, aod_train, evaluate, feature_dataset, lerobot_train, slug
 
 TRAINERS = ("bc", "gail", "dagger", "eval")
 PARTS = ("train", "ke", "ue")
@@ -141,16 +142,9 @@ def _check_row(where: str, row: StudyRow, before: dict[str, StudyRow]) -> None:
 def build_study_plan(out: Path, s: Study, seeds: list[int], *, keep: Path | None = None, stamp: dict | None = None) -> Plan:
     """Scans, the optimal expert data and its image dataset once; per seed each row's training and its
     evaluation on the train scans (a sample) and on every task of the test scans."""
-    from aod_lerobot.avdb.synth.generate import load_split
-
     plan = Plan(out, keep, stamp or {})
-    split = load_split(s.split)
-    scans = [out / "scenes" / x for part in ("train", "ke_test", "ue_test") for x in split[part]]
-    plan.add("scenes", {"split": split}, [], partial(make_scenes, out, s), scans)
-    plan.add("expert/optimal", {"strategy": "optimal", "episodes": s.dataset_episodes}, ["scenes"], partial(expert_data, out, s, "optimal"),
-             [out / "expert" / "optimal.jsonl", out / "expert" / "optimal_sample.jsonl"])  # fmt: skip
+    plan_data(plan, out, s, ("optimal",))
     images = out / "lerobot" / "optimal_images"
-    plan.add("dataset/images", {"resolution": s.resolution}, ["expert/optimal"], partial(image_dataset, out, s), [images / "meta" / "info.json"])
     cache = f"--feature_cache_dir={out / 'feature_cache'}"
     for seed in seeds:
         d = out / f"seed{seed}"
