@@ -109,8 +109,7 @@ class Plan:
         if executor is None:
             for name in names:
                 bar.set_description(name)
-                t0 = time.perf_counter()
-                self.finish(name, self.steps[name].fn(), time.perf_counter() - t0)
+                self.finish(name, *_timed(self.steps[name].fn))
                 bar.update(1)
         else:
             executor.run(self, names, lambda name: (bar.set_description(name), bar.update(1)))

@@ -57,15 +57,28 @@ class Profile:
         return {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("description", "source")}
 
 
+def plan_file(name_or_path: str | Path) -> Path:
+    """`configs/reproduce/NAME.json` for a bare name, else the path as given."""
+    path = Path(name_or_path)
+    return PROFILES_DIR / f"{name_or_path}.json" if not path.suffix else path
+
+
+def is_study(path: Path) -> bool:
+    """Whether a plan file is a study (`reproduce.study`: it lists rows) rather than a profile."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return False
+    return isinstance(data, dict) and "rows" in data
+
+
 def load_profile(name_or_path: str | Path) -> Profile:
     """A profile by name (`tiny`, `quick`, `full`) or by path; any unknown, missing or mistyped field is
     an error naming the file and the field."""
-    path = Path(name_or_path)
-    if not path.suffix:
-        path = PROFILES_DIR / f"{name_or_path}.json"
+    path = plan_file(name_or_path)
     if not path.is_file():
         files = sorted(PROFILES_DIR.glob("*.json"))
-        studies = [f.stem for f in files if '"rows"' in f.read_text()]  # reproduce.study's files
+        studies = [f.stem for f in files if is_study(f)]
         known = ", ".join(f.stem for f in files if f.stem not in studies)
         raise AODInputError(f"reproduction profile {str(name_or_path)!r}: no file {path} (profiles: {known}; studies: {', '.join(studies)})")
     try:

@@ -10,9 +10,9 @@ from pathlib import Path
 
 from aod_lerobot.reproduce.pipeline import build_plan
 from aod_lerobot.reproduce.plan import RayExecutor
-from aod_lerobot.reproduce.profile import PROFILES_DIR, Profile, load_profile
+from aod_lerobot.reproduce.profile import Profile, is_study, load_profile, plan_file
 from aod_lerobot.reproduce.report import commit, machine, write_report
-from aod_lerobot.reproduce.study import Study, build_study_plan, is_study, load_study, write_study_report
+from aod_lerobot.reproduce.study import Study, build_study_plan, load_study, write_study_report
 
 
 def kept_seeds(keep: Path) -> list[int]:
@@ -22,9 +22,7 @@ def kept_seeds(keep: Path) -> list[int]:
 
 def load_plan_file(name_or_path: str | Path) -> Profile | Study:
     """A reproduction profile or a study, by name (`configs/reproduce/NAME.json`) or by path."""
-    path = Path(name_or_path)
-    if not path.suffix:
-        path = PROFILES_DIR / f"{name_or_path}.json"
+    path = plan_file(name_or_path)
     return load_study(path) if path.is_file() and is_study(path) else load_profile(name_or_path)
 
 

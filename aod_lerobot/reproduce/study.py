@@ -72,14 +72,6 @@ class Study:
         return next(r for r in self.rows if r.row == name)
 
 
-def is_study(path: Path) -> bool:
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
-        return False
-    return isinstance(data, dict) and "rows" in data
-
-
 def load_study(path: Path) -> Study:
     """A study file, checked whole: any unknown, missing or mistyped field is an error naming the file,
     the row and the field."""
