@@ -202,6 +202,15 @@ def test_tiny_study_every_kind_of_row_kept_and_extended(tmp_path: Path) -> None:
     for row in study.rows:
         line = next(x for x in text.splitlines() if x.startswith(f"| {row.row} | "))
         assert line.split(" | ")[1] == "1", line  # one seed, every part evaluated
+    # Behind the memory: a second table against the policy each row wraps; the carried row evaluates KE alone.
+    behind = {x.split(" | ")[0][2:]: x.split(" | ") for x in text.split("Behind the memory")[1].splitlines() if x.startswith("| BC + ")}
+    assert set(behind) == {"BC + lifelong memory", "BC + vetoes alone", "BC + lifelong memory of scan 1"}
+    assert behind["BC + lifelong memory of scan 1"][1:5] == ["BC", "1", behind["BC + lifelong memory of scan 1"][3], "-"]
+    assert not (keep / "steps" / "seed0" / "eval" / "BC___lifelong_memory_of_scan_1" / "ue.json").exists()
+    carried = json.loads((keep / "steps" / "seed0" / "eval" / "BC___lifelong_memory_of_scan_1" / "ke.json").read_text())["result"]
+    assert carried["memory_from"]["Home_001_2"]["from"] == "Home_001_1"
+    vetoes = json.loads((keep / "steps" / "seed0" / "eval" / "BC___vetoes_alone" / "ke.json").read_text())["result"]
+    assert vetoes["branch_share"]["map"] == 0.0 and len(vetoes["sequence"]["Home_001_2"]["success"]) == 6
     gail = json.loads((keep / "steps" / "seed0" / "GAIL-AOD_from_BC.json").read_text())["result"]
     assert gail["frames"] >= 4096 and (out / "seed0" / "GAIL-AOD_from_BC" / "phase" / "checkpoints" / "last" / "pretrained_model").is_dir()
     lifelong = json.loads((keep / "steps" / "seed0" / "eval" / "BC___lifelong_memory" / "ke.json").read_text())["result"]
@@ -229,6 +238,9 @@ def test_study_errors_name_the_file_the_row_and_the_field(tmp_path: Path) -> Non
         ({"rows": [*rows, {"row": "B C", "train": "bc", "steps": 2}, {"row": "B+C", "train": "bc", "steps": 2}]}, r"row .B\+C.: planned twice"),
         ({"reference": "nobody"}, r"field 'reference' must name a row"),
         ({"tasks_per_scene": 0}, r"field 'tasks_per_scene' must be an integer >= 1"),
+        ({"rows": [*rows, {"row": "x", "train": "bc", "steps": 2, "carried": True}]}, r"row 'x': field 'carried' is for an eval row behind the memory"),
+        ({"rows": [*rows, {"row": "x", "train": "eval", "start": "BC", "memory": True, "map_plans": False}]}, r"row 'x': field 'map_plans' is the lifelong"),
+        ({"rows": [*rows, {"row": "x", "train": "eval", "start": "BC", "memory": "yes"}]}, r"row 'x': field 'memory' must be true or false"),
     ):
         bad.write_text(json.dumps({**data, **change}))
         with pytest.raises(AODInputError, match="bad.json: " + message):

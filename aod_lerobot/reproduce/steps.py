@@ -176,6 +176,8 @@ def evaluate(out: Path, p: PlanSettings, spec: str, part: str, row: dict, seed: 
     from aod_lerobot.reproduce.stats import first_divergences
 
     agent, resolution = make_eval_agent(spec, seed, memory=row["memory"], u_th=row["u_th"], resolution=p.resolution, mode=row["mode"])
+    if row["memory"]:
+        agent.map_plans = row.get("map_plans", True)  # False: the lifelong memory's vetoes alone (an ablation)
     scans = scans_of(out, p, part)
     carried = None
     if row["carried"]:
@@ -194,9 +196,23 @@ def evaluate(out: Path, p: PlanSettings, spec: str, part: str, row: dict, seed: 
     if carried is not None:
         summary["memory_from"] = carried
     write_results(dest, summary, results)
-    keep = ("sr", "spl", "apl", "adt", "tasks", "successes", "failures", "path_length_bins", "memory_share", "branch_share", "evaluated")
+    keep = ("sr", "spl", "apl", "adt", "tasks", "successes", "failures", "path_length_bins", "memory_share", "branch_share", "evaluated",
+            "sr_first_quarter", "sr_last_quarter", "tasks_with_veto")  # fmt: skip
     return {**{k: summary[k] for k in keep}, "tasks_file": str((dest / "tasks.jsonl").relative_to(out)), "optimal_apl": _optimal_apl(results),
-            "divergence": first_divergences(results, scans)}  # fmt: skip
+            "divergence": first_divergences(results, scans), "sequence": outcome_sequences(results),
+            **({"memory_from": carried} if carried is not None else {})}  # fmt: skip
+
+
+def outcome_sequences(results: list) -> dict[str, dict[str, str]]:
+    """Per scan, in task-sequence order, each task's outcome ("1" success) and whether a veto fired in it:
+    what the kept record needs to compare two rows task by task (outcomes a veto changed, the worst scan)
+    once the per-task files are gone."""
+    per: dict[str, dict[str, str]] = {}
+    for r in sorted(results, key=lambda r: (r.scene, r.index)):
+        s = per.setdefault(r.scene, {"success": "", "veto": ""})
+        s["success"] += "1" if r.success else "0"
+        s["veto"] += "1" if "veto" in r.branches else "0"
+    return per
 
 
 def _optimal_apl(results: list) -> float:

@@ -8,7 +8,12 @@ one split's optimal expert data, each trained per seed and evaluated on every ta
   BC encoder's features), then `frames` env frames of `aod train gail`; `--policy.*` flags build the
   generator, the others steer the adversarial phase;
 - `dagger`: `steps` iterations of `aod train dagger` from the `bc` row `start` names;
-- `eval`: no training: the row `start` names evaluated again, e.g. behind the CMG (`memory`, `mode`, `u_th`).
+- `eval`: no training: the row `start` names evaluated again, e.g. behind the CMG (`memory`, `mode`, `u_th`;
+  `map_plans: false` keeps the lifelong memory's vetoes without its map plans; `carried: true` starts each KE
+  scan from the memory the policy built over every task of its home's scan 1, and evaluates KE alone).
+Rows behind memory get a second table: Δ SR against the policy alone task sequence by task sequence, SR
+over the first and last quarter of each sequence, the memory's share of decisions, the worst scan and the
+outcomes a veto changed (issue 27's figures).
 Every step, its record and the kept folder work as the reproduction's (`reproduce.plan`): rows and seeds
 are added to a kept study by running it again, and a row whose settings changed reruns alone.
 """
@@ -47,6 +52,12 @@ class StudyRow:
     memory: bool = False
     mode: str = "paper"
     u_th: float = DEFAULT_U_TH
+    map_plans: bool = True  # lifelong memory: plan on the robot's own map (False: its vetoes alone)
+    carried: bool = False  # KE scans start from the memory of their home's scan 1
+
+    @property
+    def parts(self) -> tuple[str, ...]:
+        return ("ke",) if self.carried else PARTS
 
 
 @dataclass(frozen=True)
@@ -129,6 +140,13 @@ def _check_row(where: str, row: StudyRow, before: dict[str, StudyRow]) -> None:
         raise AODInputError(f"{where}: field 'mode' must be one of {', '.join(CMG_MODES)}, got {row.mode!r}")
     if not UNIT.contains(row.u_th):
         raise AODInputError(f"{where}: field 'u_th' must be {UNIT.describe()}, got {row.u_th!r}")
+    for name, default in (("memory", False), ("map_plans", True), ("carried", False)):
+        if not isinstance(getattr(row, name), bool):
+            raise AODInputError(f"{where}: field {name!r} must be true or false, got {getattr(row, name)!r}")
+        if getattr(row, name) != default and not (row.train == "eval" and (name == "memory" or row.memory)):
+            raise AODInputError(f"{where}: field {name!r} is for an eval row behind the memory (train: eval, memory: true)")
+    if not row.map_plans and row.mode != "lifelong":
+        raise AODInputError(f"{where}: field 'map_plans' is the lifelong memory's (mode: lifelong)")
 
 
 def build_study_plan(out: Path, s: Study, seeds: list[int], *, keep: Path | None = None, stamp: dict | None = None) -> Plan:
@@ -168,10 +186,10 @@ def build_study_plan(out: Path, s: Study, seeds: list[int], *, keep: Path | None
                          partial(aod_train, out, s, "dagger", flags, run, row.steps, seed), [run / WEIGHTS])  # fmt: skip
             spec = _checkpoint(s, d, row.start if row.train == "eval" else row.row)
             trained = f"seed{seed}/{slug(row.start if row.train == 'eval' else row.row)}"
-            how = {"memory": row.memory, "u_th": row.u_th, "carried": False, "mode": row.mode}
-            for part in PARTS:
+            how = {"memory": row.memory, "u_th": row.u_th, "carried": row.carried, "mode": row.mode, "map_plans": row.map_plans}
+            for part in row.parts:
                 tasks = s.train_tasks_per_scene if part == "train" else s.tasks_per_scene
-                plan.add(f"seed{seed}/eval/{slug(row.row)}/{part}", {"tasks": tasks, "memory": row.memory, "mode": row.mode, "u_th": row.u_th, "seed": seed},
+                plan.add(f"seed{seed}/eval/{slug(row.row)}/{part}", {"tasks": tasks, **how, "seed": seed},
                          [trained], partial(evaluate, out, s, str(spec), part, how, seed, d / "eval" / slug(row.row) / part, tasks))  # fmt: skip
     return plan
 
@@ -189,26 +207,77 @@ def study_table(s: Study, plan: Plan, seeds: list[int]) -> str:
     the KE/UE mean against the reference row per seed, and what bounds the training."""
     from aod_lerobot.reproduce.report import mean_std
 
-    def sr(row: str, part: str, seed: int) -> float | None:
-        r = plan.results.get(f"seed{seed}/eval/{slug(row)}/{part}")
-        return r["sr"] if r else None
-
     head = "| row | seeds | train-scan SR | KE SR | UE SR | gap (train − UE) | Δ mean of KE, UE vs the reference | train s | steps / frames |"
     lines = [head, "|---|---|---|---|---|---|---|---|---|"]
     for row in s.rows:
-        have = [x for x in seeds if all(sr(row.row, p, x) is not None for p in PARTS)]
+        have = [x for x in seeds if all(_sr(plan, row.row, p, x) is not None for p in row.parts)]
         if not have:
             lines.append(f"| {row.row} | 0 | - | - | - | - | - | - | - |")
             continue
-        cells = [mean_std([sr(row.row, p, x) for x in have]) for p in PARTS]
-        gap = mean_std([sr(row.row, "train", x) - sr(row.row, "ue", x) for x in have])
-        ref = [x for x in have if s.reference and all(sr(s.reference, p, x) is not None for p in ("ke", "ue"))]
-        delta = (mean_std([(sr(row.row, "ke", x) + sr(row.row, "ue", x) - sr(s.reference, "ke", x) - sr(s.reference, "ue", x)) / 2 for x in ref], sign=True)
-                 if ref and row.row != s.reference else "-")  # fmt: skip
+        cells = [mean_std([_sr(plan, row.row, p, x) for x in have]) if p in row.parts else "-" for p in PARTS]
+        gap = mean_std([_sr(plan, row.row, "train", x) - _sr(plan, row.row, "ue", x) for x in have]) if row.parts == PARTS else "-"
+        ref = [x for x in have if s.reference and all(_sr(plan, s.reference, p, x) is not None for p in ("ke", "ue"))]
+        delta = (mean_std([(_sr(plan, row.row, "ke", x) + _sr(plan, row.row, "ue", x) - _sr(plan, s.reference, "ke", x) - _sr(plan, s.reference, "ue", x)) / 2
+                           for x in ref], sign=True)
+                 if ref and row.row != s.reference and row.parts == PARTS else "-")  # fmt: skip
         trained = s.row(row.start) if row.train == "eval" else row
         secs = [plan.seconds.get(f"seed{x}/{slug(trained.row)}", float("nan")) for x in have]
         budget = f"{trained.frames:,} frames" if trained.train == "gail" else f"{trained.steps:,} steps"
         lines.append(f"| {row.row} | {len(have)} | {' | '.join(cells)} | {gap} | {delta} | {statistics.mean(secs):.0f} | {budget} |")
+    return "\n".join(lines)
+
+
+def _eval(plan: Plan, row: str, part: str, seed: int) -> dict | None:
+    return plan.results.get(f"seed{seed}/eval/{slug(row)}/{part}")
+
+
+def _sr(plan: Plan, row: str, part: str, seed: int) -> float | None:
+    r = _eval(plan, row, part, seed)
+    return r["sr"] if r else None
+
+
+def memory_table(s: Study, plan: Plan, seeds: list[int]) -> str:
+    """The rows behind the memory against the policy they wrap (their `start` row, same seed, same task
+    sequences): Δ SR, SR over the first and the last quarter of each scan's sequence (pooled over the row's
+    test scans), memory's share of decisions, the worst scan's Δ, and how many tasks in which a veto fired
+    ended otherwise than the policy alone's (→ success / → failure). "" when no row is behind the memory."""
+    from aod_lerobot.reproduce.report import mean_std
+
+    rows = [r for r in s.rows if r.train == "eval" and r.memory]
+    if not rows:
+        return ""
+    lines = ["| row | behind | seeds | KE SR | UE SR | Δ SR vs the policy alone (KE, UE) | SR first quarter | SR last quarter | memory share | "
+             "worst scan Δ | veto changed (→ success / → failure) |", "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for row in rows:
+        parts = [p for p in row.parts if p != "train"]
+        have = [x for x in seeds if all(_eval(plan, row.row, p, x) and _eval(plan, row.start, p, x) for p in parts)]
+        if not have:
+            lines.append(f"| {row.row} | {row.start} | 0 |" + " - |" * 8)
+            continue
+        delta = {p: [_sr(plan, row.row, p, x) - _sr(plan, row.start, p, x) for x in have] for p in parts}
+        first, last, worst, up, down = [], [], [], 0, 0
+        for x in have:
+            f, la = [], []
+            for p in parts:
+                got, alone = _eval(plan, row.row, p, x).get("sequence"), _eval(plan, row.start, p, x).get("sequence")
+                for scan, seq in (got or {}).items():
+                    n = len(seq["success"])
+                    f += [int(c) for i, c in enumerate(seq["success"]) if i < n / 4]
+                    la += [int(c) for i, c in enumerate(seq["success"]) if i >= 3 * n / 4]
+                    if alone and scan in alone:
+                        base = alone[scan]["success"]
+                        worst.append((seq["success"].count("1") - base.count("1")) / n)
+                        for g, b, v in zip(seq["success"], base, seq["veto"], strict=True):
+                            up += v == "1" and g == "1" and b == "0"
+                            down += v == "1" and g == "0" and b == "1"
+            if f:
+                first.append(statistics.mean(f))
+                last.append(statistics.mean(la))
+        share = [statistics.mean(_eval(plan, row.row, p, x)["memory_share"] for p in parts) for x in have]
+        cells = [row.row, row.start, str(len(have)), *(mean_std([_sr(plan, row.row, p, x) for x in have]) if p in parts else "-" for p in ("ke", "ue")),
+                 ", ".join(mean_std(delta[p], sign=True) for p in parts), mean_std(first) if first else "-", mean_std(last) if last else "-",
+                 mean_std(share), f"{min(worst):+.3f}" if worst else "-", f"{up} / {down}" if row.mode == "lifelong" else "-"]  # fmt: skip
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -236,13 +305,16 @@ def write_study_report(keep: Path, s: Study, plan: Plan, seeds: list[int], *, co
         ax.legend(fontsize=7)
         return fig, ax
 
+    memo = memory_table(s, plan, seeds)
     text = [f"# Study `{s.profile}`\n", f"{s.description}\n", f"- command (the last that wrote this report): `{command}`",
             f"- report written: {time.strftime('%Y-%m-%d %H:%M')}; code: commit {commit()}; machine: {machine()}",
             f"- study file: `{relative(s.source, keep)}`; split `{s.split}`; tasks per test scan: {s.tasks_per_scene}, per train scan: "
             f"{s.train_tasks_per_scene} (task seed = training seed: every row of a seed on the same sequences)",
             f"- seeds: {len(seeds)} ({', '.join(map(str, seeds))})", *provenance(plan, seeds),
             f"- steps: {len(plan.steps)}; this run ran {len(ran.steps) - len(ran.reused)} of its {len(ran.steps)}\n",
-            study_table(s, plan, seeds), "", "Validation SR along training (the `aod train` rows; mean over seeds):\n",
+            study_table(s, plan, seeds), "",
+            *(["Behind the memory (against the policy each row wraps, on the same task sequences):\n", memo, ""] if memo else []),
+            "Validation SR along training (the `aod train` rows; mean over seeds):\n",
             save_plot(figures / "validation_sr.png", draw)]  # fmt: skip
     path = keep / "REPORT.md"
     tmp = path.with_suffix(".md.tmp")
