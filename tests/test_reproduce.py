@@ -245,3 +245,25 @@ def test_study_errors_name_the_file_the_row_and_the_field(tmp_path: Path) -> Non
         bad.write_text(json.dumps({**data, **change}))
         with pytest.raises(AODInputError, match="bad.json: " + message):
             load_plan_file(bad)
+
+
+def test_a_scaling_study_trains_on_the_first_n_homes_and_shares_the_test_scans(tmp_path: Path) -> None:
+    """`train_homes` (the many_homes_N studies): the scans step renders, the expert data reads and the train
+    evaluations use the split's first N train scans; the test scans are the split's whatever N; and N is
+    in the scans step's key, so another N is another plan's data."""
+    from aod_lerobot.avdb.synth.generate import load_split
+    from aod_lerobot.reproduce.steps import scans_of
+
+    split = load_split("many_homes")
+    plans = {n: build_study_plan(tmp_path, load_plan_file(f"many_homes_{n}"), [0]) for n in (4, 16)}
+    for n, plan in plans.items():
+        study = load_plan_file(f"many_homes_{n}")
+        assert [p.name for p in scans_of(tmp_path, study, "train")] == split["train"][:n]
+        assert [p.name for p in scans_of(tmp_path, study, "ue")] == split["ue_test"]
+        assert sorted(p.name for p in plan.steps["scenes"].products) == sorted(split["train"][:n] + split["ke_test"] + split["ue_test"])
+    assert plans[4].key("scenes") != plans[16].key("scenes")
+    data = json.loads(Path(load_plan_file("many_homes_4").source).read_text())
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({**data, "train_homes": 65}))
+    with pytest.raises(AODInputError, match="bad.json: field 'train_homes' must be at most the 64 train scans of split 'many_homes', got 65"):
+        load_plan_file(bad)

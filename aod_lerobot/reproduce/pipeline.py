@@ -14,7 +14,6 @@ from __future__ import annotations
 from functools import partial
 from pathlib import Path
 
-from aod_lerobot.avdb.synth.generate import load_split
 from aod_lerobot.policies.gail_aod.configuration_gail_aod import start_as_bc_flags
 from aod_lerobot.reproduce.plan import Plan
 from aod_lerobot.reproduce.profile import PlanSettings, Profile
@@ -31,6 +30,7 @@ from aod_lerobot.reproduce.steps import (
     lerobot_train,
     make_scenes,
     slug,
+    split_spec,
     train_classifier,
 )
 
@@ -48,7 +48,7 @@ def build_plan(out: Path, p: Profile, seeds: list[int], *, keep: Path | None = N
 def plan_data(plan: Plan, out: Path, p: PlanSettings, strategies: tuple[str, ...]) -> None:
     """The steps every seed reads: the split's scans, each strategy's expert data and the optimal data's
     image dataset (`lerobot/optimal_images`); a study (`reproduce.study`) plans the same."""
-    split = load_split(p.split)
+    split = split_spec(p)
     scans = [out / "scenes" / s for part in ("train", "ke_test", "ue_test") for s in split[part]]
     plan.add("scenes", {"split": split}, [], partial(make_scenes, out, p), scans)
     for s in strategies:

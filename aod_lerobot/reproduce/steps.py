@@ -31,16 +31,24 @@ def slug(label: str) -> str:
     return "".join(c if c.isalnum() or c in "-_=." else "_" for c in label)
 
 
+def split_spec(p: PlanSettings) -> dict:
+    """The plan's split, its train scans cut to the first `train_homes` where a study sets it (a point of
+    the scaling figure: every point shares the split's test scans)."""
+    spec = load_split(p.split)
+    n = getattr(p, "train_homes", None)
+    return spec if n is None else {**spec, "train": spec["train"][:n]}
+
+
 def scans_of(out: Path, p: PlanSettings, part: str) -> list[Path]:
     key = {"ke": "ke_test", "ue": "ue_test", "train": "train"}[part.removesuffix("_all")]
-    return [out / "scenes" / s for s in load_split(p.split)[key]]
+    return [out / "scenes" / s for s in split_spec(p)[key]]
 
 
 # -- steps --------------------------------------------------------------------------------------
 def make_scenes(out: Path, p: PlanSettings) -> dict:
     from aod_lerobot.reproduce.stats import split_statistics
 
-    parts = make_split(p.split, out / "scenes", progress=False)
+    parts = make_split(p.split, out / "scenes", progress=False, train_homes=getattr(p, "train_homes", None))
     return {"parts": {k: [x.name for x in v] for k, v in parts.items()}, "statistics": split_statistics(parts, out / "pictures")}
 
 

@@ -29,7 +29,7 @@ from pathlib import Path
 from aod_lerobot.cmg.memory import CMG_MODES
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.policies.gail_aod.configuration_gail_aod import start_as_bc_flags
-from aod_lerobot.ranges import COUNT, UNIT, optional, required
+from aod_lerobot.ranges import COUNT, UNIT, optional, ranged, required
 from aod_lerobot.reproduce.pipeline import plan_data
 from aod_lerobot.reproduce.plan import Plan
 from aod_lerobot.reproduce.profile import DEFAULT_N
@@ -76,6 +76,7 @@ class Study:
     val_tasks_per_scene: int = required(COUNT)  # aod train's validation along training
     gail_lstm: int = required(COUNT)
     reference: str = ""  # the row every other is compared with (Δ)
+    train_homes: int | None = ranged(None, optional(COUNT))  # train on the split's first N train scans (a scaling point)
     rows: tuple[StudyRow, ...] = ()
     source: str = ""
 
@@ -91,16 +92,19 @@ def load_study(path: Path) -> Study:
     except json.JSONDecodeError as exc:
         raise AODInputError(f"{path}: not valid JSON ({exc})") from exc
     names = {f.name for f in fields(Study)} - {"source"}
-    unknown, missing = sorted(set(data) - names), sorted(names - set(data) - {"reference"})
+    unknown, missing = sorted(set(data) - names), sorted(names - set(data) - {"reference", "train_homes"})
     if unknown or missing:
         raise AODInputError(f"{path}: " + "; ".join(x for x in (unknown and f"unknown field(s) {unknown}", missing and f"missing field(s) {missing}") if x))
     from aod_lerobot.avdb.synth.generate import load_split
     from aod_lerobot.ranges import check_values
 
     try:
-        load_split(data["split"])
+        split = load_split(data["split"])
     except (FileNotFoundError, json.JSONDecodeError) as exc:
         raise AODInputError(f"{path}: field 'split' must name a split of configs/splits or a split file, got {data['split']!r}") from exc
+    homes = data.get("train_homes")
+    if isinstance(homes, int) and not isinstance(homes, bool) and homes > len(split["train"]):
+        raise AODInputError(f"{path}: field 'train_homes' must be at most the {len(split['train'])} train scans of split {data['split']!r}, got {homes}")
     check_values(Study, {k: v for k, v in data.items() if not (k == "tasks_per_scene" and v == "all")}, lambda n: f"field {n!r}", f"{path}: ")
     if not isinstance(data["rows"], list) or not data["rows"]:
         raise AODInputError(f"{path}: field 'rows' must be a non-empty list of rows")
@@ -308,7 +312,8 @@ def write_study_report(keep: Path, s: Study, plan: Plan, seeds: list[int], *, co
     memo = memory_table(s, plan, seeds)
     text = [f"# Study `{s.profile}`\n", f"{s.description}\n", f"- command (the last that wrote this report): `{command}`",
             f"- report written: {time.strftime('%Y-%m-%d %H:%M')}; code: commit {commit()}; machine: {machine()}",
-            f"- study file: `{relative(s.source, keep)}`; split `{s.split}`; tasks per test scan: {s.tasks_per_scene}, per train scan: "
+            f"- study file: `{relative(s.source, keep)}`; split `{s.split}`"
+            f"{f' (its first {s.train_homes} train scans)' if s.train_homes else ''}; tasks per test scan: {s.tasks_per_scene}, per train scan: "
             f"{s.train_tasks_per_scene} (task seed = training seed: every row of a seed on the same sequences)",
             f"- seeds: {len(seeds)} ({', '.join(map(str, seeds))})", *provenance(plan, seeds),
             f"- steps: {len(plan.steps)}; this run ran {len(ran.steps) - len(ran.reused)} of its {len(ran.steps)}\n",
