@@ -326,6 +326,9 @@ class DQNTrainConfig(RLTrainConfig):
 class ReinforceConfig:
     gamma: float = ranged(0.95, UNIT)
     critic_coeff: float = ranged(1.0, NON_NEGATIVE)
+    # Entropy bonus (Williams & Peng, 1991; A2C's entropy_coef): without it the policy can settle early on
+    # ending every episode at once (the classification reward's failure costs less than a long search).
+    entropy_coeff: float = ranged(0.0, NON_NEGATIVE)
     max_grad_norm: float = ranged(1.0, POSITIVE)
 
 

@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 import torch
+from torch.distributions import Categorical
 from torchrl.objectives import ReinforceLoss
 from torchrl.objectives.utils import ValueEstimators
 from tqdm.auto import tqdm
@@ -41,6 +42,11 @@ def train_reinforce(cfg: ReinforceTrainConfig) -> Path:
             t_update = time.perf_counter()
             out = loss(data)
             total = out["loss_actor"] + cfg.reinforce.critic_coeff * out["loss_value"]
+            if cfg.reinforce.entropy_coeff > 0:
+                entropy = actor.get_dist(data.copy()).entropy().mean()  # a forward with gradients, on a copy: `data` keeps its keys
+                total = total - cfg.reinforce.entropy_coeff * entropy
+            else:  # for the log only: the batch's own logits, from these weights
+                entropy = Categorical(logits=data["logits"]).entropy().mean()
             optimizers["policy"].zero_grad(set_to_none=True)
             total.backward()
             grad_norm = torch.nn.utils.clip_grad_norm_(policy.get_optim_params(), cfg.reinforce.max_grad_norm)
@@ -50,7 +56,7 @@ def train_reinforce(cfg: ReinforceTrainConfig) -> Path:
             metrics = {
                 "kind": "train", "step": step, "frames": step * cfg.collector.frames_per_batch, "seconds": now - t0, "collect_s": t_update - t_collect,
                 "update_s": now - t_update, "frames_per_s": data.numel() / (now - t_collect),
-                "loss_actor": out["loss_actor"].item(), "loss_value": out["loss_value"].item(), "grad_norm": float(grad_norm),
+                "loss_actor": out["loss_actor"].item(), "loss_value": out["loss_value"].item(), "entropy": entropy.item(), "grad_norm": float(grad_norm),
                 "reward": data["next", "reward"].mean().item(), **episode_metrics(data),
             }  # fmt: skip
             book.end_iteration(step, metrics)
