@@ -24,6 +24,8 @@ def test_tiny_profile_end_to_end_on_a_local_ray_cluster_and_resumable(tmp_path: 
     report = run_reproduce(out, profile, keep=keep, ray="local", ray_cpus=2, progress=False, command="aod reproduce --profile tiny")
     assert report == keep / "REPORT.md"
     text = report.read_text()
+    maps = sorted(x.name for x in (keep / "pictures").glob("*_map.png"))  # next to the report: it links `pictures/`
+    assert maps == ["Home_001_1_map.png", "Home_001_2_map.png", "Home_002_1_map.png"] and f"`pictures/` ({len(maps)} maps)" in text
     assert text.splitlines()[0] == "# Reproduction report: profile `tiny`" and text.split("\n## ")[1].startswith("Summary")
     for section in ("## Split `tiny`", "## Table III", "## Table III on every task", "## Table IV", "## Table V", "## Table VI", "## Table VII",
                     "## Fig. 7", "## Fig. 8", "## Fig. 10", "## The paper's orderings", "## The project's goal", "## Why tasks failed",

@@ -5,6 +5,7 @@ and the project's own goal for "Ours"."""
 from __future__ import annotations
 
 import platform
+import shutil
 import statistics
 import time
 from pathlib import Path
@@ -150,7 +151,7 @@ def write_report(
         "in the long-term harness on a sample of each scan's tasks",
         "- the paper's numbers are real AVDB; ours are the synthetic split named below: compare orderings and gaps, not absolute values\n",
         _summary(res, p),
-        _split_section(plan, p),
+        _split_section(plan, p, work, out),
         _table_iii(res),
         _all_tasks(res, p),
         _table_iv(plan, res, seeds),
@@ -223,7 +224,16 @@ def _claims(res: Results) -> list[tuple[str, bool, str]]:
     return out
 
 
-def _split_section(plan: Plan, p: Profile) -> str:
+def _split_section(plan: Plan, p: Profile, work: Path, out: Path) -> str:
+    """Table I, and the scans' maps: the scans step draws them in the work folder; they are copied next to
+    the report (small PNGs), so that the kept report shows them on a machine without the work folder."""
+    maps = sorted((work / "pictures").glob("*_map.png"))
+    if maps:
+        (out / "pictures").mkdir(parents=True, exist_ok=True)
+        for m in maps:
+            shutil.copyfile(m, out / "pictures" / m.name)
+    kept = sorted((out / "pictures").glob("*_map.png"))
+    where = f"`pictures/` ({len(kept)} maps)" if kept else f"drawn by the scans step in the work folder (`{relative(work / 'pictures', out)}`), not kept here"
     stats = plan.results["scenes"]["statistics"]
     rows = []
     for part, label in (("train", "train"), ("ke_test", "KE test"), ("ue_test", "UE test")):
@@ -235,7 +245,7 @@ def _split_section(plan: Plan, p: Profile) -> str:
     return (f"## Split `{p.split}` (Table I)\n\n" + _table(["part", "scans", "images per scan", "tasks", "optimal APL", "optimal path lengths"], rows)
             + f"\nAVDB (the paper's): {a['homes']} homes, {a['images']}, {a['boxes']}; {a['train_scans']} train scans, {a['ke_scans']} KE and "
             f"{a['ue_scans']} UE test scans; {a['expert_trajectories']:,} expert trajectories; methods' APL {a['methods_apl']}. "
-            "Maps of every scan: `pictures/`.\n")  # fmt: skip
+            f"Maps of every scan: {where}.\n")  # fmt: skip
 
 
 def _row(res: Results, label: str, ref: tuple[float, ...] | None) -> list[str]:
