@@ -27,6 +27,7 @@ from common import demo_scans, keep_json, mean_std
 from aod_lerobot.eval import run_long_term
 from aod_lerobot.eval.agents import make_eval_agent
 from aod_lerobot.eval.known_env import carry_memories
+from aod_lerobot.reproduce.steps import outcome_sequences
 
 MODES = {
     "none": "the policy alone",
@@ -51,11 +52,7 @@ def run_cell(spec: str, mode: str, scans: list[Path], tasks: int | str, carry_fr
         carry_memories(agent, scans, carry_from, tasks_per_scene=tasks, seed=0, resolution=res, progress=True)
     summary, results = run_long_term(agent, scans, tasks_per_scene=tasks, seed=0, resolution=res, progress=True)
     seconds = time.perf_counter() - t0
-    per_scan = {}
-    for r in sorted(results, key=lambda r: (r.scene, r.index)):
-        s = per_scan.setdefault(r.scene, {"success": "", "veto": ""})
-        s["success"] += "1" if r.success else "0"
-        s["veto"] += "1" if "veto" in r.branches else "0"
+    per_scan = outcome_sequences(results)
     keep = {k: summary[k] for k in ("sr", "spl", "apl", "adt", "tasks", "failures", "memory_share", "branch_share", "tasks_with_veto", "sr_first_quarter",
                                     "sr_last_quarter")}  # fmt: skip
     return {**keep, "seconds": seconds, "decisions": sum(len(r.branches) for r in results), "per_scan": per_scan}
