@@ -164,7 +164,7 @@ def _cmd_dataset_export(args: argparse.Namespace) -> int:
     r = export_dataset(args.trajectories, args.repo_id, args.root, scenes=args.scenes, resolution=args.resolution, overwrite=args.overwrite,
                        cmg_feature=args.cmg_feature, gfe=_gfe(args), cmg_sequence_length=args.cmg_sequence_length, seed=args.seed,
                        image_features=args.image_features, encoder=args.encoder, images=not args.no_images, feature_cache_dir=args.feature_cache_dir,
-                       writer=args.writer)  # fmt: skip
+                       writer=args.writer, optimal=args.optimal_actions)  # fmt: skip
     print(
         f"dataset {args.repo_id} at {r['root']}: {r['episodes']} episodes, {r['frames']} frames in {r['seconds']:.1f} s "
         f"({r['frames'] / r['seconds']:.0f} frames/s), {r['bytes'] / 1e6:.1f} MB on disk"
@@ -341,6 +341,9 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--no-images", action="store_true", help="leave observation.image out (with --image-features)")
     ex.add_argument("--feature-cache-dir", type=Path, default=None, help="per-image feature cache (default ~/.cache/aod_lerobot/image_features)")
     ex.add_argument("--writer", choices=["fast", "lerobot"], default="fast", help="fast: one pass (default); lerobot: lerobot's own writer, slower")
+    ex.add_argument("--optimal-actions", action="store_true",
+                    help="add observation.optimal_actions: every action optimal at the frame's state (the exact expert's ties), "
+                         "the label of --policy.optimal_set_loss")  # fmt: skip
     _gfe_flags(ex)
     ex.set_defaults(func=_cmd_dataset_export)
     push = dataset.add_parser("push", help="upload a dataset folder to the Hugging Face Hub")

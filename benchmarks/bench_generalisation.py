@@ -19,12 +19,12 @@ import argparse
 import json
 from pathlib import Path
 
-from common import demo_scans, keep_json, mean_std, train_lerobot
+from common import aod, demo_scans, keep_json, mean_std, train_lerobot
 
 from aod_lerobot.demo import DemoConfig
-from aod_lerobot.eval import run_long_term
 from aod_lerobot.eval.agents import LeRobotAgent, make_eval_agent
 from aod_lerobot.eval.analysis import action_probability_by_box, decision_accuracy, failure_geometry
+from aod_lerobot.eval.batched import run_batched
 
 VARIANTS = {
     "paper": [],
@@ -33,14 +33,20 @@ VARIANTS = {
     "image-free + depth": ["--policy.use_image=false", "--policy.use_distance=true"],
     "+ depth + shift": ["--policy.use_distance=true", "--policy.random_shift=4"],  # random shifts of up to 4 of 80x45 pixels
     "+ depth + lerobot transforms": ["--policy.use_distance=true", "--dataset.image_transforms.enable=true"],  # lerobot's colour jitter and sharpness
+    # The label is every action the exact expert finds optimal, not the trajectory's pick among ties.
+    "paper + optimal set": ["--policy.optimal_set_loss=true"],
+    "+ depth + optimal set": ["--policy.use_distance=true", "--policy.optimal_set_loss=true"],
 }
+# Variants that train on the main job's episodes exported again with the exact expert's optimal actions.
+OPTIMAL_SET = {v for v, flags in VARIANTS.items() if "--policy.optimal_set_loss=true" in flags}
 FAILURES = ("done_too_far", "done_without_target", "target_lost", "collision", "max_steps")
 
 
 def evaluate(ckpt: Path, scans: list[Path], tasks: int | str, geometry: bool) -> dict:
+    # The batched env: the harness's outcomes task by task (tests/test_batched_eval.py), ~10x faster.
     agent, res = make_eval_agent(str(ckpt), 0)
-    summary, results = run_long_term(agent, scans, tasks_per_scene=tasks, seed=0, resolution=res, progress=True)
-    keep = {k: summary[k] for k in ("sr", "spl", "apl", "adt", "tasks", "failures")}
+    summary, results = run_batched(agent, scans, tasks_per_scene=tasks, seed=0, resolution=res, progress=True)
+    keep = {k: summary[k] for k in ("sr", "spl", "apl", "tasks", "failures")}
     if geometry:
         keep["geometry"] = failure_geometry(results, scans)
     return keep
@@ -162,6 +168,12 @@ def main() -> None:
     train = [Path(p) for p in json.loads(train_json)]
     parts = {"train": train, "ke": ke, "ue": ue}
     dataset = args.demo / "lerobot" / "aod_optimal_demo"
+    optimal_dataset = args.out / "aod_optimal_demo_optimal_actions"
+    if OPTIMAL_SET & set(args.variants) and not optimal_dataset.is_dir():
+        # The main job's own 2,000 episodes (its sample), with observation.optimal_actions beside.
+        recipe = json.loads((args.demo / "lerobot" / "aod_optimal_demo.recipe.json").read_text())
+        aod(["dataset", "export", "--trajectories", str(args.demo / "expert" / "optimal_train_sample.jsonl"), "--repo-id", "local/aod_optimal_demo",
+             "--root", str(optimal_dataset), "--resolution", "x".join(map(str, recipe["resolution"])), "--optimal-actions"])  # fmt: skip
     store = args.out / "results.json"
     results: dict = json.loads(store.read_text()) if store.is_file() else {}
     for seed in args.seeds:
@@ -175,7 +187,8 @@ def main() -> None:
                     add_policy_measures(row, ckpt, parts)
                     save(results, store)
                 continue
-            trained = train_lerobot("aod_bc", dataset, "local/aod_optimal_demo", run, args.steps, 64, seed, VARIANTS[variant])
+            data = optimal_dataset if variant in OPTIMAL_SET else dataset
+            trained = train_lerobot("aod_bc", data, "local/aod_optimal_demo", run, args.steps, 64, seed, VARIANTS[variant])
             row = {"train_seconds": trained["seconds"], "samples_per_s": trained["samples_per_s"], "loss_curve": trained["loss_curve"]}
             row["train"] = evaluate(trained["ckpt"], train, args.train_tasks_per_scene, geometry=False)
             row["ke"] = evaluate(trained["ckpt"], ke, tasks, geometry=True)

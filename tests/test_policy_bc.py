@@ -221,3 +221,59 @@ def test_random_shifts_reach_the_training_forward_and_never_evaluation(bc_datase
         assert any(torch.equal(out[i], padded[i, :, y : y + 5, x : x + 7]) for y in range(5) for x in range(5))
     with pytest.raises(ConfigFieldError, match="use_image=false"):
         AODBCConfig(random_shift=2, use_image=False)
+
+
+def test_the_optimal_set_label_is_exported_trained_on_and_never_read(bc_dataset: Path, synth_root: Path, tmp_path: Path) -> None:
+    """`--optimal-actions` writes the exact expert's optimal actions beside each frame (its own action among
+    them, ties present); `optimal_set_loss` is -log P(that set), and the column is never an input."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+
+    from aod_lerobot.avdb.scene import load_scene
+    from aod_lerobot.avdb.state import OBS_OPTIMAL
+    from aod_lerobot.avdb.tasks import SceneTasks
+    from aod_lerobot.datasets import export_dataset
+    from aod_lerobot.errors import AODInputError
+    from aod_lerobot.expert import generate, write_trajectories
+    from aod_lerobot.expert.generate import write_trajectory_meta
+    from aod_lerobot.expert.information import optimal_actions
+    from aod_lerobot.expert.strategies import ExpertPlanner
+
+    scan = synth_root / "Home_001_1"
+    report = generate([scan], "optimal", max_tasks=40, seed=1, progress=False)
+    traj = tmp_path / "opt.jsonl"
+    write_trajectories(traj, report.trajectories)
+    write_trajectory_meta(traj, [scan], report, 1.0)
+    root = Path(export_dataset(traj, "local/aod_opt_test", tmp_path / "ds", resolution=(80, 45), progress=False, optimal=True)["root"])
+    ds = LeRobotDataset("local/aod_opt_test", root=root)
+    flags = np.stack([np.asarray(x) for x in ds.hf_dataset[OBS_OPTIMAL]])
+    actions = np.asarray(ds.hf_dataset["action"]).reshape(-1)
+    assert flags.shape == (len(actions), len(ACTIONS)) and set(np.unique(flags)) <= {0.0, 1.0}
+    assert flags[np.arange(len(actions)), actions].all()  # the trajectory's own pick is one of them
+    assert (flags.sum(1) > 1).any()  # the expert's ties: what the set label is for
+    tasks = SceneTasks(load_scene(scan), 1.0)
+    planner = ExpertPlanner(tasks)
+    first = report.trajectories[0]
+    table = optimal_actions(planner, first.target_id)
+    np.testing.assert_array_equal(flags[: len(first.images)], table[[tasks.scene.index[n] for n in first.images]])
+
+    cfg = AODBCConfig(device="cpu", dropout=0.0, optimal_set_loss=True)
+    policy = make_policy(cfg, ds_meta=ds.meta)
+    assert OBS_OPTIMAL not in cfg.input_features  # a label, not an input
+    pre, _ = make_pre_post_processors(cfg, dataset_stats=ds.meta.stats)
+    batch = pre(next(iter(torch.utils.data.DataLoader(ds, batch_size=64, shuffle=False))))
+    assert OBS_OPTIMAL in batch  # lerobot's processors pass it through, unnormalised
+    torch.testing.assert_close(batch[OBS_OPTIMAL], torch.as_tensor(flags[:64]))
+    policy.eval()  # no dropout: the same logits twice
+    loss, info = policy.forward(batch)
+    p = policy.logits(batch).softmax(-1)
+    torch.testing.assert_close(loss, -(p * batch[OBS_OPTIMAL]).sum(-1).log().mean())
+    assert 0.0 <= info["accuracy"] <= info["optimal_accuracy"] <= 1.0
+    blind = {**batch, OBS_OPTIMAL: torch.zeros_like(batch[OBS_OPTIMAL])}
+    torch.testing.assert_close(policy.logits(blind), policy.logits(batch))
+    # With no optimal action flagged, the trajectory's own label stands: the cross-entropy.
+    torch.testing.assert_close(policy.forward(blind)[0], torch.nn.functional.cross_entropy(policy.logits(batch), batch["action"].long().reshape(-1)))
+    plain = make_policy(AODBCConfig(device="cpu"), ds_meta=ds.meta)  # the same dataset, the usual label
+    assert OBS_OPTIMAL not in plain.config.input_features
+    with pytest.raises(AODInputError, match="--optimal-actions"):
+        make_policy(AODBCConfig(device="cpu", optimal_set_loss=True), ds_meta=LeRobotDataset("local/aod_bc_test", root=bc_dataset).meta)

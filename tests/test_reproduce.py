@@ -269,3 +269,19 @@ def test_a_scaling_study_trains_on_the_first_n_homes_and_shares_the_test_scans(t
     bad.write_text(json.dumps({**data, "train_homes": 65}))
     with pytest.raises(AODInputError, match="bad.json: field 'train_homes' must be at most the 64 train scans of split 'many_homes', got 65"):
         load_plan_file(bad)
+
+
+def test_a_study_row_on_the_optimal_set_trains_on_the_dataset_that_has_it(tmp_path: Path) -> None:
+    """`--policy.optimal_set_loss=true` needs `observation.optimal_actions`: such a bc row depends on the image
+    dataset exported with it (its own step and folder); the other rows keep the plain one."""
+    plan = build_study_plan(tmp_path, load_plan_file("tiny_study"), [0])
+    sets = plan.steps["dataset/images_optimal_sets"]
+    assert sets.deps == ["expert/optimal"] and sets.fn.keywords == {} and sets.fn.args[-1] is True
+    assert plan.steps["seed0/BC___optimal_set"].deps == ["dataset/images_optimal_sets"]
+    assert plan.steps["seed0/BC___optimal_set"].fn.args[1] == tmp_path / "lerobot" / "optimal_images_sets"
+    assert plan.steps["seed0/BC"].deps == ["dataset/images"] and plan.steps["seed0/BC"].fn.args[1] == tmp_path / "lerobot" / "optimal_images"
+    plain = load_plan_file("tiny_study")
+    data = json.loads(Path(plain.source).read_text())
+    data["rows"] = [r for r in data["rows"] if "--policy.optimal_set_loss=true" not in r.get("flags", [])]
+    (tmp_path / "plain.json").write_text(json.dumps(data))
+    assert "dataset/images_optimal_sets" not in build_study_plan(tmp_path, load_plan_file(tmp_path / "plain.json"), [0]).steps

@@ -34,6 +34,10 @@ DISTANCE = slice(14, 16)
 # The paper's inputs are the box and the feasible-action mask. The pose is in each scan's own frame,
 # so it means nothing in an unseen home: policies leave it out unless asked to take it.
 PAPER_STATE_DIM = FEASIBLE.stop
+# The exact expert's optimal actions at a frame (one flag per action), a dataset column when exported with
+# `--optimal-actions`: a training label, not an input. It sits under `observation.` because lerobot's
+# processors pass only observation keys (and `action`) on to a policy; no policy reads it as an input.
+OBS_OPTIMAL = "observation.optimal_actions"
 
 
 def state_inputs(use_pose: bool = False, use_distance: bool = False) -> list[int]:

@@ -8,6 +8,7 @@ from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
 
 from aod_lerobot.avdb.scene import ACTIONS
+from aod_lerobot.avdb.state import OBS_OPTIMAL
 from aod_lerobot.cmg.features import GFEConfig
 from aod_lerobot.errors import AODInputError, ConfigFieldError
 from aod_lerobot.policies.encoders import check_encoder_name
@@ -36,7 +37,10 @@ class AODBCConfig(PreTrainedConfig):
     `observation.state[14:16]`), `use_identity` (an embedding of the target's instance, from the task
     string) and `history` (that many past frames and actions: "BC + history"). `use_image=false` builds
     no image encoder: the image-free reference policy. `random_shift=K` moves each training image by up to
-    K pixels (augmentation; never at evaluation).
+    K pixels (augmentation; never at evaluation). `optimal_set_loss` trains on every action the exact expert
+    finds optimal at the frame (`observation.optimal_actions`, `aod dataset export --optimal-actions`):
+    the loss is -log of the probability the policy puts on that set, so ties need not be broken the
+    trajectory's way; that column is a label, never an input.
     `gfe_*` are the settings of the CMG feature the policy is evaluated with (they must match the
     dataset's `observation.cmg`, see `aod dataset export --cmg-feature`).
     """
@@ -48,6 +52,9 @@ class AODBCConfig(PreTrainedConfig):
     use_image: bool = True
     # Pixels each training image is moved by at most (DrQ's random shift; 0: off); evaluation never shifts.
     random_shift: int = ranged(0, NON_NEGATIVE_INT)
+    # true: the label is the set of optimal actions, not the trajectory's one pick among ties (a third of the
+    # states a task passes have several): the policy need not learn which way the expert broke a tie
+    optimal_set_loss: bool = False
     use_pose: bool = False
     use_distance: bool = False  # the target's distance from depth (observation.state[14:16])
     use_identity: bool = False  # an embedding of the target's identity (the task string's instance)
@@ -103,6 +110,8 @@ class AODBCConfig(PreTrainedConfig):
         return "observation.cmg" in self.input_features
 
     def validate_features(self) -> None:
+        # A label carried as an observation key (lerobot's processors keep only those): never an input.
+        self.input_features.pop(OBS_OPTIMAL, None)
         if not self.use_cmg_feature:
             # Left out altogether: processors, evaluation and the dataset checks then ignore it too.
             self.input_features.pop("observation.cmg", None)

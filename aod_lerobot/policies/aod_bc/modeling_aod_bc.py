@@ -9,7 +9,7 @@ import torch.nn.functional as F  # noqa: N812
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor, nn
 
-from aod_lerobot.avdb.state import state_inputs
+from aod_lerobot.avdb.state import OBS_OPTIMAL, state_inputs
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.policies.aod_bc.configuration_aod_bc import AODBCConfig
 from aod_lerobot.policies.checks import check_dataset
@@ -54,6 +54,11 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
         fused += (config.state_feature_dim if cmg is not None else 0) + (config.identity_dim if config.use_identity else 0)
         if dataset_meta is not None:
             check_dataset(self, dataset_meta)
+            if config.optimal_set_loss and OBS_OPTIMAL not in getattr(dataset_meta, "features", {}):
+                raise AODInputError(
+                    f"aod_bc: --policy.optimal_set_loss=true needs {OBS_OPTIMAL} in the dataset at {getattr(dataset_meta, 'root', None)}: "
+                    "export it with `aod dataset export --optimal-actions`"
+                )
         self.head = nn.Sequential(
             nn.Linear(fused, config.hidden_dim), nn.ReLU(), nn.Dropout(config.dropout),
             nn.Linear(config.hidden_dim, config.hidden_dim), nn.ReLU(),
@@ -132,9 +137,20 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         logits = self.logits(batch)
         target = batch[ACTION].long().reshape(logits.shape[0], -1)[:, -1]
-        loss = F.cross_entropy(logits, target, reduction=reduction)
-        acc = (logits.argmax(-1) == target).float().mean().item()
-        return loss, {"accuracy": acc}
+        pick = logits.argmax(-1)
+        if not self.config.optimal_set_loss:
+            loss = F.cross_entropy(logits, target, reduction=reduction)
+            return loss, {"accuracy": (pick == target).float().mean().item()}
+        if OBS_OPTIMAL not in batch:
+            raise AODInputError(f"aod_bc: --policy.optimal_set_loss=true, but the batch has no {OBS_OPTIMAL} (export with --optimal-actions)")
+        optimal = last_frame(batch[OBS_OPTIMAL], 2) > 0.5
+        # A state with no optimal action (no goal reachable from it) keeps the trajectory's own label.
+        optimal = torch.where(optimal.any(-1, keepdim=True), optimal, F.one_hot(target, logits.shape[-1]).bool())
+        log_p = logits.log_softmax(-1)
+        loss = -torch.logsumexp(log_p.masked_fill(~optimal, float("-inf")), dim=-1)
+        loss = loss.mean() if reduction == "mean" else loss
+        stats = {"accuracy": (pick == target).float().mean().item(), "optimal_accuracy": optimal.gather(-1, pick[:, None]).float().mean().item()}
+        return loss, stats
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs: object) -> Tensor:
