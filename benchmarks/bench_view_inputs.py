@@ -55,7 +55,7 @@ class ScanStates:
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        tasks = SceneTasks(load_scene(path), 1.0)
+        tasks = self.tasks = SceneTasks(load_scene(path), 1.0)
         scene = self.scene = tasks.scene
         planner = ExpertPlanner(tasks)
         index = state_inputs(False, True)
@@ -123,7 +123,7 @@ def train_mlp(train: list[ScanStates], kind: str, steps: int, seed: int) -> tupl
 def policy_actions(agent: object, s: ScanStates, resolution: tuple[int, int]) -> np.ndarray:
     """A saved lerobot policy's greedy action at each of the scan's states (its image at its resolution)."""
     pixels = np.stack([s.scene.rgb_resized(n, resolution) for n in s.scene.image_names])
-    tasks = SceneTasks(s.scene, 1.0)
+    tasks = s.tasks
     out = []
     for a in range(0, len(s.image), 512):
         img, tgt = s.image[a : a + 512], s.target[a : a + 512]

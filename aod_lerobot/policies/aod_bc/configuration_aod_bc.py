@@ -52,8 +52,8 @@ class AODBCConfig(PreTrainedConfig):
     use_image: bool = True
     # Pixels each training image is moved by at most (DrQ's random shift; 0: off); evaluation never shifts.
     random_shift: int = ranged(0, NON_NEGATIVE_INT)
-    # true: the label is the set of optimal actions, not the trajectory's one pick among ties (a third of the
-    # states a task passes have several): the policy need not learn which way the expert broke a tie
+    # true: the label is the set of optimal actions, not the trajectory's one pick among ties (29 % of the main
+    # job's frames have several): the policy need not learn which way the expert broke a tie
     optimal_set_loss: bool = False
     use_pose: bool = False
     use_distance: bool = False  # the target's distance from depth (observation.state[14:16])
