@@ -55,6 +55,13 @@ OURS = "Ours: GAIL-AOD (D + success reward) + CMG (Algorithm 1)"
 GAUGES = ("d_auc", "d_rank_auc", "agreement", "p_done_goal")
 
 
+def finished(run: Path, frames: int) -> bool:
+    """A phase run that reached its frames: a killed run leaves a checkpoint of its last save, not of the end."""
+    if not (run / CKPT / "model.safetensors").is_file():
+        return False
+    return max((r.get("frames", 0) for r in read_metrics(run)), default=0) >= frames
+
+
 def slug(row: str) -> str:
     return "".join(c if c.isalnum() else "_" for c in row.lower()).strip("_")[:60]
 
@@ -152,7 +159,7 @@ def main() -> None:
             if cell.is_file():
                 continue
             print(f"seed {seed}: {row}", flush=True)
-            if not (run / CKPT / "model.safetensors").is_file():
+            if not finished(run, args.frames):
                 shutil.rmtree(run, ignore_errors=True)
                 aod(["train", "gail", f"--policy.path={warm}", f"--collector.total_frames={args.frames}", "--env_eval_freq=1000",
                      f"--output_dir={run}", *[c for c in common if not c.startswith("--policy.")], *flags])  # fmt: skip
