@@ -27,6 +27,7 @@ from aod_lerobot.reproduce.steps import (
     expert_data,
     feature_dataset,
     image_dataset,
+    image_dataset_root,
     lerobot_train,
     make_scenes,
     slug,
@@ -55,14 +56,14 @@ def plan_data(plan: Plan, out: Path, p: PlanSettings, strategies: tuple[str, ...
         plan.add(f"expert/{s}", {"strategy": s, "episodes": p.dataset_episodes}, ["scenes"], partial(expert_data, out, p, s),
                  [out / "expert" / f"{s}.jsonl", out / "expert" / f"{s}_sample.jsonl"])  # fmt: skip
     plan.add("dataset/images", {"resolution": p.resolution}, ["expert/optimal"], partial(image_dataset, out, p),
-             [out / "lerobot" / "optimal_images" / "meta" / "info.json"])  # fmt: skip
+             [image_dataset_root(out) / "meta" / "info.json"])  # fmt: skip
 
 
 def _plan_seed(plan: Plan, out: Path, p: Profile, seed: int) -> None:
     d = out / f"seed{seed}"
     res = {"resolution": p.resolution}
     lerobot = {"batch": p.batch_size, "seed": seed, "steps": p.bc_steps}
-    images = out / "lerobot" / "optimal_images"
+    images = image_dataset_root(out)
     plan.add(f"seed{seed}/bc", lerobot, ["dataset/images"],
              partial(lerobot_train, "aod_bc", images, d / "bc", p.bc_steps, p.batch_size, seed, ["--policy.use_cmg_feature=false"]),
              [d / "bc" / WEIGHTS])  # fmt: skip

@@ -73,12 +73,17 @@ def expert_data(out: Path, p: PlanSettings, strategy: str) -> dict:
             "max_length": max(lengths, default=0), "skipped": dict(s["skipped"])}  # fmt: skip
 
 
+def image_dataset_root(out: Path, optimal: bool = False) -> Path:
+    """Where `image_dataset` writes: `lerobot/optimal_images`, or `lerobot/optimal_images_sets` with `optimal`."""
+    return out / "lerobot" / ("optimal_images_sets" if optimal else "optimal_images")
+
+
 def image_dataset(out: Path, p: PlanSettings, optimal: bool = False) -> dict:
     """The optimal expert data's image dataset; `optimal`: with the exact expert's optimal actions beside
-    each frame (`lerobot/optimal_images_sets`, for `--policy.optimal_set_loss`)."""
+    each frame (for `--policy.optimal_set_loss`)."""
     from aod_lerobot.datasets import export_dataset
 
-    root = out / "lerobot" / ("optimal_images_sets" if optimal else "optimal_images")
+    root = image_dataset_root(out, optimal)
     r = export_dataset(out / "expert" / "optimal_sample.jsonl", "local/aod_optimal", root, resolution=p.resolution,
                        overwrite=True, cmg_feature=True, progress=False, optimal=optimal)  # fmt: skip
     return {"episodes": r["episodes"], "frames": r["frames"], "seconds": r["seconds"]}

@@ -34,7 +34,17 @@ from aod_lerobot.reproduce.pipeline import plan_data
 from aod_lerobot.reproduce.plan import Plan
 from aod_lerobot.reproduce.profile import DEFAULT_N
 from aod_lerobot.reproduce.rows import DEFAULT_U_TH
-from aod_lerobot.reproduce.steps import CHECKPOINT, WEIGHTS, aod_train, evaluate, feature_dataset, image_dataset, lerobot_train, slug
+from aod_lerobot.reproduce.steps import (
+    CHECKPOINT,
+    WEIGHTS,
+    aod_train,
+    evaluate,
+    feature_dataset,
+    image_dataset,
+    image_dataset_root,
+    lerobot_train,
+    slug,
+)
 
 TRAINERS = ("bc", "gail", "dagger", "eval")
 # A bc row with this flag trains on the image dataset exported with the exact expert's optimal actions.
@@ -160,10 +170,10 @@ def build_study_plan(out: Path, s: Study, seeds: list[int], *, keep: Path | None
     evaluation on the train scans (a sample) and on every task of the test scans."""
     plan = Plan(out, keep, stamp or {})
     plan_data(plan, out, s, ("optimal",))
-    images = out / "lerobot" / "optimal_images"
+    images, image_sets = image_dataset_root(out), image_dataset_root(out, optimal=True)
     if any(SET_LOSS in row.flags for row in s.rows):
         plan.add("dataset/images_optimal_sets", {"resolution": s.resolution}, ["expert/optimal"], partial(image_dataset, out, s, True),
-                 [out / "lerobot" / "optimal_images_sets" / "meta" / "info.json"])  # fmt: skip
+                 [image_sets / "meta" / "info.json"])  # fmt: skip
     cache = f"--feature_cache_dir={out / 'feature_cache'}"
     for seed in seeds:
         d = out / f"seed{seed}"
@@ -171,7 +181,7 @@ def build_study_plan(out: Path, s: Study, seeds: list[int], *, keep: Path | None
             name, run = f"seed{seed}/{slug(row.row)}", d / slug(row.row)
             settings = {"train": row.train, "start": row.start, "steps": row.steps, "frames": row.frames, "flags": list(row.flags), "seed": seed}
             if row.train == "bc":
-                data, step = (images.with_name("optimal_images_sets"), "dataset/images_optimal_sets") if SET_LOSS in row.flags else (images, "dataset/images")
+                data, step = (image_sets, "dataset/images_optimal_sets") if SET_LOSS in row.flags else (images, "dataset/images")
                 plan.add(name, {**settings, "batch": row.batch_size}, [step],
                          partial(lerobot_train, "aod_bc", data, run, row.steps, row.batch_size, seed, ["--policy.use_cmg_feature=false", *row.flags]),
                          [run / WEIGHTS])  # fmt: skip
