@@ -162,6 +162,8 @@ def table(results: dict, reference: Path) -> str:
     lines = ["| learner | rule | u_th | seeds | SR: lifelong memory → + rule | last quarter: lifelong → + rule | fired |", "|---|---|---|---|---|---|---|"]
     for (learner, rule, u_th), seeds in sorted(groups.items()):
         full = {s: c for s, c in seeds.items() if len(c) == 2}
+        if not full:  # a probe on one part only (a threshold tried on UE): its cells are in the JSON, not the table
+            continue
         ref = {s: [json.loads((reference / f"{learner}_s{s}__lifelong__{p}.json").read_text()) for p in ("ke", "ue")] for s in full}
         sr, last = ([f"{mean_std([pooled(ref[s], k) for s in full])} → {mean_std([pooled(c, k) for c in full.values()])}"] for k in ("sr", "sr_last_quarter"))
         lines.append(f"| {learner} | {rule} | {u_th} | {len(full)} | {sr[0]} | {last[0]} | {sum(r['fired'] for c in full.values() for r in c)} |")

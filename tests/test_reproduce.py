@@ -285,3 +285,18 @@ def test_a_study_row_on_the_optimal_set_trains_on_the_dataset_that_has_it(tmp_pa
     data["rows"] = [r for r in data["rows"] if "--policy.optimal_set_loss=true" not in r.get("flags", [])]
     (tmp_path / "plain.json").write_text(json.dumps(data))
     assert "dataset/images_optimal_sets" not in build_study_plan(tmp_path, load_plan_file(tmp_path / "plain.json"), [0]).steps
+
+
+def test_every_kept_plan_file_loads_and_builds_its_plan(tmp_path: Path) -> None:
+    """Each profile and study of `configs/reproduce/` is checked whole and plans every seed it names (a study
+    added for a later session fails here, not hours into its run); every training step names its seed."""
+    from aod_lerobot.reproduce.profile import Profile
+
+    files = sorted(Path(__file__).resolve().parents[1].joinpath("configs", "reproduce").glob("*.json"))
+    assert {"quick", "full", "tiny", "gail_avdb_sized", "many_homes_4"} <= {f.stem for f in files}
+    for f in files:
+        p = load_plan_file(f.stem)
+        seeds = list(range(p.seeds))
+        plan = (build_plan if isinstance(p, Profile) else build_study_plan)(tmp_path / f.stem, p, seeds)
+        for seed in seeds:
+            assert any(name.startswith(f"seed{seed}/") for name in plan.steps), f"{f.name}: no step of seed {seed}"
