@@ -4,7 +4,8 @@ job's test scans.
 
     .venv/bin/python benchmarks/bench_gail_bc_level.py --bc 0=runs/main1/bc/checkpoints/last/pretrained_model \
         --bc 1=runs/bc_seed1/checkpoints/last/pretrained_model --bc 2=runs/bc_seed2/checkpoints/last/pretrained_model \
-        [--demo runs/main1] [--out runs/bench_gail_bc_level] [--warm ROW ...] [--phase ROW ...] [--frames 300000] [--ours]
+        [--demo runs/main1] [--out runs/bench_gail_bc_level] [--warm ROW ...] [--phase ROW ...] [--frames 300000] [--ours] \
+        [--policy-flag=--policy.use_distance=true]   # BCs trained with the distance input (BC + depth): use another --out
     .venv/bin/python benchmarks/bench_gail_bc_level.py --out runs/bench_gail_bc_level --table
 
 `--bc SEED=FOLDER`: the seed's BC (stock lerobot-train); everything of that seed — its feature dataset (the
@@ -123,6 +124,8 @@ def main() -> None:
     ap.add_argument("--phase", nargs="*", default=None, help="adversarial rows to run (numbers of PHASES; default all)")
     ap.add_argument("--frames", type=int, default=300_000)
     ap.add_argument("--ours", action="store_true", help="also the default phase's policy behind Algorithm 1 (the paper's Ours)")
+    ap.add_argument("--policy-flag", action="append", default=[], help="a gail_aod setting every warm start takes, e.g. "
+                    "--policy-flag=--policy.use_distance=true for BCs trained with it (a generator started as a BC reads that BC's inputs)")  # fmt: skip
     ap.add_argument("--table", action="store_true")
     args = ap.parse_args()
     ke, ue, scans = demo_scans(args.demo)
@@ -143,7 +146,7 @@ def main() -> None:
             if cell.is_file():
                 continue
             print(f"seed {seed}: {row}", flush=True)
-            flags = [f.format(bc=bc) for f in WARM[row]]
+            flags = [f.format(bc=bc) for f in WARM[row]] + args.policy_flag
             if not (run / CKPT / "model.safetensors").is_file():
                 shutil.rmtree(run, ignore_errors=True)
                 seconds = aod(["train", "gail", "--policy.type=gail_aod", f"--policy.pretrained_backbone_weights={bc}", "--policy.push_to_hub=false",
