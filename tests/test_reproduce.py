@@ -14,7 +14,7 @@ from aod_lerobot.reproduce import load_profile
 from aod_lerobot.reproduce.pipeline import build_plan
 from aod_lerobot.reproduce.plan import Plan
 from aod_lerobot.reproduce.rows import BEYOND_ROWS, DRL, TABLE_III_ROWS, evaluations
-from aod_lerobot.reproduce.run import kept_seeds, load_plan_file, run_reproduce
+from aod_lerobot.reproduce.run import kept_seeds, load_plan_file, plan_builder, run_reproduce
 from aod_lerobot.reproduce.study import build_study_plan
 
 
@@ -290,13 +290,11 @@ def test_a_study_row_on_the_optimal_set_trains_on_the_dataset_that_has_it(tmp_pa
 def test_every_kept_plan_file_loads_and_builds_its_plan(tmp_path: Path) -> None:
     """Each profile and study of `configs/reproduce/` is checked whole and plans every seed it names (a study
     added for a later session fails here, not hours into its run); every training step names its seed."""
-    from aod_lerobot.reproduce.profile import Profile
-
     files = sorted(Path(__file__).resolve().parents[1].joinpath("configs", "reproduce").glob("*.json"))
     assert {"quick", "full", "tiny", "gail_avdb_sized", "many_homes_4"} <= {f.stem for f in files}
     for f in files:
         p = load_plan_file(f.stem)
         seeds = list(range(p.seeds))
-        plan = (build_plan if isinstance(p, Profile) else build_study_plan)(tmp_path / f.stem, p, seeds)
+        plan = plan_builder(p)(tmp_path / f.stem, p, seeds)
         for seed in seeds:
             assert any(name.startswith(f"seed{seed}/") for name in plan.steps), f"{f.name}: no step of seed {seed}"

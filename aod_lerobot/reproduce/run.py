@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import re
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 from aod_lerobot.reproduce.pipeline import build_plan
-from aod_lerobot.reproduce.plan import RayExecutor
+from aod_lerobot.reproduce.plan import Plan, RayExecutor
 from aod_lerobot.reproduce.profile import Profile, is_study, load_profile, plan_file
 from aod_lerobot.reproduce.report import commit, machine, write_report
 from aod_lerobot.reproduce.study import Study, build_study_plan, load_study, write_study_report
@@ -26,6 +26,11 @@ def load_plan_file(name_or_path: str | Path) -> Profile | Study:
     return load_study(path) if path.is_file() and is_study(path) else load_profile(name_or_path)
 
 
+def plan_builder(p: Profile | Study) -> Callable[..., Plan]:
+    """The function that builds `p`'s plan: a study's or a profile's."""
+    return build_study_plan if isinstance(p, Study) else build_plan
+
+
 def run_reproduce(
     out: Path, p: Profile | Study, seeds: Iterable[int] | None = None, *, keep: Path | None = None, rerun: Iterable[str] = (), ray: str | None = None,
     ray_cpus: int | None = None, progress: bool = True, command: str = "",
@@ -39,7 +44,7 @@ def run_reproduce(
     out.mkdir(parents=True, exist_ok=True)
     keep.mkdir(parents=True, exist_ok=True)
     seed_list = sorted(set(seeds)) if seeds is not None else list(range(p.seeds))
-    build = build_study_plan if isinstance(p, Study) else build_plan
+    build = plan_builder(p)
     plan = build(out, p, seed_list, keep=keep, stamp={"commit": commit(), "machine": machine()})
     executor = RayExecutor(ray, ray_cpus) if ray else None
     t0 = time.perf_counter()
