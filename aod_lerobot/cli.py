@@ -116,8 +116,9 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     from aod_lerobot.demo import run_demo
 
     run_demo(DemoConfig(out=args.out, split=args.split, workers=args.workers, dataset_episodes=args.dataset_episodes, resolution=args.resolution,
-                        train_steps=args.train_steps, gail_start=args.gail_start, gail_warm_steps=args.gail_warm_steps, gail_steps=args.gail_steps,
-                        gail_lstm=args.gail_lstm, tasks_per_scene=args.tasks_per_scene, seed=args.seed))  # fmt: skip
+                        train_steps=args.train_steps, use_distance=not args.paper_inputs, gail_start=args.gail_start,
+                        gail_warm_steps=args.gail_warm_steps, gail_steps=args.gail_steps, gail_lstm=args.gail_lstm,
+                        tasks_per_scene=args.tasks_per_scene, seed=args.seed))  # fmt: skip
     return 0
 
 
@@ -416,6 +417,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--dataset-episodes", type=COUNT.arg(), default=2000, help="episodes of the demo LeRobot dataset")
     demo.add_argument("--resolution", type=_resolution, default=DemoConfig.resolution, help="WxH the policies see")
     demo.add_argument("--train-steps", type=COUNT.arg(), default=DemoConfig.train_steps, help="lerobot-train steps of the BC baseline")
+    demo.add_argument("--paper-inputs", action="store_true",
+                      help="the policies read the paper's inputs alone (image, box, feasible moves), not the target's distance from depth as well")  # fmt: skip
     demo.add_argument("--gail-start", choices=GAIL_STARTS, default=DemoConfig.gail_start,
                       help="GAIL-AOD's generator starts as the BC (bc: --policy.init_from_bc) or fresh on its encoder (scratch)")  # fmt: skip
     demo.add_argument("--gail-warm-steps", type=NON_NEGATIVE_INT.arg(), default=DemoConfig.gail_warm_steps,

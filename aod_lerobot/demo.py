@@ -36,6 +36,9 @@ class DemoConfig:
     # BENCHMARKS.md has what longer runs and the paper's LSTM of 1024 give.
     resolution: tuple[int, int] = (80, 45)  # chosen by the resolution study in BENCHMARKS.md
     train_steps: int = 2000  # lerobot-train steps of aod_bc
+    # The policies read the target's distance from depth beside the paper's inputs (aod_bc's and gail_aod's
+    # default: it is what lifts SR in unseen homes, BENCHMARKS.md issue 26); false: the paper's inputs alone.
+    use_distance: bool = True
     batch_size: int = 64
     # GAIL-AOD's generator starts as the BC ("bc": `--policy.init_from_bc`, the LSTM's and GFE's columns at
     # zero) or fresh on the BC's encoder ("scratch"), then `gail_warm_steps` behaviour-cloning steps on
@@ -164,9 +167,10 @@ def _trained(run: Path, recipe: dict, cmd: list[str], log: Path, what: str) -> P
 
 
 def _train_bc(cfg: DemoConfig, dataset_root: Path) -> Path:
-    recipe = {"dataset": _read_recipe(dataset_root), "steps": cfg.train_steps, "batch_size": cfg.batch_size, "seed": cfg.seed}
+    recipe = {"dataset": _read_recipe(dataset_root), "steps": cfg.train_steps, "batch_size": cfg.batch_size, "seed": cfg.seed,
+              "use_distance": cfg.use_distance}  # fmt: skip
     cmd = lerobot_train_command("aod_bc", dataset_root, "local/aod_optimal_demo", cfg.out / "bc", cfg.train_steps, cfg.batch_size, cfg.seed,
-                                ["--policy.use_cmg_feature=false"])  # fmt: skip
+                                ["--policy.use_cmg_feature=false", f"--policy.use_distance={str(cfg.use_distance).lower()}"])  # fmt: skip
     return _trained(cfg.out / "bc", recipe, cmd, cfg.out / "bc_train.log", "training BC (stock lerobot-train)")
 
 
@@ -204,7 +208,8 @@ def _train_gail(cfg: DemoConfig, features: Path, bc: Path) -> tuple[Path, Path]:
         raise AODInputError("demo: a generator started from scratch needs warm-start steps (--gail-warm-steps)")
     recipe = {"features": _read_recipe(features), "warm_steps": cfg.gail_warm_steps, "lstm": cfg.gail_lstm, "seed": cfg.seed, "warm_start": "aod train gail",
               "start": cfg.gail_start}  # fmt: skip
-    start = start_as_bc_flags(bc) if cfg.gail_start == "bc" else []
+    # Started as the BC, the generator reads the BC's inputs; from scratch it is told the same ones.
+    start = start_as_bc_flags(bc) if cfg.gail_start == "bc" else [f"--policy.use_distance={str(cfg.use_distance).lower()}"]
     cmd = [aod, "train", "gail", "--policy.type=gail_aod", f"--policy.pretrained_backbone_weights={bc}", f"--policy.lstm_hidden_size={cfg.gail_lstm}",
            "--policy.push_to_hub=false", *start, f"--gail.warm_start_steps={cfg.gail_warm_steps}", "--steps=0", "--env_eval_freq=1",
            f"--output_dir={cfg.out / 'gail_warm'}", *common]  # fmt: skip

@@ -26,6 +26,7 @@ from pathlib import Path
 
 from common import aod, demo_scans, train_lerobot
 
+from aod_lerobot.reproduce.rows import PAPER_INPUTS
 from aod_lerobot.rl.logging import read_metrics
 
 
@@ -58,7 +59,7 @@ def main() -> None:
         "batched": ["--env.backend=batched", "--collector.num_envs=256", "--collector.frames_per_batch=4096"],
     }
     gail = ["train", "gail", "--dataset.repo_id=local/f", f"--dataset.root={feats}", "--policy.type=gail_aod", f"--policy.pretrained_backbone_weights={bc}",
-            "--a2c.critic_warmup=1", "--gail.discriminator_warmup_updates=0"]  # fmt: skip
+            "--a2c.critic_warmup=1", "--gail.discriminator_warmup_updates=0", *PAPER_INPUTS]  # fmt: skip
     drl = ["--policy.encoder=cnn", f"--policy.pretrained_backbone_weights={bc}", "--policy.freeze_backbone=true"]
     learners = {
         "GAIL (A2C), LSTM 256": [*gail, "--policy.lstm_hidden_size=256", "--policy.use_cmg_feature=false"],

@@ -22,6 +22,7 @@ from aod_lerobot.cmg import CMGAgent, CMGConfig, GFEConfig
 from aod_lerobot.datasets import export_dataset
 from aod_lerobot.demo import lerobot_train_command
 from aod_lerobot.eval import make_agent, run_long_term
+from aod_lerobot.reproduce.rows import PAPER_INPUTS
 
 
 def evaluate(policy: str, scans: list[Path], n: int, seed: int, *, cmg: bool, memory: bool = True, u_th: float = 0.5, n_step: int = 3) -> dict:
@@ -70,7 +71,7 @@ def main() -> None:
         print(f"exported {r['frames']} frames with observation.cmg in {r['seconds']:.0f} s")
     bcg = out / "bcg" / "checkpoints" / "last" / "pretrained_model"
     if not (bcg / "model.safetensors").is_file():
-        cmd = lerobot_train_command("aod_bc", ds, "local/aod_optimal_demo_cmg", out / "bcg", args.steps, 64, seed)
+        cmd = lerobot_train_command("aod_bc", ds, "local/aod_optimal_demo_cmg", out / "bcg", args.steps, 64, seed, list(PAPER_INPUTS))
         t0 = time.perf_counter()
         with (out / "bcg_train.log").open("w") as fh:
             subprocess.run(cmd, stdout=fh, stderr=subprocess.STDOUT, check=True)

@@ -25,6 +25,7 @@ from common import aod, demo_scans, evaluate, mean_std, train_lerobot
 
 from aod_lerobot.datasets import export_dataset
 from aod_lerobot.demo import DemoConfig
+from aod_lerobot.reproduce.rows import PAPER_INPUTS
 
 METHODS = ("BC", "BC-G", "GAIL-AOD (warm start)", "GAIL-AOD", "Ours (GAIL-AOD + CMG)")
 
@@ -81,6 +82,7 @@ def curves(demo: Path, out: Path, cfg: DemoConfig, scans_json: str, feats: Path,
         "--policy.push_to_hub=false",
         f"--policy.lstm_hidden_size={cfg.gail_lstm}",
         f"--policy.pretrained_backbone_weights={encoder}",
+        *PAPER_INPUTS,
     ]
     runs = {
         "warm": ("GAIL-AOD from its warm start", [f"--policy.path={warm}"]),

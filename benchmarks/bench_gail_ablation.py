@@ -27,6 +27,7 @@ from pathlib import Path
 from common import aod, evaluate, mean_std
 
 from aod_lerobot.avdb.synth.generate import load_split
+from aod_lerobot.reproduce.rows import PAPER_INPUTS
 from aod_lerobot.rl.logging import read_metrics
 
 CKPT = Path("checkpoints") / "last" / "pretrained_model"
@@ -87,7 +88,7 @@ def main() -> None:
                 shutil.rmtree(run, ignore_errors=True)
                 aod(["train", "gail", "--policy.type=gail_aod", f"--policy.pretrained_backbone_weights={bc}", "--policy.lstm_hidden_size=256",
                      "--policy.push_to_hub=false", f"--policy.discriminator_input={d_input}", f"--gail.warm_start_steps={args.warm_steps}", "--steps=0",
-                     "--env_eval_freq=1", f"--output_dir={run}", *common])  # fmt: skip
+                     "--env_eval_freq=1", f"--output_dir={run}", *PAPER_INPUTS, *common])  # fmt: skip
             warm[d_input] = run / CKPT
             r = {g: float("nan") for g in GAUGES} | {"seconds": time.perf_counter() - t0, "frames": 0}
             r["val_sr"] = r["val_sr0"] = [m for m in read_metrics(run) if m.get("kind") == "val"][-1]["sr"]

@@ -18,6 +18,7 @@ from aod_lerobot.eval import run_long_term
 from aod_lerobot.eval.agents import make_eval_agent
 from aod_lerobot.procs import die_with_parent
 from aod_lerobot.reproduce.report import fmt, mean_std  # noqa: F401 - the benchmark scripts take them from here
+from aod_lerobot.reproduce.rows import PAPER_INPUTS
 
 _SPS = re.compile(r"smp/s:(\d+)")
 # lerobot logs the step rounded ("step:2K" from 1,500 on): the k-th log line is step k * log_freq instead.
@@ -33,10 +34,12 @@ def demo_scans(demo: Path) -> tuple[list[Path], list[Path], str]:
 
 
 def train_lerobot(policy_type: str, dataset: Path, repo_id: str, out: Path, steps: int, batch: int, seed: int, extra: list[str] | None = None) -> dict:
-    """Stock lerobot-train; returns the checkpoint, wall time and the samples/s lerobot logged last."""
+    """Stock lerobot-train; returns the checkpoint, wall time and the samples/s lerobot logged last. The
+    policy reads the paper's inputs unless `extra` says otherwise: the rows BENCHMARKS.md keeps were
+    measured before the target's distance became the policies' default."""
     if out.exists():
         shutil.rmtree(out)
-    cmd = lerobot_train_command(policy_type, dataset, repo_id, out, steps, batch, seed, extra)
+    cmd = lerobot_train_command(policy_type, dataset, repo_id, out, steps, batch, seed, [*PAPER_INPUTS, *(extra or [])])
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True, preexec_fn=die_with_parent)
     seconds = time.perf_counter() - t0

@@ -73,7 +73,9 @@ def test_distance_input_refuses_an_older_dataset(bc_dataset: Path) -> None:
     with pytest.raises(AODInputError, match="target_distance") as err:
         check_dataset(policy, SimpleNamespace(features=features, root=meta.root))
     assert "re-export" in str(err.value) and str(meta.root) in str(err.value)
-    check_dataset(_bc(bc_dataset), SimpleNamespace(features=features, root=meta.root))  # the paper's inputs are all there
+    with pytest.raises(AODInputError, match="target_distance"):  # the default reads the distance too
+        check_dataset(_bc(bc_dataset), SimpleNamespace(features=features, root=meta.root))
+    check_dataset(_bc(bc_dataset, use_distance=False), SimpleNamespace(features=features, root=meta.root))  # the paper's inputs are all there
 
 
 def test_history_acts_as_it_trains(bc_dataset: Path) -> None:

@@ -112,19 +112,24 @@ def test_backbone_weights_must_fit(tmp_path: Path) -> None:
         build_encoder("cnn", 128, str(tmp_path / "nope.pt"))
 
 
-def test_pose_input_is_off_by_default(bc_dataset: Path) -> None:
+def test_distance_is_read_by_default_and_the_pose_is_not(bc_dataset: Path) -> None:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.policies.factory import make_policy
 
     ds = LeRobotDataset("local/aod_bc_test", root=bc_dataset)
-    paper = make_policy(AODBCConfig(device="cpu", dropout=0.0), ds_meta=ds.meta)
+    default = make_policy(AODBCConfig(device="cpu", dropout=0.0), ds_meta=ds.meta).eval()
+    paper = make_policy(AODBCConfig(device="cpu", dropout=0.0, use_distance=False), ds_meta=ds.meta).eval()
     posed = make_policy(AODBCConfig(device="cpu", dropout=0.0, use_pose=True), ds_meta=ds.meta)
-    assert paper.state_mlp[0].in_features == 10 and posed.state_mlp[0].in_features == 14
-    paper.eval()
+    assert (default.state_mlp[0].in_features, paper.state_mlp[0].in_features, posed.state_mlp[0].in_features) == (12, 10, 16)
     batch = {"observation.image": torch.rand(2, 3, 45, 80), "observation.state": torch.rand(2, STATE_DIM)}
     moved = {**batch, "observation.state": batch["observation.state"].clone()}
-    moved["observation.state"][:, 10:] += 5.0  # another home's frame
-    torch.testing.assert_close(paper.logits(batch), paper.logits(moved))
+    moved["observation.state"][:, 10:14] += 5.0  # another home's frame
+    far = {**batch, "observation.state": batch["observation.state"].clone()}
+    far["observation.state"][:, 14] += 3.0  # the target 3 m further away
+    for policy in (default, paper):
+        torch.testing.assert_close(policy.logits(batch), policy.logits(moved))
+    assert not torch.allclose(default.logits(batch), default.logits(far))
+    torch.testing.assert_close(paper.logits(batch), paper.logits(far))
 
 
 def test_lerobot_eval_runs_on_avdb(bc_checkpoint: Path, synth_root: Path, tmp_path: Path) -> None:

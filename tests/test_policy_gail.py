@@ -359,6 +359,14 @@ def test_init_from_bc_starts_as_that_bc_and_trains_through_torchrl(gail_dataset:
     kw = {"use_cmg_feature": False, "actor_reads_frame": True, "init_from_bc": str(bc_checkpoint)}
     policy = make_policy(GAILAODConfig(device="cpu", lstm_hidden_size=32, **kw), ds_meta=_meta(gail_dataset)).eval()
     assert policy.config.pretrained_backbone_weights == str(bc_checkpoint)
+    assert policy.config.use_distance is True  # the BC's inputs (aod_bc's default reads the distance)
+    paper_bc = tmp_path / "paper_bc"  # a BC of the paper's inputs: the generator started as it reads those
+    paper_bc.mkdir()
+    (paper_bc / "config.json").write_text(json.dumps({**json.loads((bc_checkpoint / "config.json").read_text()), "use_distance": False}))
+    assert GAILAODConfig(actor_reads_frame=True, init_from_bc=str(paper_bc)).use_distance is False
+    assert GAILAODConfig().use_distance is True and GAILAODConfig(use_distance=False).use_distance is False
+    with pytest.raises(AODInputError, match="use_distance True .gail_aod needs False."):
+        make_policy(GAILAODConfig(device="cpu", lstm_hidden_size=32, use_distance=False, **kw), ds_meta=_meta(gail_dataset))
     frames = LeRobotDataset("local/gail_test", root=gail_dataset).hf_dataset.with_format("torch")[:40]
     batch = {"observation.image": frames["observation.image"].float(), "observation.state": frames["observation.state"].float()}
     if batch["observation.image"].shape[-1] == 3:

@@ -15,6 +15,7 @@ from aod_lerobot.reproduce.pipeline import build_plan
 from aod_lerobot.reproduce.plan import Plan
 from aod_lerobot.reproduce.rows import BEYOND_ROWS, DRL, TABLE_III_ROWS, evaluations
 from aod_lerobot.reproduce.run import kept_seeds, load_plan_file, plan_builder, run_reproduce
+from aod_lerobot.reproduce.steps import slug
 from aod_lerobot.reproduce.study import build_study_plan
 
 
@@ -298,3 +299,32 @@ def test_every_kept_plan_file_loads_and_builds_its_plan(tmp_path: Path) -> None:
         plan = plan_builder(p)(tmp_path / f.stem, p, seeds)
         for seed in seeds:
             assert any(name.startswith(f"seed{seed}/") for name in plan.steps), f"{f.name}: no step of seed {seed}"
+
+
+def _last(flags: list[str], name: str) -> str | None:
+    values = [f.split("=", 1)[1] for f in flags if f.startswith(f"{name}=")]
+    return values[-1] if values else None
+
+
+def test_kept_rows_read_the_paper_inputs_unless_their_flags_say_otherwise(tmp_path: Path) -> None:
+    """The policies' default reads the target's distance (issue 26): every BC and GAIL-AOD of the reproduction
+    pins the paper's inputs, so a seed kept before that default means what a seed kept after it does; a study
+    row reads the distance only when its flags ask, and a generator started as a BC adds no flag of its own
+    (it takes the BC's, `GAILAODConfig.use_distance`)."""
+    plan = build_plan(tmp_path / "tiny", load_profile("tiny"), [0])
+    trained = {n: st.fn for n, st in plan.steps.items() if st.fn.func.__name__ in ("lerobot_train", "aod_train")}
+    bcs = {n: fn.args[6] for n, fn in trained.items() if fn.func.__name__ == "lerobot_train"}
+    gails = {n: fn.args[3] for n, fn in trained.items() if fn.func.__name__ == "aod_train" and "--policy.type=gail_aod" in fn.args[3]}
+    assert set(bcs) == {"seed0/bc", "seed0/bcg"} and len(gails) >= 4
+    for name, flags in {**bcs, **gails}.items():
+        assert _last(flags, "--policy.use_distance") == "false", name
+    study = load_plan_file("tiny_study")
+    plan = build_study_plan(tmp_path / "study", study, [0])
+    for row in (r for r in study.rows if r.train in ("bc", "gail")):
+        step = plan.steps[f"seed0/{slug(row.row)}" + ("/start" if row.train == "gail" else "")]
+        asked = _last(list(row.flags), "--policy.use_distance")
+        if row.train == "bc":
+            assert _last(step.fn.args[6], "--policy.use_distance") == (asked or "false"), row.row
+        elif row.train == "gail":
+            assert _last(step.fn.args[3], "--policy.use_distance") == asked and _last(step.fn.args[3], "--policy.init_from_bc"), row.row
+    assert any(r.train == "bc" and _last(list(r.flags), "--policy.use_distance") == "true" for r in study.rows)

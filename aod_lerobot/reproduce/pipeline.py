@@ -17,7 +17,7 @@ from pathlib import Path
 from aod_lerobot.policies.gail_aod.configuration_gail_aod import start_as_bc_flags
 from aod_lerobot.reproduce.plan import Plan
 from aod_lerobot.reproduce.profile import PlanSettings, Profile
-from aod_lerobot.reproduce.rows import DRL, DRL_REWARD, evaluations, gail_start, gail_variants
+from aod_lerobot.reproduce.rows import DRL, DRL_REWARD, PAPER_INPUTS, evaluations, gail_start, gail_variants
 from aod_lerobot.reproduce.steps import (
     CHECKPOINT,
     WEIGHTS,
@@ -65,10 +65,10 @@ def _plan_seed(plan: Plan, out: Path, p: Profile, seed: int) -> None:
     lerobot = {"batch": p.batch_size, "seed": seed, "steps": p.bc_steps}
     images = image_dataset_root(out)
     plan.add(f"seed{seed}/bc", lerobot, ["dataset/images"],
-             partial(lerobot_train, "aod_bc", images, d / "bc", p.bc_steps, p.batch_size, seed, ["--policy.use_cmg_feature=false"]),
+             partial(lerobot_train, "aod_bc", images, d / "bc", p.bc_steps, p.batch_size, seed, ["--policy.use_cmg_feature=false", *PAPER_INPUTS]),
              [d / "bc" / WEIGHTS])  # fmt: skip
-    plan.add(f"seed{seed}/bcg", lerobot, ["dataset/images"], partial(lerobot_train, "aod_bc", images, d / "bcg", p.bc_steps, p.batch_size, seed, []),
-             [d / "bcg" / WEIGHTS])  # fmt: skip
+    plan.add(f"seed{seed}/bcg", lerobot, ["dataset/images"],
+             partial(lerobot_train, "aod_bc", images, d / "bcg", p.bc_steps, p.batch_size, seed, [*PAPER_INPUTS]), [d / "bcg" / WEIGHTS])  # fmt: skip
     bc = d / "bc" / CHECKPOINT
     cache = f"--feature_cache_dir={out / 'feature_cache'}"
     train_run = {"val_tasks": p.val_tasks_per_scene, "seed": seed}
@@ -80,7 +80,7 @@ def _plan_seed(plan: Plan, out: Path, p: Profile, seed: int) -> None:
                      [root / "meta" / "info.json"])  # fmt: skip
         data = ["--dataset.repo_id=local/features", f"--dataset.root={root}", cache]
         policy = [f"--policy.pretrained_backbone_weights={bc}", f"--policy.lstm_hidden_size={p.gail_lstm}", f"--policy.gfe_n_step={n}",
-                  f"--policy.use_cmg_feature={str(use_gfe).lower()}", "--policy.push_to_hub=false"]  # fmt: skip
+                  f"--policy.use_cmg_feature={str(use_gfe).lower()}", "--policy.push_to_hub=false", *PAPER_INPUTS]  # fmt: skip
         start = gail_start(strategy)
         if start == "bc":
             warm, warm_settings = ["--policy.type=gail_aod", *policy, *data, *start_as_bc_flags(bc)], {"start": "bc"}

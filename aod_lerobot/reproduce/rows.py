@@ -6,6 +6,12 @@ from __future__ import annotations
 
 from aod_lerobot.reproduce.profile import DEFAULT_N, Profile
 
+# The paper's policy inputs (image, target box, feasible-action mask), pinned on every BC and GAIL-AOD the
+# reproduction and the studies train: `aod_bc` and `gail_aod` also read the target's distance by default
+# (issue 26), and a kept seed must mean what the seeds kept before that default did. A study row that wants
+# the distance says `--policy.use_distance=true` after these (the last flag wins).
+PAPER_INPUTS: tuple[str, ...] = ("--policy.use_distance=false",)
+
 # Table III's deep-RL baselines: `aod train` command and flags.
 DRL: dict[str, list[str]] = {
     "REINFORCE": ["reinforce", "--policy.type=aod_reinforce"],

@@ -3,10 +3,12 @@
 A study (`configs/reproduce/<study>.json`, run by `aod reproduce --profile <study>`) is a list of rows on
 one split's optimal expert data, each trained per seed and evaluated on every task of the test scans
 (and a sample of the train scans', for the train-to-test gap). A row is one of
-- `bc`: stock lerobot-train of `aod_bc` on the image dataset (`steps`, `batch_size`, its `flags`);
+- `bc`: stock lerobot-train of `aod_bc` on the image dataset (`steps`, `batch_size`, its `flags`), on the
+  paper's inputs unless its flags add others (`--policy.use_distance=true`: a study's rows keep their
+  meaning whatever the library's defaults);
 - `gail`: GAIL-AOD started as the `bc` row `start` names (`--policy.init_from_bc`, on a dataset of that
-  BC encoder's features), then `frames` env frames of `aod train gail`; `--policy.*` flags build the
-  generator, the others steer the adversarial phase;
+  BC encoder's features; the generator reads that BC's inputs), then `frames` env frames of `aod train
+  gail`; `--policy.*` flags build the generator, the others steer the adversarial phase;
 - `dagger`: `steps` iterations of `aod train dagger` from the `bc` row `start` names;
 - `eval`: no training: the row `start` names evaluated again, e.g. behind the CMG (`memory`, `mode`, `u_th`;
   `map_plans: false` keeps the lifelong memory's vetoes without its map plans; `carried: true` starts each KE
@@ -33,7 +35,7 @@ from aod_lerobot.ranges import COUNT, UNIT, optional, ranged, required
 from aod_lerobot.reproduce.pipeline import plan_data
 from aod_lerobot.reproduce.plan import Plan
 from aod_lerobot.reproduce.profile import DEFAULT_N
-from aod_lerobot.reproduce.rows import DEFAULT_U_TH
+from aod_lerobot.reproduce.rows import DEFAULT_U_TH, PAPER_INPUTS
 from aod_lerobot.reproduce.steps import (
     CHECKPOINT,
     WEIGHTS,
@@ -182,9 +184,9 @@ def build_study_plan(out: Path, s: Study, seeds: list[int], *, keep: Path | None
             settings = {"train": row.train, "start": row.start, "steps": row.steps, "frames": row.frames, "flags": list(row.flags), "seed": seed}
             if row.train == "bc":
                 data, step = (image_sets, "dataset/images_optimal_sets") if SET_LOSS in row.flags else (images, "dataset/images")
-                plan.add(name, {**settings, "batch": row.batch_size}, [step],
-                         partial(lerobot_train, "aod_bc", data, run, row.steps, row.batch_size, seed, ["--policy.use_cmg_feature=false", *row.flags]),
-                         [run / WEIGHTS])  # fmt: skip
+                flags = ["--policy.use_cmg_feature=false", *PAPER_INPUTS, *row.flags]
+                train = partial(lerobot_train, "aod_bc", data, run, row.steps, row.batch_size, seed, flags)
+                plan.add(name, {**settings, "batch": row.batch_size}, [step], train, [run / WEIGHTS])
             elif row.train == "gail":
                 bc = d / slug(row.start) / CHECKPOINT
                 feats, root = f"seed{seed}/features/{slug(row.start)}", d / "lerobot" / f"features_{slug(row.start)}"

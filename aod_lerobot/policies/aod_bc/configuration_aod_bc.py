@@ -30,12 +30,16 @@ class AODBCConfig(PreTrainedConfig):
     `aod dataset export --image-features`), the policy reads them instead of running its encoder; it
     keeps that encoder (frozen, from `pretrained_backbone_weights`) to run on pixels at evaluation.
 
-    Inputs are the paper's: the image, the target box and the feasible-action mask of
-    `observation.state`, plus `observation.cmg` (BC-G) when the dataset has it. Beyond the paper, each
-    off by default: `use_pose` (the scan-frame pose, `observation.state[10:14]`, which means nothing in
-    an unseen home), `use_distance` (the target's distance from the depth image and its validity flag,
-    `observation.state[14:16]`), `use_identity` (an embedding of the target's instance, from the task
-    string) and `history` (that many past frames and actions: "BC + history"). `use_image=false` builds
+    Inputs are the paper's (the image, the target box and the feasible-action mask of
+    `observation.state`, plus `observation.cmg` (BC-G) when the dataset has it) and, by default, the
+    target's distance from the depth image with its validity flag (`observation.state[14:16]`,
+    `use_distance`): the one input that lifted SR in homes the policy never saw by more than the seed
+    spread (+0.08 on KE and on UE, 3 seeds, at 1.2x the training time; BENCHMARKS.md, issue 26), since
+    `done` within 1 m is a question of distance that an RGB image of an unseen room answers badly.
+    `--policy.use_distance=false` gives the paper's inputs. Beyond the paper, off by default:
+    `use_pose` (the scan-frame pose, `observation.state[10:14]`, which means nothing in an unseen
+    home), `use_identity` (an embedding of the target's instance, from the task string) and `history`
+    (that many past frames and actions: "BC + history"). `use_image=false` builds
     no image encoder: the image-free reference policy. `random_shift=K` moves each training image by up to
     K pixels (augmentation; never at evaluation). `optimal_set_loss` trains on every action the exact expert
     finds optimal at the frame (`observation.optimal_actions`, `aod dataset export --optimal-actions`):
@@ -56,7 +60,7 @@ class AODBCConfig(PreTrainedConfig):
     # job's frames have several): the policy need not learn which way the expert broke a tie
     optimal_set_loss: bool = False
     use_pose: bool = False
-    use_distance: bool = False  # the target's distance from depth (observation.state[14:16])
+    use_distance: bool = True  # the target's distance from depth (observation.state[14:16]); false: the paper's inputs
     use_identity: bool = False  # an embedding of the target's identity (the task string's instance)
     identity_dim: int = ranged(16, COUNT)
     history: int = ranged(0, NON_NEGATIVE_INT)  # past frames and actions the policy also sees (lerobot's delta indices)

@@ -50,10 +50,12 @@ class GAILAODConfig(PreTrainedConfig):
       the frozen image features (needs a frozen encoder).
       `discriminator_absorbing` (True) gives D one more input, the absorbing state of episodes that
       ended (Kostrikov et al.'s DAC), which the zero-offset reward of `aod train gail` reads.
-    - `use_pose` (False): also feed the scan-frame pose of `observation.state`; `use_distance` (False):
-      the target's distance from the depth image (`observation.state[14:16]`); `use_identity` (False):
+    - `use_distance` (None: the BC's setting when `init_from_bc` names one, else True): the target's
+      distance from the depth image (`observation.state[14:16]`), on by default as in `aod_bc` (it is
+      what lifts SR in unseen homes, BENCHMARKS.md issue 26); `false` gives the paper's inputs.
+    - `use_pose` (False): also feed the scan-frame pose of `observation.state`; `use_identity` (False):
       an embedding of the target's instance (from the task string in lerobot batches,
-      `observation.target_id` in torchrl rollouts). The paper's inputs stay the default.
+      `observation.target_id` in torchrl rollouts).
     - `actor_reads_frame` (False): the actor and critic heads also read the current frame's observation
       stream (image features + state embedding), past the LSTM: N = concat(N1, frame, N2). A
       memoryless policy is then a special case of the generator, which `init_from_bc` uses.
@@ -74,7 +76,9 @@ class GAILAODConfig(PreTrainedConfig):
     action_selection: str = "argmax"
     use_cmg_feature: bool = True
     use_pose: bool = False
-    use_distance: bool = False  # the target's distance from depth (observation.state[14:16])
+    # The target's distance from depth (observation.state[14:16]). None until __post_init__ settles it: a
+    # generator started as a BC must read that BC's inputs, so it takes the BC's choice unless told.
+    use_distance: bool | None = None
     use_identity: bool = False  # an embedding of the target's identity (the task string's instance)
     identity_dim: int = ranged(16, COUNT)
     encoder: str = "cnn"
@@ -124,6 +128,8 @@ class GAILAODConfig(PreTrainedConfig):
             elif str(self.pretrained_backbone_weights) != str(self.init_from_bc):
                 raise AODInputError(f"gail_aod: --policy.init_from_bc={self.init_from_bc} takes its encoder from that folder, but "
                                     f"--policy.pretrained_backbone_weights={self.pretrained_backbone_weights} names another")  # fmt: skip
+        if self.use_distance is None:
+            self.use_distance = _bc_reads_distance(self.init_from_bc) if self.init_from_bc else True
 
     def get_optimizer_preset(self) -> AdamConfig:
         return AdamConfig(lr=self.optimizer_lr, weight_decay=self.optimizer_weight_decay)
@@ -165,6 +171,21 @@ class GAILAODConfig(PreTrainedConfig):
 
     def gfe_config(self) -> GFEConfig:
         return GFEConfig(self.gfe_n_step, self.gfe_time_unit, self.gfe_tau)
+
+
+def _bc_reads_distance(folder: str | Path) -> bool:
+    """Whether the saved `aod_bc` at `folder` reads the target's distance (its config.json's
+    `use_distance`). A folder not there yet (a plan built before its BC trains) reads as the default;
+    `start_as_bc` checks the two agree once the BC exists."""
+    import json
+
+    path = Path(folder) / "config.json"
+    if not path.is_file():
+        return True
+    try:
+        return bool(json.loads(path.read_text()).get("use_distance", False))
+    except (OSError, ValueError) as e:
+        raise AODInputError(f"gail_aod: --policy.init_from_bc={folder}: cannot read {path}: {e}") from e
 
 
 def start_as_bc_flags(bc: str | Path) -> list[str]:
