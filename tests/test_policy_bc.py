@@ -282,3 +282,51 @@ def test_the_optimal_set_label_is_exported_trained_on_and_never_read(bc_dataset:
     assert OBS_OPTIMAL not in plain.config.input_features
     with pytest.raises(AODInputError, match="--optimal-actions"):
         make_policy(AODBCConfig(device="cpu", optimal_set_loss=True), ds_meta=LeRobotDataset("local/aod_bc_test", root=bc_dataset).meta)
+
+
+def test_the_target_crop_reads_the_pixels_around_the_box_and_nowhere_else(bc_dataset: Path, synth_root: Path, tmp_path: Path) -> None:
+    """`target_crop`: the crop is the image around the box (in image coordinates although the policy reads the
+    state normalised), pixels far from the box never move the logits of a crop-only policy, pixels inside it
+    do, no box gives no crop features, and a saved copy runs through the long-term harness."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+
+    from aod_lerobot.errors import AODInputError, ConfigFieldError
+    from aod_lerobot.eval import run_long_term
+    from aod_lerobot.eval.agents import make_eval_agent
+
+    ds = LeRobotDataset("local/aod_bc_test", root=bc_dataset)
+    cfg = AODBCConfig(device="cpu", dropout=0.0, use_image=False, target_crop=12)
+    policy = make_policy(cfg, ds_meta=ds.meta).eval()
+    pre, post = make_pre_post_processors(cfg, dataset_stats=ds.meta.stats)
+    image = torch.zeros(2, 3, 45, 80)
+    image[:, 0, 20:30, 40:50] = 1.0  # a red square where the box is
+    state = ds.hf_dataset.with_format("torch")[:2]["observation.state"].float().clone()  # two real frames' moves and distance
+    state[:, :4] = torch.tensor([40 / 80, 20 / 45, 50 / 80, 30 / 45])
+    state[1, :4] = 0.0  # the second frame: the target out of view
+    batch = pre({"observation.image": image, "observation.state": state, "task": ["a", "b"]})
+    raw_box = batch["observation.state"][:, :4] * policy.box_std + policy.box_mean
+    torch.testing.assert_close(raw_box, state[:, :4], atol=1e-5, rtol=1e-5)  # undone as the preprocessor did it
+    crops = policy.crop.crops(image, state[:, :4]) * policy.crop.std + policy.crop.mean
+    assert crops[0, 0, 4:8, 4:8].min() > 0.9 and crops[0, 1:].abs().max() < 1e-6  # the centre of the crop is the square
+    assert policy.crop(image, state[:, :4])[1].abs().max() == 0  # no box, no crop features
+    far = {**batch, "observation.image": batch["observation.image"].clone()}
+    far["observation.image"][:, :, :, :20] = torch.rand(2, 3, 45, 20)  # the left quarter: outside any crop of that box
+    torch.testing.assert_close(policy.logits(batch), policy.logits(far))
+    near = {**batch, "observation.image": batch["observation.image"].clone()}
+    near["observation.image"][:, 1, 22:28, 42:48] = 1.0
+    assert not torch.allclose(policy.logits(batch)[0], policy.logits(near)[0])
+    policy.save_pretrained(tmp_path / "crop")
+    pre.save_pretrained(tmp_path / "crop")
+    post.save_pretrained(tmp_path / "crop")
+    agent, resolution = make_eval_agent(str(tmp_path / "crop"), 0)
+    torch.testing.assert_close(agent.policy.box_std, policy.box_std)
+    summary, _ = run_long_term(agent, [synth_root / "Home_002_1"], tasks_per_scene=4, seed=0, resolution=resolution, progress=False)
+    assert summary["tasks"] == 4
+    with pytest.raises(ConfigFieldError, match="at least 4 pixels"):
+        AODBCConfig(target_crop=2)
+    feats = AODBCConfig(device="cpu", target_crop=12)
+    feats.input_features = {**make_policy(AODBCConfig(device="cpu"), ds_meta=ds.meta).config.input_features}
+    feats.input_features["observation.view_features"] = feats.input_features.pop("observation.image")
+    with pytest.raises(AODInputError, match="target_crop"):
+        feats.validate_features()

@@ -268,6 +268,43 @@ def fingerprint(module: nn.Module, resolution: tuple[int, int]) -> str:
     return h.hexdigest()[:16]
 
 
+class TargetCrop(nn.Module):
+    """(B, 3, H, W) images in [0, 1] and (B, 4) target boxes (x1, y1, x2, y2 over the image's width and
+    height, `observation.state[0:4]`) -> (B, dim) features of the pixels around the box, resampled to a
+    `size` x `size` square (`torchvision.ops.roi_align`) and encoded by a small CNN.
+
+    A target-centred view (issue 26): what the object looks like and what stands right beside it, at the
+    same scale whatever its distance, and never the room's layout that a whole-image encoder learns as the
+    homes it trained on. The square's side is the box's longer side times (1 + 2 `context`), at least 4
+    pixels; a box not in view (all zeros) gives zero features."""
+
+    def __init__(self, size: int, dim: int, context: float = 0.5) -> None:
+        super().__init__()
+        self.size, self.dim, self.context = size, dim, context
+        self.net = nn.Sequential(
+            nn.Conv2d(3, 32, 3, stride=2, padding=1), nn.ReLU(),
+            nn.Conv2d(32, 64, 3, stride=2, padding=1), nn.ReLU(),
+            nn.AdaptiveAvgPool2d(1), nn.Flatten(), nn.Linear(64, dim),
+        )  # fmt: skip
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(3, 1, 1), persistent=False)
+
+    def crops(self, image: Tensor, box: Tensor) -> Tensor:
+        """(B, 3, size, size) normalised crops, the network's input."""
+        from torchvision.ops import roi_align
+
+        b, _, h, w = image.shape
+        x1, y1, x2, y2 = (box[:, i] * s for i, s in enumerate((w, h, w, h)))
+        side = (torch.maximum(x2 - x1, y2 - y1) * (1 + 2 * self.context)).clamp(min=4.0)
+        cx, cy = (x1 + x2) / 2, (y1 + y2) / 2
+        rois = torch.stack([torch.arange(b, dtype=image.dtype, device=image.device), cx - side / 2, cy - side / 2, cx + side / 2, cy + side / 2], 1)
+        return roi_align((image - self.mean) / self.std, rois, output_size=self.size, spatial_scale=1.0, sampling_ratio=2, aligned=True)
+
+    def forward(self, image: Tensor, box: Tensor) -> Tensor:
+        seen = ((box[:, 2] > box[:, 0]) & (box[:, 3] > box[:, 1])).to(image.dtype)
+        return self.net(self.crops(image, box)) * seen[:, None]
+
+
 class ObservationFusion(nn.Module):
     """Image features, an embedding of the state entries the policy reads (`state_index`: the target box
     and the feasible-action mask, and the pose or the target's distance when asked) and, with

@@ -41,7 +41,9 @@ class AODBCConfig(PreTrainedConfig):
     home), `use_identity` (an embedding of the target's instance, from the task string) and `history`
     (that many past frames and actions: "BC + history"). `use_image=false` builds
     no image encoder: the image-free reference policy. `random_shift=K` moves each training image by up to
-    K pixels (augmentation; never at evaluation). `optimal_set_loss` trains on every action the exact expert
+    K pixels (augmentation; never at evaluation). `target_crop=S` adds an S x S crop of the image
+    around the target's box, encoded by its own small CNN (a target-centred view; with `use_image=false`
+    the crop is the only view). `optimal_set_loss` trains on every action the exact expert
     finds optimal at the frame (`observation.optimal_actions`, `aod dataset export --optimal-actions`):
     the loss is -log of the probability the policy puts on that set, so ties need not be broken the
     trajectory's way; that column is a label, never an input.
@@ -56,6 +58,10 @@ class AODBCConfig(PreTrainedConfig):
     use_image: bool = True
     # Pixels each training image is moved by at most (DrQ's random shift; 0: off); evaluation never shifts.
     random_shift: int = ranged(0, NON_NEGATIVE_INT)
+    # Side in pixels of a crop of the image around the target's box (the box's longer side x 2, resampled),
+    # encoded by its own small CNN beside the whole image: a target-centred view (0: off). Needs pixels.
+    target_crop: int = ranged(0, NON_NEGATIVE_INT)
+    target_crop_dim: int = ranged(64, COUNT)
     # true: the label is the set of optimal actions, not the trajectory's one pick among ties (29 % of the main
     # job's frames have several): the policy need not learn which way the expert broke a tie
     optimal_set_loss: bool = False
@@ -98,6 +104,8 @@ class AODBCConfig(PreTrainedConfig):
         check_encoder_name(self.encoder)
         if self.random_shift and not self.use_image:
             raise ConfigFieldError("--policy.random_shift augments images: a policy with --policy.use_image=false reads none")
+        if 0 < self.target_crop < 4:
+            raise ConfigFieldError(f"--policy.target_crop must be 0 (off) or at least 4 pixels, got {self.target_crop}")
         GFEConfig(self.gfe_n_step, self.gfe_time_unit, self.gfe_tau)  # fails early on a bad setting
 
     def gfe_config(self) -> GFEConfig:
@@ -126,6 +134,8 @@ class AODBCConfig(PreTrainedConfig):
             raise AODInputError("aod_bc needs observation.image or observation.view_features in the dataset")
         if self.robot_state_feature is None:
             raise AODInputError("aod_bc needs observation.state (target box, feasible moves, pose)")
+        if self.target_crop and "observation.image" not in self.input_features:
+            raise AODInputError("aod_bc: --policy.target_crop crops observation.image around the box: the dataset has no observation.image")
 
     @property
     def observation_delta_indices(self) -> list[int] | None:

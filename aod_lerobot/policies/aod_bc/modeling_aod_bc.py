@@ -6,14 +6,15 @@ from collections import deque
 
 import torch
 import torch.nn.functional as F  # noqa: N812
+from lerobot.configs import NormalizationMode
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor, nn
 
-from aod_lerobot.avdb.state import OBS_OPTIMAL, state_inputs
+from aod_lerobot.avdb.state import BOX, OBS_OPTIMAL, state_inputs
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.policies.aod_bc.configuration_aod_bc import AODBCConfig
 from aod_lerobot.policies.checks import check_dataset
-from aod_lerobot.policies.encoders import TargetIdentity, build_policy_encoder, random_shift, target_ids
+from aod_lerobot.policies.encoders import TargetCrop, TargetIdentity, build_policy_encoder, random_shift, target_ids
 from aod_lerobot.policies.saved import LoadsFromOwnFolder
 
 OBS_IMAGE = "observation.image"
@@ -39,9 +40,23 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
         self.on_features = OBS_IMAGE_FEATURES in config.input_features
         # One image normalisation (ImageNet's, inside ImageEncoder) on pixels and in the feature cache.
         self.backbone = build_policy_encoder(config, config.freeze_backbone or self.on_features, from_saved) if config.use_image else None
-        img_dim = self.image_dim
         if config.random_shift and self.on_features:
             raise AODInputError("aod_bc: --policy.random_shift moves images, but the dataset holds per-image features (observation.view_features)")
+        if config.target_crop and self.on_features:
+            raise AODInputError("aod_bc: --policy.target_crop crops the image around the box, but the dataset holds per-image features "
+                                "(observation.view_features): train it on a dataset with observation.image")  # fmt: skip
+        self.crop = TargetCrop(config.target_crop, config.target_crop_dim) if config.target_crop else None
+        if self.crop is not None:
+            # The preprocessor hands the state over normalised (MEAN_STD): the crop needs the box in image
+            # coordinates, so the box columns' statistics are kept with the weights (saved, loaded with them).
+            mean, std = torch.zeros(4), torch.ones(4)
+            stats = (getattr(dataset_meta, "stats", None) or {}).get(OBS_STATE)
+            if stats is not None and config.normalization_mapping.get("STATE") == NormalizationMode.MEAN_STD:
+                mean = torch.as_tensor(stats["mean"], dtype=torch.float32).reshape(-1)[BOX].clone()
+                std = torch.as_tensor(stats["std"], dtype=torch.float32).reshape(-1)[BOX] + 1e-8  # lerobot's eps
+            self.register_buffer("box_mean", mean)
+            self.register_buffer("box_std", std)
+        img_dim = self.image_dim + (config.target_crop_dim if self.crop is not None else 0)
         index = state_inputs(config.use_pose, config.use_distance)
         self.register_buffer("state_index", torch.tensor(index, dtype=torch.long), persistent=False)
         self.state_mlp = nn.Sequential(nn.Linear(len(index), config.state_feature_dim), nn.ReLU())
@@ -91,20 +106,25 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
         return self.backbone
 
     def frame_features(self, batch: dict[str, Tensor]) -> Tensor:
-        """(..., image features + state embedding) of every frame the batch holds."""
+        """(..., image features + target crop features + state embedding) of every frame the batch holds."""
         state = batch[OBS_STATE].index_select(-1, self.state_index)
-        if self.backbone is None:
-            return self.state_mlp(state)
-        if OBS_IMAGE_FEATURES in batch:
-            image_features = batch[OBS_IMAGE_FEATURES]
-        else:
+        parts = []
+        if self.backbone is not None and OBS_IMAGE_FEATURES in batch:
+            parts.append(batch[OBS_IMAGE_FEATURES])
+        elif self.backbone is not None:
             image = batch[OBS_IMAGE]
             lead = image.shape[:-3]
             flat = image.reshape(-1, *image.shape[-3:])
             if self.training:
                 flat = random_shift(flat, self.config.random_shift)
-            image_features = self.backbone(flat).reshape(*lead, -1)
-        return torch.cat([image_features, self.state_mlp(state)], dim=-1)
+            parts.append(self.backbone(flat).reshape(*lead, -1))
+        if self.crop is not None:
+            # From the unshifted image: the box locates the target in it as the env gave it.
+            image = batch[OBS_IMAGE]
+            lead = image.shape[:-3]
+            box = (batch[OBS_STATE][..., BOX] * self.box_std + self.box_mean).reshape(-1, 4)
+            parts.append(self.crop(image.reshape(-1, *image.shape[-3:]), box).reshape(*lead, -1))
+        return torch.cat([*parts, self.state_mlp(state)], dim=-1)
 
     def _head(self, frames: Tensor, past_actions: Tensor | None, batch: dict[str, Tensor]) -> Tensor:
         """frames (B, h + 1, F) oldest first, past_actions (B, h, n_actions) -> logits."""
