@@ -64,13 +64,13 @@ def test_tiny_profile_end_to_end_on_a_local_ray_cluster_and_resumable(tmp_path: 
     again = run_reproduce(tmp_path / "clone_work", profile, [0], keep=keep, progress=False, command="aod reproduce --profile tiny")
     assert not (tmp_path / "clone_work" / "scenes").exists() and "## Fig. 9" in again.read_text()
     assert (keep / "figures" / "episode_Ours.png").read_bytes() == kept_fig9
-    # A changed evaluation setting redoes the evaluations (and the report), never a training.
-    changed = tmp_path / "tiny5.json"
-    changed.write_text(json.dumps({**json.loads(Path(profile.source).read_text()), "tasks_per_scene": 5}))
+    # A changed evaluation setting runs the evaluations it names, never a training (which fields move which
+    # keys: test_step_keys_move_with_every_setting_that_changes_a_steps_output).
+    changed = tmp_path / "tiny_bc_all.json"
+    changed.write_text(json.dumps({**json.loads(Path(profile.source).read_text()), "all_tasks_rows": ["Ours", "BC"]}))
     plan = build_plan(out, load_profile(changed), [0], keep=keep)
     plan.run(progress=False)
-    redone = set(plan.steps) - set(plan.reused)
-    assert redone and all("/eval/" in name for name in redone)
+    assert set(plan.steps) - set(plan.reused) == {"seed0/eval/BC/ke_all", "seed0/eval/BC/ue_all"}
 
 
 def test_profile_errors_name_the_file_and_field(tmp_path: Path) -> None:
