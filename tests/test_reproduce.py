@@ -328,3 +328,23 @@ def test_kept_rows_read_the_paper_inputs_unless_their_flags_say_otherwise(tmp_pa
         elif row.train == "gail":
             assert _last(step.fn.args[3], "--policy.use_distance") == asked and _last(step.fn.args[3], "--policy.init_from_bc"), row.row
     assert any(r.train == "bc" and _last(list(r.flags), "--policy.use_distance") == "true" for r in study.rows)
+
+
+def test_a_study_row_on_the_classifier_trunk_waits_for_the_studys_classifier(tmp_path: Path) -> None:
+    """`{classifier}` in a bc row's flags: the study trains its instance classifier once (`classifier_steps`),
+    the row depends on it and names its folder; a study that names it without `classifier_steps` is refused."""
+    data = json.loads(Path(load_plan_file("tiny_study").source).read_text())
+    trunk = ["--policy.encoder=classifier", "--policy.pretrained_backbone_weights={classifier}", "--policy.freeze_backbone=true"]
+    data["rows"] = [data["rows"][0], {"row": "BC on the classifier", "train": "bc", "steps": 5, "flags": trunk}]
+    path = tmp_path / "trunk.json"
+    path.write_text(json.dumps(data))
+    with pytest.raises(AODInputError, match=r"trunk.json: row 'BC on the classifier' names \{classifier\}.*'classifier_steps'"):
+        load_plan_file(path)
+    path.write_text(json.dumps({**data, "classifier_steps": 7}))
+    plan = build_study_plan(tmp_path / "out", load_plan_file(path), [0])
+    assert plan.steps["classifier"].settings == {"steps": 7} and plan.steps["classifier"].deps == ["scenes"]
+    row = plan.steps["seed0/BC_on_the_classifier"]
+    assert "classifier" in row.deps and f"--policy.pretrained_backbone_weights={tmp_path / 'out' / 'classifier'}" in row.fn.args[6]
+    assert "classifier" not in plan.steps["seed0/BC"].deps
+    path.write_text(json.dumps({**data, "classifier_steps": 7, "rows": data["rows"][:1]}))
+    assert "classifier" not in build_study_plan(tmp_path / "out2", load_plan_file(path), [0]).steps

@@ -5,7 +5,8 @@ one split's optimal expert data, each trained per seed and evaluated on every ta
 (and a sample of the train scans', for the train-to-test gap). A row is one of
 - `bc`: stock lerobot-train of `aod_bc` on the image dataset (`steps`, `batch_size`, its `flags`), on the
   paper's inputs unless its flags add others (`--policy.use_distance=true`: a study's rows keep their
-  meaning whatever the library's defaults);
+  meaning whatever the library's defaults); `{classifier}` in its flags is the folder of the study's instance
+  classifier (trained once, `classifier_steps`), e.g. for a BC on that classifier's frozen trunk;
 - `gail`: GAIL-AOD started as the `bc` row `start` names (`--policy.init_from_bc`, on a dataset of that
   BC encoder's features; the generator reads that BC's inputs), then `frames` env frames of `aod train
   gail`; `--policy.*` flags build the generator, the others steer the adversarial phase;
@@ -46,11 +47,16 @@ from aod_lerobot.reproduce.steps import (
     image_dataset_root,
     lerobot_train,
     slug,
+    train_classifier,
 )
 
 TRAINERS = ("bc", "gail", "dagger", "eval")
 # A bc row with this flag trains on the image dataset exported with the exact expert's optimal actions.
 SET_LOSS = "--policy.optimal_set_loss=true"
+# In a row's flags, the folder of the study's instance classifier (`aod train classifier` on the train scans,
+# `classifier_steps` steps): e.g. `--policy.encoder=classifier --policy.pretrained_backbone_weights={classifier}
+# --policy.freeze_backbone=true`, a BC on the classifier's frozen trunk. The row then waits for that step.
+CLASSIFIER = "{classifier}"
 PARTS = ("train", "ke", "ue")
 
 
@@ -91,6 +97,7 @@ class Study:
     gail_lstm: int = required(COUNT)
     reference: str = ""  # the row every other is compared with (Δ)
     train_homes: int | None = ranged(None, optional(COUNT))  # train on the split's first N train scans (a scaling point)
+    classifier_steps: int | None = ranged(None, optional(COUNT))  # the instance classifier that `{classifier}` in a row's flags names
     rows: tuple[StudyRow, ...] = ()
     source: str = ""
 
@@ -106,7 +113,7 @@ def load_study(path: Path) -> Study:
     except json.JSONDecodeError as exc:
         raise AODInputError(f"{path}: not valid JSON ({exc})") from exc
     names = {f.name for f in fields(Study)} - {"source"}
-    unknown, missing = sorted(set(data) - names), sorted(names - set(data) - {"reference", "train_homes"})
+    unknown, missing = sorted(set(data) - names), sorted(names - set(data) - {"reference", "train_homes", "classifier_steps"})
     if unknown or missing:
         raise AODInputError(f"{path}: " + "; ".join(x for x in (unknown and f"unknown field(s) {unknown}", missing and f"missing field(s) {missing}") if x))
     from aod_lerobot.avdb.synth.generate import load_split
@@ -134,6 +141,8 @@ def load_study(path: Path) -> Study:
         row = StudyRow(**{**raw, "flags": tuple(raw.get("flags", ()))})
         _check_row(where, row, {r.row: r for r in rows})
         rows.append(row)
+    if data.get("classifier_steps") is None and (named := [r.row for r in rows if any(CLASSIFIER in f for f in r.flags)]):
+        raise AODInputError(f"{path}: row {named[0]!r} names {CLASSIFIER} in its flags: the study needs field 'classifier_steps'")
     if data.get("reference") and data["reference"] not in {r.row for r in rows}:
         raise AODInputError(f"{path}: field 'reference' must name a row, got {data['reference']!r}")
     return Study(**{**data, "resolution": tuple(data["resolution"]), "rows": tuple(rows), "source": str(path)})
@@ -177,6 +186,8 @@ def build_study_plan(out: Path, s: Study, seeds: list[int], *, keep: Path | None
         plan.add("dataset/images_optimal_sets", {"resolution": s.resolution}, ["expert/optimal"], partial(image_dataset, out, s, True),
                  [image_sets / "meta" / "info.json"])  # fmt: skip
     cache = f"--feature_cache_dir={out / 'feature_cache'}"
+    if any(CLASSIFIER in f for row in s.rows for f in row.flags):
+        plan.add("classifier", {"steps": s.classifier_steps}, ["scenes"], partial(train_classifier, out, s), [out / "classifier" / "metrics.json"])
     for seed in seeds:
         d = out / f"seed{seed}"
         for row in s.rows:
@@ -184,9 +195,10 @@ def build_study_plan(out: Path, s: Study, seeds: list[int], *, keep: Path | None
             settings = {"train": row.train, "start": row.start, "steps": row.steps, "frames": row.frames, "flags": list(row.flags), "seed": seed}
             if row.train == "bc":
                 data, step = (image_sets, "dataset/images_optimal_sets") if SET_LOSS in row.flags else (images, "dataset/images")
-                flags = ["--policy.use_cmg_feature=false", *PAPER_INPUTS, *row.flags]
+                flags = ["--policy.use_cmg_feature=false", *PAPER_INPUTS, *(f.replace(CLASSIFIER, str(out / "classifier")) for f in row.flags)]
                 train = partial(lerobot_train, "aod_bc", data, run, row.steps, row.batch_size, seed, flags)
-                plan.add(name, {**settings, "batch": row.batch_size}, [step], train, [run / WEIGHTS])
+                deps = [step, "classifier"] if any(CLASSIFIER in f for f in row.flags) else [step]
+                plan.add(name, {**settings, "batch": row.batch_size}, deps, train, [run / WEIGHTS])
             elif row.train == "gail":
                 bc = d / slug(row.start) / CHECKPOINT
                 feats, root = f"seed{seed}/features/{slug(row.start)}", d / "lerobot" / f"features_{slug(row.start)}"
