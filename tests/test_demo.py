@@ -25,6 +25,9 @@ def test_main_job_end_to_end_on_a_tiny_split(tmp_path: Path) -> None:
     assert json.loads((out / "eval" / "ours_ke" / "results.json").read_text())["policy"].endswith("+cmg")
     for run in ("bc", "gail_warm", "gail"):
         assert (out / run / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
+        # The default inputs read the target's distance; GAIL-AOD, started as the BC, takes the BC's.
+        assert json.loads((out / run / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text())["use_distance"] is True
+    assert json.loads((out / "bc.recipe.json").read_text())["use_distance"] is True
     assert (out / "gail" / "val_sr.png").is_file() and (out / "gail" / "gauges.png").is_file()
     warm = [json.loads(x) for x in (out / "gail_warm" / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in warm if r["kind"] == "warm"][-1] == cfg.gail_warm_steps and [r["kind"] for r in warm][-1] == "val"
