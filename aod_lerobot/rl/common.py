@@ -151,6 +151,7 @@ def collector_for(cfg: RLTrainConfig, env: object, policy_module: object, env_fn
             from torchrl.collectors.distributed import RayCollector
         except ImportError as exc:  # pragma: no cover - depends on the optional extra
             raise AODInputError("--collector.distributed=ray needs ray (pip install 'aod_lerobot[ray]')") from exc
+        _allow_slow_ray_workers()
         return RayCollector([env_fn] * c.num_workers, policy_module, frames_per_batch=c.frames_per_batch, total_frames=total,
                             num_collectors=c.num_workers, collector_kwargs={"reset_at_each_iter": True})  # fmt: skip
     if c.num_workers > 1:
@@ -158,6 +159,21 @@ def collector_for(cfg: RLTrainConfig, env: object, policy_module: object, env_fn
             raise AODInputError("--collector.num_workers > 1 needs an env factory")
         return MultiSyncCollector([env_fn] * c.num_workers, policy_module, frames_per_batch=c.frames_per_batch, total_frames=total, reset_at_each_iter=True)
     return Collector(env, policy_module, frames_per_batch=c.frames_per_batch, total_frames=total, reset_at_each_iter=True)
+
+
+def _allow_slow_ray_workers(seconds: float = 600.0) -> None:
+    """torchrl 0.14's Ray weight sync waits 60 s (`weight_update._ray._DIST_TIMEOUT`) for every worker to join
+    its process group, and a worker first imports torch, torchrl and this package and builds its env: on a
+    loaded 2-core machine that took longer, and the run died with a DistStoreError before its first batch.
+    The wait is only an upper bound, so a longer one costs nothing when workers are quick."""
+    from datetime import timedelta
+
+    try:
+        from torchrl.weight_update import _ray
+    except ImportError:  # pragma: no cover - another torchrl layout: its own default stands
+        return
+    if isinstance(getattr(_ray, "_DIST_TIMEOUT", None), timedelta):
+        _ray._DIST_TIMEOUT = max(_ray._DIST_TIMEOUT, timedelta(seconds=seconds))
 
 
 def iteration_seed(seed: int, step: int, collector: object) -> None:
