@@ -79,6 +79,11 @@ class StudyRow:
     def parts(self) -> tuple[str, ...]:
         return ("ke",) if self.carried else PARTS
 
+    @property
+    def names_classifier(self) -> bool:
+        """Whether its flags name the study's instance classifier (`{classifier}`)."""
+        return any(CLASSIFIER in f for f in self.flags)
+
 
 @dataclass(frozen=True)
 class Study:
@@ -141,7 +146,7 @@ def load_study(path: Path) -> Study:
         row = StudyRow(**{**raw, "flags": tuple(raw.get("flags", ()))})
         _check_row(where, row, {r.row: r for r in rows})
         rows.append(row)
-    if data.get("classifier_steps") is None and (named := [r.row for r in rows if any(CLASSIFIER in f for f in r.flags)]):
+    if data.get("classifier_steps") is None and (named := [r.row for r in rows if r.names_classifier]):
         raise AODInputError(f"{path}: row {named[0]!r} names {CLASSIFIER} in its flags: the study needs field 'classifier_steps'")
     if data.get("reference") and data["reference"] not in {r.row for r in rows}:
         raise AODInputError(f"{path}: field 'reference' must name a row, got {data['reference']!r}")
@@ -186,7 +191,7 @@ def build_study_plan(out: Path, s: Study, seeds: list[int], *, keep: Path | None
         plan.add("dataset/images_optimal_sets", {"resolution": s.resolution}, ["expert/optimal"], partial(image_dataset, out, s, True),
                  [image_sets / "meta" / "info.json"])  # fmt: skip
     cache = f"--feature_cache_dir={out / 'feature_cache'}"
-    if any(CLASSIFIER in f for row in s.rows for f in row.flags):
+    if any(row.names_classifier for row in s.rows):
         plan.add("classifier", {"steps": s.classifier_steps}, ["scenes"], partial(train_classifier, out, s), [out / "classifier" / "metrics.json"])
     for seed in seeds:
         d = out / f"seed{seed}"
@@ -197,7 +202,7 @@ def build_study_plan(out: Path, s: Study, seeds: list[int], *, keep: Path | None
                 data, step = (image_sets, "dataset/images_optimal_sets") if SET_LOSS in row.flags else (images, "dataset/images")
                 flags = ["--policy.use_cmg_feature=false", *PAPER_INPUTS, *(f.replace(CLASSIFIER, str(out / "classifier")) for f in row.flags)]
                 train = partial(lerobot_train, "aod_bc", data, run, row.steps, row.batch_size, seed, flags)
-                deps = [step, "classifier"] if any(CLASSIFIER in f for f in row.flags) else [step]
+                deps = [step, "classifier"] if row.names_classifier else [step]
                 plan.add(name, {**settings, "batch": row.batch_size}, deps, train, [run / WEIGHTS])
             elif row.train == "gail":
                 bc = d / slug(row.start) / CHECKPOINT
