@@ -332,7 +332,8 @@ def test_kept_rows_read_the_paper_inputs_unless_their_flags_say_otherwise(tmp_pa
 
 def test_a_study_row_on_the_classifier_trunk_waits_for_the_studys_classifier(tmp_path: Path) -> None:
     """`{classifier}` in a bc row's flags: the study trains its instance classifier once (`classifier_steps`),
-    the row depends on it and names its folder; a study that names it without `classifier_steps` is refused."""
+    the row depends on it and names its folder; a study that names it without `classifier_steps`, or in a row
+    that is not bc, is refused."""
     data = json.loads(Path(load_plan_file("tiny_study").source).read_text())
     trunk = ["--policy.encoder=classifier", "--policy.pretrained_backbone_weights={classifier}", "--policy.freeze_backbone=true"]
     data["rows"] = [data["rows"][0], {"row": "BC on the classifier", "train": "bc", "steps": 5, "flags": trunk}]
@@ -348,3 +349,8 @@ def test_a_study_row_on_the_classifier_trunk_waits_for_the_studys_classifier(tmp
     assert "classifier" not in plan.steps["seed0/BC"].deps
     path.write_text(json.dumps({**data, "classifier_steps": 7, "rows": data["rows"][:1]}))
     assert "classifier" not in build_study_plan(tmp_path / "out2", load_plan_file(path), [0]).steps
+    # Only a bc row's flags have it replaced: a dagger row naming it would hand the literal to its trainer.
+    dagger = {"row": "DAgger", "train": "dagger", "start": data["rows"][0]["row"], "steps": 2, "flags": ["--policy.path={classifier}"]}
+    path.write_text(json.dumps({**data, "classifier_steps": 7, "rows": [data["rows"][0], dagger]}))
+    with pytest.raises(AODInputError, match=r"trunk.json: row 'DAgger': \{classifier\} in field 'flags' is for a bc row"):
+        load_plan_file(path)

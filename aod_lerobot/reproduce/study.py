@@ -168,6 +168,9 @@ def _check_row(where: str, row: StudyRow, before: dict[str, StudyRow]) -> None:
         raise AODInputError(f"{where}: field {need!r} must be an integer >= 1, got {getattr(row, need)!r}")
     if not all(isinstance(f, str) and f.startswith("--") for f in row.flags):
         raise AODInputError(f"{where}: field 'flags' must be a list of --flag=value strings, got {list(row.flags)!r}")
+    if row.names_classifier and row.train != "bc":
+        # Only a bc row's flags have {classifier} replaced: elsewhere the literal would reach the trainer as a path.
+        raise AODInputError(f"{where}: {CLASSIFIER} in field 'flags' is for a bc row (train: bc), got train {row.train!r}")
     if row.mode not in CMG_MODES:
         raise AODInputError(f"{where}: field 'mode' must be one of {', '.join(CMG_MODES)}, got {row.mode!r}")
     if not UNIT.contains(row.u_th):
