@@ -106,6 +106,22 @@ def test_resume_equals_an_uninterrupted_run_and_the_export_trains_in_lerobot(bc_
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
 
 
+def test_validation_leaves_every_module_training_as_it_found_it(bc_checkpoint: Path, synth_root: Path) -> None:
+    """A validation point runs the policy in eval mode, then hands it back as it was: a policy that went on in
+    eval mode would train every later update without its dropout (and a resumed run would differ from an
+    uninterrupted one: test_an_interrupted_aod_train_step_goes_on_from_its_last_checkpoint)."""
+    from aod_lerobot.eval.agents import LeRobotAgent
+    from aod_lerobot.rl.validation import validate
+
+    agent = LeRobotAgent(bc_checkpoint)
+    policy = agent.policy
+    policy.train()
+    policy.encoder.eval()  # a frozen encoder under a training policy
+    modes = [m.training for m in policy.modules()]
+    validate(policy, agent.pre, agent.post, [synth_root / "Home_001_1"], 2, 0)
+    assert [m.training for m in policy.modules()] == modes and policy.training and not policy.encoder.training
+
+
 def test_gail_aod_trains_on_windows_of_its_own_rollouts(gail_dataset: Path, synth_root: Path, tmp_path: Path) -> None:
     small = ["--policy.lstm_hidden_size=32", "--policy.head_hidden_dim=32", "--policy.discriminator_hidden_dim=32", "--policy.image_feature_dim=32"]
     ckpt = _train(["--policy.type=gail_aod", "--policy.push_to_hub=false", *small, "--policy.window=4", "--dataset.repo_id=local/gail_test",

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 from aod_lerobot.demo import DemoConfig, run_demo
@@ -35,8 +36,25 @@ def test_main_job_end_to_end_on_a_tiny_split(tmp_path: Path) -> None:
     assert meta["image_features"]["weights"] == str(out / "bc" / "checkpoints" / "last" / "pretrained_model") and meta["cmg_feature"]
     assert set(json.loads((out / "stage_times.json").read_text())) >= {"scenes", "BC (lerobot-train)", "evaluation"}
     assert (out / "pictures" / "expert_longest_path.png").is_file()
-    # A second run reuses only what matches: the datasets stay, a changed training length retrains.
-    dataset_mtime = (out / "lerobot" / "aod_optimal_demo" / "meta" / "info.json").stat().st_mtime
-    run_demo(DemoConfig(**{**cfg.__dict__, "gail_steps": 2}))
-    assert (out / "lerobot" / "aod_optimal_demo" / "meta" / "info.json").stat().st_mtime == dataset_mtime
-    assert json.loads((out / "gail.recipe.json").read_text())["gail_steps"] == 2
+    # Each artefact's recipe holds the recipes of what it was made from, so a change upstream retrains downstream
+    # (the reuse itself: test_a_training_reruns_only_when_its_recipe_changes).
+    recipe = {name: json.loads((out / path).read_text()) for name, path in (("data", "lerobot/aod_optimal_demo.recipe.json"), ("bc", "bc.recipe.json"),
+              ("features", "lerobot/aod_optimal_demo_features.recipe.json"), ("gail", "gail.recipe.json"))}  # fmt: skip
+    assert recipe["bc"]["dataset"] == recipe["data"] and recipe["features"] == {**recipe["features"], "dataset": recipe["data"], "bc": recipe["bc"]}
+    assert recipe["gail"]["features"] == recipe["features"] and recipe["gail"]["gail_steps"] == cfg.gail_steps
+
+
+def test_a_training_reruns_only_when_its_recipe_changes(tmp_path: Path) -> None:
+    """The main job's rule for every dataset and checkpoint: a second run with the same recipe reuses it, a
+    changed one makes it again from a clean folder."""
+    from aod_lerobot.demo import _trained
+
+    run, calls = tmp_path / "run", tmp_path / "calls"
+    write = (f"import pathlib; p = pathlib.Path({str(run)!r}) / 'checkpoints/last/pretrained_model'; p.mkdir(parents=True); "
+             f"(p / 'model.safetensors').write_bytes(b'w'); open({str(calls)!r}, 'a').write('x')")  # fmt: skip
+    cmd = [sys.executable, "-c", write]  # the trainer refuses an existing folder, as this one does (mkdir)
+    ckpt = _trained(run, {"steps": 2}, cmd, tmp_path / "log", "train")
+    assert ckpt == run / "checkpoints" / "last" / "pretrained_model" and calls.read_text() == "x"
+    assert _trained(run, {"steps": 2}, cmd, tmp_path / "log", "train") == ckpt and calls.read_text() == "x"
+    _trained(run, {"steps": 3}, cmd, tmp_path / "log", "train")
+    assert calls.read_text() == "xx" and json.loads((tmp_path / "run.recipe.json").read_text()) == {"steps": 3}

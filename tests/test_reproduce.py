@@ -4,10 +4,12 @@ what is finished and redoes only what a changed setting touches."""
 from __future__ import annotations
 
 import json
+import shutil
 from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+import torch
 
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.reproduce import load_profile
@@ -354,3 +356,64 @@ def test_a_study_row_on_the_classifier_trunk_waits_for_the_studys_classifier(tmp
     path.write_text(json.dumps({**data, "classifier_steps": 7, "rows": [data["rows"][0], dagger]}))
     with pytest.raises(AODInputError, match=r"trunk.json: row 'DAgger': \{classifier\} in field 'flags' is for a bc row"):
         load_plan_file(path)
+
+
+def _cut_back(run: Path, step: int) -> None:
+    """`run` as a kill right after its checkpoint of `step` leaves it: later checkpoints gone, `last` at `step`."""
+    ckpts = run / "checkpoints"
+    for d in ckpts.iterdir():
+        if d.name != "last" and int(d.name) > step:
+            shutil.rmtree(d)
+    (ckpts / "last").unlink()
+    (ckpts / "last").symlink_to(next(d.name for d in ckpts.iterdir() if d.name != "last" and int(d.name) == step))
+
+
+def test_an_interrupted_training_step_goes_on_from_its_last_checkpoint(bc_dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A plan's lerobot-train step saves every RESUME_EVERY steps; run again after an interruption it resumes
+    from the last checkpoint, and never from a checkpoint that other settings made. lerobot's resume is
+    sample-exact, so a policy without random ops ends with the uninterrupted run's weights bit for bit (with
+    dropout it would not: the resumed dataloader draws its base seed after the RNG state is restored)."""
+    from safetensors.torch import load_file
+
+    from aod_lerobot.reproduce import steps
+
+    monkeypatch.setattr(steps, "RESUME_EVERY", 2)
+    flags = ["--policy.use_cmg_feature=false", "--num_workers=0", "--policy.dropout=0"]
+    whole = steps.lerobot_train("aod_bc", bc_dataset, tmp_path / "whole", 4, 8, 0, flags)
+    assert "resumed_from" not in whole
+    run = tmp_path / "cut"
+    steps.lerobot_train("aod_bc", bc_dataset, run, 4, 8, 0, flags)
+    _cut_back(run, 2)
+    assert steps.lerobot_train("aod_bc", bc_dataset, run, 4, 8, 0, flags)["resumed_from"] == 2
+    got, want = load_file(run / steps.WEIGHTS), load_file(tmp_path / "whole" / steps.WEIGHTS)
+    assert got.keys() == want.keys() and all(torch.equal(got[k], want[k]) for k in want)
+    assert "resumed: lerobot-train" in (tmp_path / "cut.log").read_text()
+    _cut_back(run, 2)  # another seed is another training: it starts afresh
+    assert "resumed_from" not in steps.lerobot_train("aod_bc", bc_dataset, run, 4, 8, 1, flags)
+
+
+def test_an_interrupted_aod_train_step_goes_on_from_its_last_checkpoint(bc_checkpoint: Path, synth_root: Path, tmp_path: Path) -> None:
+    """The same for a plan's `aod train` step (here DAgger, whose resume is exact): it saves at each
+    validation and an interrupted one goes on from the last."""
+    from types import SimpleNamespace
+
+    from safetensors.torch import load_file
+
+    from aod_lerobot.reproduce import steps
+
+    out = tmp_path / "out"
+    (out / "scenes").mkdir(parents=True)
+    (out / "scenes" / "Home_001_1").symlink_to(synth_root / "Home_001_1")  # the tiny split's train scan
+    p = SimpleNamespace(split="tiny", resolution=(80, 45), val_tasks_per_scene=1)
+    flags = [f"--policy.path={bc_checkpoint}", f"--feature_cache_dir={tmp_path / 'cache'}", "--collector.num_envs=8", "--collector.frames_per_batch=64",
+             "--dagger.updates_per_iteration=5", "--dagger.batch_size=16"]  # fmt: skip
+    run = out / "seed0" / "dagger"
+    assert "resumed_from" not in steps.aod_train(out, p, "dagger", flags, run, 3, 0)
+    want = load_file(run / steps.WEIGHTS)
+    _cut_back(run, 2)
+    again = steps.aod_train(out, p, "dagger", flags, run, 3, 0)
+    assert again["resumed_from"] == 2 and json.loads((run / "checkpoints" / "last" / "training_state" / "training_step.json").read_text())["step"] == 3
+    got = load_file(run / steps.WEIGHTS)
+    for k in want:
+        torch.testing.assert_close(got[k], want[k], msg=k)
+    assert [v[0] for v in again["val_sr"]] == [0, 1, 2, 3]  # the curve goes on where the interrupted run's stopped

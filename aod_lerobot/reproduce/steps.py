@@ -20,6 +20,9 @@ from aod_lerobot.reproduce.profile import PlanSettings
 CHECKPOINT = Path("checkpoints") / "last" / "pretrained_model"
 WEIGHTS = CHECKPOINT / "model.safetensors"  # written last by a saved policy: a training's product
 ADT_TASKS = 5  # tasks per scan of the long-term harness that measure ADT for a row evaluated batched
+# lerobot-train steps between a training step's checkpoints: what an interrupted step resumes from (a many-homes
+# training is hours on 2 cores; a session is not). `aod train` steps save at each of their validations.
+RESUME_EVERY = 1000
 
 
 def sample_key(scene: str, start: str, target: str) -> int:
@@ -99,14 +102,15 @@ def feature_dataset(out: Path, p: PlanSettings, strategy: str, n: int, bc: Path,
 
 
 @contextmanager
-def _logged(log: Path, cmd: list[str]) -> Iterator[None]:
-    """Everything a training prints goes to `log` (the command it stands for on the first line), and
-    the logging handlers it installs go away with it, so that the plan's progress display stays one line."""
+def _logged(log: Path, cmd: list[str], append: bool = False) -> Iterator[None]:
+    """Everything a training prints goes to `log` (the command it stands for on the first line; a resumed
+    one's log goes on after the interrupted one's), and the logging handlers it installs go away with it, so
+    that the plan's progress display stays one line."""
     root = logging.getLogger()
     handlers, level = list(root.handlers), root.level
     log.parent.mkdir(parents=True, exist_ok=True)
-    with log.open("w") as fh, redirect_stdout(fh), redirect_stderr(fh):
-        fh.write(" ".join(cmd) + "\n")
+    with log.open("a" if append else "w") as fh, redirect_stdout(fh), redirect_stderr(fh):
+        fh.write(("resumed: " if append else "") + " ".join(cmd) + "\n")
         try:
             yield
         except BaseException as exc:
@@ -122,23 +126,45 @@ def _fresh(run: Path) -> None:
     run.parent.mkdir(parents=True, exist_ok=True)
 
 
+def _resume_or_start(run: Path, argv: list[str]) -> int | None:
+    """The step `run`'s last checkpoint holds when an interrupted run of these very `argv` left it (the trainer
+    then goes on from there: `--resume=true --config_path=...`); otherwise None, and `run` is emptied for a
+    fresh start. The argv are kept beside the run, so a checkpoint of other settings is never resumed."""
+    marker = run.with_name(run.name + ".argv.json")
+    state = run / "checkpoints" / "last" / "training_state" / "training_step.json"
+    if marker.is_file() and json.loads(marker.read_text()) == argv and state.is_file() and (run / CHECKPOINT / "train_config.json").is_file():
+        return int(json.loads(state.read_text())["step"])
+    _fresh(run)
+    tmp = marker.with_suffix(".tmp")
+    tmp.write_text(json.dumps(argv))
+    tmp.replace(marker)
+    return None
+
+
+def _resume_flags(run: Path) -> list[str]:
+    return ["--resume=true", f"--config_path={run / CHECKPOINT / 'train_config.json'}"]
+
+
 def lerobot_train(policy_type: str, dataset: Path, run: Path, steps: int, batch: int, seed: int, extra: list[str]) -> dict:
     """Stock lerobot-train, in this process: the same entry point as the console script (its `train`,
     after registering plugins), without paying its start-up per training."""
     from lerobot.scripts import lerobot_train as stock_train
     from lerobot.utils.import_utils import register_third_party_plugins
 
-    _fresh(run)
     cmd = lerobot_train_command(policy_type, dataset, "local/" + dataset.name, run, steps, batch, seed, extra)
-    saved = sys.argv
-    with _logged(run.with_name(run.name + ".log"), ["lerobot-train", *cmd[1:]]):
-        sys.argv = ["lerobot-train", *cmd[1:]]
+    argv = [*cmd[1:], f"--save_freq={min(steps, RESUME_EVERY)}"]  # the last flag wins
+    resumed = _resume_or_start(run, argv)
+    with _logged(run.with_name(run.name + ".log"), ["lerobot-train", *argv], append=resumed is not None):
+        saved = sys.argv
+        # lerobot's resume reads every setting from the checkpoint's train_config.json and its data order is
+        # sample-exact (dropout's masks after it are drawn afresh).
+        sys.argv = ["lerobot-train", *(argv if resumed is None else _resume_flags(run))]
         try:
             register_third_party_plugins()
             stock_train.train()
         finally:
             sys.argv = saved
-    return {"checkpoint": f"{run.parent.name}/{run.name}/{CHECKPOINT}"}
+    return {"checkpoint": f"{run.parent.name}/{run.name}/{CHECKPOINT}", **({"resumed_from": resumed} if resumed is not None else {})}
 
 
 def aod_train(out: Path, p: PlanSettings, algo: str, flags: list[str], run: Path, steps: int | None, seed: int, *, frames: int | None = None) -> dict:
@@ -146,21 +172,24 @@ def aod_train(out: Path, p: PlanSettings, algo: str, flags: list[str], run: Path
     from aod_lerobot.rl.logging import read_metrics
     from aod_lerobot.rl.train import main as train_main
 
-    _fresh(run)
     scans = json.dumps([str(x) for x in scans_of(out, p, "train")])
     w, h = p.resolution
     length = [f"--collector.total_frames={frames}"] if frames is not None else [f"--steps={steps}"]
     budget = frames // 4096 if frames is not None else steps
+    every = max(1, (budget or 4) // 8)
     argv = [*flags, f"--env.scene_dirs={scans}", f"--env.observation_width={w}", f"--env.observation_height={h}", *length,
-            f"--save_freq={max(1, budget or 1)}", f"--env_eval_freq={max(1, (budget or 4) // 8)}", f"--eval_tasks_per_scene={p.val_tasks_per_scene}",
-            f"--output_dir={run}", f"--seed={seed}"]  # fmt: skip
-    with _logged(run.with_name(run.name + ".log"), ["aod", "train", algo, *argv]):
-        train_main(algo, argv)
+            f"--save_freq={every}", f"--env_eval_freq={every}", f"--eval_tasks_per_scene={p.val_tasks_per_scene}", f"--output_dir={run}",
+            f"--seed={seed}"]  # fmt: skip
+    resumed = _resume_or_start(run, argv)
+    with _logged(run.with_name(run.name + ".log"), ["aod", "train", algo, *argv], append=resumed is not None):
+        # `aod train` refuses a resume whose settings differ from the checkpoint's; a DQN's replay buffer starts afresh.
+        train_main(algo, argv if resumed is None else _resume_flags(run))
     rows = read_metrics(run)
     val = [(r["step"], r["frames"], r["seconds"], r["sr"]) for r in rows if r.get("kind") == "val"]
     train = [r for r in rows if r.get("kind") == "train"]
     return {"checkpoint": str((run / CHECKPOINT).relative_to(out)), "val_sr": val, "frames": train[-1]["frames"] if train else 0,
-            "seconds": train[-1]["seconds"] if train else 0.0, "failures": _rollout_failures(train)}  # fmt: skip
+            "seconds": train[-1]["seconds"] if train else 0.0, "failures": _rollout_failures(train),
+            **({"resumed_from": resumed} if resumed is not None else {})}  # fmt: skip
 
 
 def _rollout_failures(train: list[dict]) -> dict:

@@ -19,8 +19,10 @@ def validate(
     takes one, from the live memory; memory decisions off: this is the policy's own SR). `envs` keeps
     the scans loaded between validation points; `image_features`, the frozen encoder's per-image
     features, spare running the encoder on every frame."""
+    # Each module's own mode, not the policy's: a trainer keeps a frozen encoder in eval mode under a policy in
+    # train mode, and validation must leave the next update as it found it.
+    modes = [(m, m.training) for m in policy.modules()]
     agent = LeRobotAgent.from_policy(policy, preprocessor, postprocessor)
-    was_training = policy.training
     try:
         runner = agent
         if agent.uses_cmg_feature:
@@ -30,7 +32,8 @@ def validate(
         summary, _ = run_long_term(runner, scans, tasks_per_scene=tasks_per_scene, seed=seed + VALIDATION_SEED_OFFSET, resolution=agent.resolution,
                                    progress=False, envs=envs, image_features=image_features)  # fmt: skip
     finally:
-        policy.train(was_training)
+        for module, training in modes:
+            module.training = training
         policy.reset()
     return summary
 
