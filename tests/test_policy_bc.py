@@ -24,6 +24,34 @@ def test_registered_with_lerobot() -> None:
         AODBCConfig(encoder="vit")
 
 
+def test_the_cnns_width_is_its_name_and_a_saved_policy_keeps_it(tmp_path: Path) -> None:
+    """`--policy.encoder=cnn:<width>`: the first layer's channels (the lever of encoder capacity); `cnn` is
+    `cnn:32`; the saved config alone rebuilds the width."""
+    from aod_lerobot.policies.encoders import build_encoder
+
+    def n_params(encoder: str) -> int:
+        return sum(p.numel() for p in build_encoder(encoder, 64)[0].parameters())
+
+    assert n_params("cnn") == n_params("cnn:32") and n_params("cnn:8") < n_params("cnn:16") < n_params("cnn") < n_params("cnn:64")
+    assert build_encoder("cnn:8", 64)[0].net[0].out_channels == 8
+    for bad in ("cnn:wide", "cnn:0", "classifier:7"):
+        with pytest.raises(ValueError, match="encoder"):
+            AODBCConfig(encoder=bad)
+    from lerobot.configs.types import FeatureType, PolicyFeature
+
+    from aod_lerobot.policies.aod_bc.modeling_aod_bc import AODBCPolicy
+
+    cfg = AODBCConfig(encoder="cnn:8", device="cpu")
+    cfg.input_features = {
+        "observation.image": PolicyFeature(FeatureType.VISUAL, (3, 45, 80)),
+        "observation.state": PolicyFeature(FeatureType.STATE, (STATE_DIM,)),
+    }
+    cfg.output_features = {"action": PolicyFeature(FeatureType.ACTION, (1,))}
+    AODBCPolicy(cfg).save_pretrained(tmp_path / "p")
+    again = AODBCPolicy.from_pretrained(tmp_path / "p")
+    assert again.config.encoder == "cnn:8" and again.backbone.backbone.net[0].out_channels == 8
+
+
 def test_lerobot_train_checkpoint_loads_and_acts(bc_checkpoint: Path, synth_root: Path) -> None:
     from aod_lerobot.envs import AODEnv
     from aod_lerobot.eval.agents import LeRobotAgent

@@ -41,25 +41,32 @@ IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
+CNN_WIDTH = 32  # SmallCNN's first layer's channels: `cnn` is `cnn:32`
+
+
 def check_encoder_name(encoder: str) -> None:
-    kind = encoder.split(":", 1)[0]
-    if kind not in ENCODER_KINDS or (kind not in ("cnn", "classifier") and not encoder.partition(":")[2]):
-        raise AODInputError(f"encoder must be 'cnn', 'classifier', 'torchvision:<name>' or 'timm:<name>', got {encoder!r}")
+    kind, _, name = encoder.partition(":")
+    if kind not in ENCODER_KINDS or (kind not in ("cnn", "classifier") and not name) or (kind == "classifier" and name):
+        raise AODInputError(f"encoder must be 'cnn', 'cnn:<width>', 'classifier', 'torchvision:<name>' or 'timm:<name>', got {encoder!r}")
+    if kind == "cnn" and name and not (name.isdigit() and int(name) >= 1):
+        raise AODInputError(f"encoder {encoder!r}: the width of 'cnn:<width>' is its first layer's channels, an integer >= 1 (default {CNN_WIDTH})")
 
 
 class SmallCNN(nn.Module):
-    """A compact encoder that trains from scratch on a CPU in minutes."""
+    """A compact encoder that trains from scratch on a CPU in minutes; `width` channels in its first layer,
+    doubling twice (32: 32, 64, 64, 128), the lever of how much of the train homes' views it can hold."""
 
-    def __init__(self, out_dim: int) -> None:
+    def __init__(self, out_dim: int, width: int = CNN_WIDTH) -> None:
         super().__init__()
+        w = width
         self.net = nn.Sequential(
-            nn.Conv2d(3, 32, 5, stride=2, padding=2), nn.ReLU(),
-            nn.Conv2d(32, 64, 3, stride=2, padding=1), nn.ReLU(),
-            nn.Conv2d(64, 64, 3, stride=2, padding=1), nn.ReLU(),
-            nn.Conv2d(64, 128, 3, stride=2, padding=1), nn.ReLU(),
+            nn.Conv2d(3, w, 5, stride=2, padding=2), nn.ReLU(),
+            nn.Conv2d(w, 2 * w, 3, stride=2, padding=1), nn.ReLU(),
+            nn.Conv2d(2 * w, 2 * w, 3, stride=2, padding=1), nn.ReLU(),
+            nn.Conv2d(2 * w, 4 * w, 3, stride=2, padding=1), nn.ReLU(),
             nn.AdaptiveAvgPool2d((2, 4)), nn.Flatten(),
         )  # fmt: skip
-        self.proj = nn.Linear(128 * 8, out_dim)
+        self.proj = nn.Linear(4 * w * 8, out_dim)
 
     def forward(self, x: Tensor) -> Tensor:
         return self.proj(self.net(x))
@@ -130,7 +137,7 @@ def build_encoder(encoder: str, out_dim: int, weights: str | None = None, freeze
     if kind == "classifier":
         model, dim = classifier_trunk(None, out_dim) if architecture_only else classifier_trunk(weights)
     elif kind == "cnn":
-        model: nn.Module = SmallCNN(out_dim)
+        model: nn.Module = SmallCNN(out_dim, int(name) if name else CNN_WIDTH)
         dim = out_dim
         if weights:
             load_backbone_weights(model, weights)
