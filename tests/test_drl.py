@@ -241,8 +241,10 @@ def test_a_c_variant_trains_its_classifier_first(synth_root: Path, tmp_path: Pat
 
 
 def test_dqn_learns_to_beat_random_on_a_small_scan(synth_root: Path, tmp_path: Path) -> None:
-    """A real, small run on the batched env: D3QN on the box reward, 500k frames, then the long-term
-    harness on the same scan's tasks against Random's SR on the very same task sequence."""
+    """A real, small run on the batched env: D3QN on the box reward, 200k frames, then the long-term
+    harness on the same scan's tasks against Random's SR on the very same task sequence. Batches of 64 give
+    four times the updates of the default 256 at the same sampled transitions per frame: 0.55-0.70 SR against
+    Random's 0.02-0.05 here (two task seeds, two training seeds), where 256 needed 500k frames."""
     from aod_lerobot.eval import make_agent, run_long_term
     from aod_lerobot.eval.agents import LeRobotAgent
 
@@ -250,8 +252,8 @@ def test_dqn_learns_to_beat_random_on_a_small_scan(synth_root: Path, tmp_path: P
     out = tmp_path / "d3qn"
     _run(["train", "dqn", "--policy.variant=d3qn", "--policy.encoder=cnn", "--policy.freeze_backbone=true", "--policy.image_feature_dim=16",
           "--policy.push_to_hub=false", f'--env.scene_dirs=["{scan}"]', "--env.observation_width=64", "--env.observation_height=36",
-          "--collector.num_envs=64", "--collector.total_frames=500000", "--dqn.init_random_frames=8000", "--dqn.annealing_frames=150000",
-          "--dqn.target_update_frames=10000", "--env_eval_freq=0", f"--output_dir={out}"])  # fmt: skip
+          "--collector.num_envs=64", "--collector.total_frames=200000", "--dqn.init_random_frames=4000", "--dqn.annealing_frames=60000",
+          "--dqn.target_update_frames=5000", "--dqn.batch_size=64", "--env_eval_freq=0", f"--output_dir={out}"])  # fmt: skip
     trained = LeRobotAgent(out / "checkpoints" / "last" / "pretrained_model")
     dqn, _ = run_long_term(trained, [scan], tasks_per_scene=60, seed=3, resolution=trained.resolution, progress=False)
     rnd, _ = run_long_term(make_agent("random", seed=3), [scan], tasks_per_scene=60, seed=3, resolution=trained.resolution, progress=False)
