@@ -417,3 +417,5 @@ def test_an_interrupted_aod_train_step_goes_on_from_its_last_checkpoint(bc_check
     for k in want:
         torch.testing.assert_close(got[k], want[k], msg=k)
     assert [v[0] for v in again["val_sr"]] == [0, 1, 2, 3]  # the curve goes on where the interrupted run's stopped
+    seconds = [v[2] for v in again["val_sr"]]
+    assert seconds == sorted(seconds) and seconds[3] > seconds[2] > 0  # and so does its clock (Fig. 7 against wall time)

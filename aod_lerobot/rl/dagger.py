@@ -160,7 +160,7 @@ def train_dagger(cfg: DAggerTrainConfig) -> Path:
                         extra_state={AGGREGATE_FILE: lambda path: torch.save(aggregate.state_dict(), path)})  # fmt: skip
     it = iter(collector)
     bar = tqdm(range(start + 1, cfg.steps + 1), desc=f"dagger {cfg.job_name}", unit="it", initial=start, total=cfg.steps)
-    t0 = time.perf_counter()
+    t0 = time.perf_counter() - book.log.seconds_before  # a resumed run's clock goes on
     try:
         for step in bar:
             iteration_seed(cfg.seed, step, collector)

@@ -65,7 +65,7 @@ def train_dqn(cfg: DQNTrainConfig) -> Path:
     book = IterationLog(cfg, policy, (preprocessor, postprocessor), run.scans, optimizers, start, features)
     it = iter(collector)
     frames = start * cfg.collector.frames_per_batch
-    t0 = time.perf_counter()
+    t0 = time.perf_counter() - book.log.seconds_before  # a resumed run's clock goes on
     try:
         for step in tqdm(range(start + 1, cfg.steps + 1), desc=f"{policy.config.variant} {cfg.job_name}", unit="it", initial=start, total=cfg.steps):
             iteration_seed(cfg.seed, step, collector)

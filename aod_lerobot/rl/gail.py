@@ -240,7 +240,7 @@ def train_gail(cfg: GAILTrainConfig) -> Path:
     book = IterationLog(cfg, policy, (preprocessor, postprocessor), run.scans, optimizers, start, features, extra_state=extra, append=warmed)
     it = iter(collector)
     bar = tqdm(range(start + 1, cfg.steps + 1), desc=f"gail {cfg.job_name}", unit="it", initial=start, total=cfg.steps)
-    t0 = time.perf_counter()
+    t0 = time.perf_counter() - book.log.seconds_before  # a resumed run's clock goes on
     try:
         for step in bar:
             iteration_seed(cfg.seed, step, collector)

@@ -19,6 +19,9 @@ class MetricsLog:
     def __init__(self, output_dir: Path, resume: bool = False, from_step: int | None = None) -> None:
         self.path = Path(output_dir) / METRICS_FILE
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        # The training time the kept lines already account for: a resumed run's clock goes on from it, so that a
+        # curve against wall time (Fig. 7) does not step back at the resume.
+        self.seconds_before = 0.0
         if not resume and self.path.exists():
             self.path.unlink()
         elif resume and from_step is not None and self.path.exists():
@@ -26,6 +29,8 @@ class MetricsLog:
             tmp = self.path.with_name(f".{METRICS_FILE}.tmp")
             tmp.write_text("".join(f"{line}\n" for line in kept))
             tmp.replace(self.path)
+            train = [r for r in map(json.loads, kept) if r.get("kind") == "train" and isinstance(r.get("seconds"), (int, float))]
+            self.seconds_before = float(train[-1]["seconds"]) if train else 0.0
 
     def write(self, record: dict) -> None:
         with self.path.open("a") as fh:

@@ -33,7 +33,7 @@ def train_reinforce(cfg: ReinforceTrainConfig) -> Path:
     collector.update_policy_weights_()
     book = IterationLog(cfg, policy, (preprocessor, postprocessor), run.scans, optimizers, start, features)
     it = iter(collector)
-    t0 = time.perf_counter()
+    t0 = time.perf_counter() - book.log.seconds_before  # a resumed run's clock goes on
     try:
         for step in tqdm(range(start + 1, cfg.steps + 1), desc=f"reinforce {cfg.job_name}", unit="it", initial=start, total=cfg.steps):
             iteration_seed(cfg.seed, step, collector)
