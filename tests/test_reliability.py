@@ -185,6 +185,7 @@ def test_gae_discounts_at_the_configs_gamma() -> None:
 def test_dqn_wiring_double_q_prioritized_replay_and_dueling() -> None:
     from tensordict import TensorDict
 
+    from aod_lerobot.avdb.state import DISTANCE
     from aod_lerobot.policies.aod_dqn.configuration_aod_dqn import AODDQNConfig
     from aod_lerobot.policies.aod_dqn.modeling_aod_dqn import AODDQNPolicy
     from aod_lerobot.rl.configs import DQNConfig
@@ -212,6 +213,14 @@ def test_dqn_wiring_double_q_prioritized_replay_and_dueling() -> None:
         duel.q.value[-1].bias += 2.0
     torch.testing.assert_close(duel.q_values(batch) - before, torch.full_like(before, 2.0))
     assert policies["dqn"].q.value is None
+    # The paper's inputs by default: the distance columns move a baseline's Q-values only with use_distance.
+    far = {**batch, "observation.state": batch["observation.state"].clone()}
+    far["observation.state"][:, DISTANCE] += 3.0
+    paper = policies["dqn"]
+    torch.testing.assert_close(paper.q_values(far), paper.q_values(batch))
+    reads = AODDQNPolicy(AODDQNConfig(variant="dqn", encoder="cnn", freeze_backbone=True, image_feature_dim=8, hidden_dim=16, input_features=inputs,
+                                      use_distance=True))  # fmt: skip
+    assert not torch.allclose(reads.q_values(far), reads.q_values(batch))
     # The loop's replay samples in proportion to priority^alpha.
     rb = replay_buffer(DQNConfig(buffer_size=4, batch_size=4000, prioritized_alpha=1.0))
     rb.extend(TensorDict({"x": torch.arange(4)}, [4]))

@@ -25,12 +25,16 @@ OBS_STATE = "observation.state"
 
 @dataclass
 class OnlineRLConfig(PreTrainedConfig):
-    """The observation stream's settings (the paper's inputs; the pose with `use_pose`), the encoder
-    choices every policy shares, and Adam at `optimizer_lr`. Not registered: the baselines subclass it."""
+    """The observation stream's settings (the paper's inputs; the pose with `use_pose`, the target's distance
+    with `use_distance`), the encoder choices every policy shares, and Adam at `optimizer_lr`. Not registered:
+    the baselines subclass it."""
 
     n_obs_steps: int = 1
     n_actions: int = len(ACTIONS)
     use_pose: bool = False
+    # Off: Table III's baselines read the paper's inputs. On, the distance answers whether the target is within
+    # 1 m, which the box alone leaves ambiguous (BENCHMARKS.md, "The image-free inputs' information bound").
+    use_distance: bool = False
     # The fair default: the frozen trunk of the project's instance classifier (trained on instance labels,
     # never on the expert's actions; `aod train` trains one first when no weights are given). `cnn` with
     # freeze_backbone=false: the baseline's own encoder, trained end to end on pixels.
@@ -88,7 +92,7 @@ class OnlineRLPolicy(LoadsFromOwnFolder):
         """Build `self.encoder` and `self.fusion`; returns the width of the fused features."""
         config.validate_features()
         self.encoder = build_policy_encoder(config, config.freeze_backbone, from_saved)
-        self.fusion = ObservationFusion(state_inputs(config.use_pose), config.state_embed_dim)
+        self.fusion = ObservationFusion(state_inputs(config.use_pose, config.use_distance), config.state_embed_dim)
         return self.encoder.dim + config.state_embed_dim
 
     def stream(self, batch: dict[str, Tensor]) -> Tensor:
