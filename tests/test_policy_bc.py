@@ -229,7 +229,7 @@ def test_random_shifts_reach_the_training_forward_and_never_evaluation(bc_datase
     from lerobot.policies.factory import make_policy, make_pre_post_processors
 
     from aod_lerobot.errors import ConfigFieldError
-    from aod_lerobot.policies.encoders import random_shift
+    from aod_lerobot.policies.augmentation import random_shift
 
     ds = LeRobotDataset("local/aod_bc_test", root=bc_dataset)
     shifted = make_policy(AODBCConfig(device="cpu", dropout=0.0, random_shift=4), ds_meta=ds.meta)
@@ -254,6 +254,74 @@ def test_random_shifts_reach_the_training_forward_and_never_evaluation(bc_datase
         assert any(torch.equal(out[i], padded[i, :, y : y + 5, x : x + 7]) for y in range(5) for x in range(5))
     with pytest.raises(ConfigFieldError, match="use_image=false"):
         AODBCConfig(random_shift=2, use_image=False)
+
+
+def test_mirror_reflects_the_view_the_box_the_moves_and_the_label() -> None:
+    from aod_lerobot.avdb.state import OBS_OPTIMAL
+    from aod_lerobot.policies.augmentation import mirror, mirror_state
+
+    a = ACTIONS.index
+    row = torch.zeros(STATE_DIM)
+    row[:4] = torch.tensor([0.1, 0.2, 0.3, 0.5])
+    row[4:10] = torch.tensor([1.0, 0.0, 1.0, 0.0, 1.0, 0.0])  # forward, left and rotate_ccw feasible
+    row[10:16] = torch.tensor([2.0, 3.0, 1.0, 0.0, 1.5, 1.0])
+    out = mirror_state(row)
+    torch.testing.assert_close(out[:4], torch.tensor([0.7, 0.2, 0.9, 0.5]))
+    assert out[4:10].tolist() == [1.0, 0.0, 0.0, 1.0, 0.0, 1.0]  # now right and rotate_cw
+    assert torch.equal(out[10:], row[10:])  # pose (refused with mirror) and distance as they were
+    torch.testing.assert_close(mirror_state(out), row)
+    unseen = row.clone()
+    unseen[:4] = 0
+    assert mirror_state(unseen)[:4].tolist() == [0.0] * 4  # a target out of view stays out of view
+
+    # A batch of windows (B, T, ...) as lerobot's sampler gives with `history`, in normalised units.
+    mean, std = torch.rand(STATE_DIM), torch.rand(STATE_DIM) + 0.5
+    raw = row.repeat(2, 3, 1)
+    image = torch.rand(2, 3, 3, 5, 7)
+    action = torch.tensor([[a("left"), a("rotate_ccw"), a("done")], [a("left"), a("right"), a("forward")]])
+    optimal = torch.nn.functional.one_hot(action, len(ACTIONS)).float()
+    batch = {"observation.image": image, "observation.state": (raw - mean) / std, "action": action, OBS_OPTIMAL: optimal}
+    got = mirror(batch, torch.tensor([True, False]), mean, std)
+    assert torch.equal(got["observation.image"][0], image[0].flip(-1)) and torch.equal(got["observation.image"][1], image[1])
+    torch.testing.assert_close(got["observation.state"][0] * std + mean, mirror_state(raw[0]))
+    assert torch.equal(got["observation.state"][1], batch["observation.state"][1])
+    assert got["action"].tolist() == [[a("right"), a("rotate_cw"), a("done")], action[1].tolist()]
+    assert torch.equal(got[OBS_OPTIMAL].argmax(-1), got["action"])  # the optimal set reflected with its label
+
+
+def test_mirror_reaches_the_training_forward_and_never_evaluation(bc_dataset: Path) -> None:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+
+    from aod_lerobot.errors import ConfigFieldError
+    from aod_lerobot.policies.augmentation import mirror, mirror_state
+
+    ds = LeRobotDataset("local/aod_bc_test", root=bc_dataset)
+    mirrored = make_policy(AODBCConfig(device="cpu", dropout=0.0, mirror=True), ds_meta=ds.meta)
+    plain = make_policy(AODBCConfig(device="cpu", dropout=0.0), ds_meta=ds.meta)
+    plain.load_state_dict(mirrored.state_dict(), strict=False)  # all but the mirror's statistics
+    pre, _ = make_pre_post_processors(mirrored.config, dataset_stats=ds.meta.stats)
+    batch = pre(next(iter(torch.utils.data.DataLoader(ds, batch_size=16, shuffle=False))))
+    # The statistics are the preprocessor's: a reflected sample is the env's reflected state, normalised as lerobot does.
+    raw = batch["observation.state"] * mirrored.state_std + mirrored.state_mean
+    torch.testing.assert_close(raw, torch.stack([ds[i]["observation.state"] for i in range(16)]), atol=1e-5, rtol=0)
+    mirrored.train()
+    plain.train()
+    torch.manual_seed(3)
+    loss = mirrored.forward(batch)[0]
+    torch.manual_seed(3)
+    which = torch.rand(16) < 0.5
+    assert 0 < int(which.sum()) < 16
+    torch.testing.assert_close(loss, plain.forward(mirror(batch, which, mirrored.state_mean, mirrored.state_std))[0])
+    assert loss.item() != plain.forward(batch)[0].item()
+    assert len({mirrored.forward(batch)[0].item() for _ in range(3)}) == 3  # a new draw every batch
+    mirrored.eval()
+    plain.eval()
+    torch.testing.assert_close(mirrored.logits(batch), plain.logits(batch))  # evaluation sees the view as it is
+    torch.testing.assert_close(mirrored.select_action(batch), plain.select_action(batch))
+    torch.testing.assert_close(mirror_state(mirror_state(raw)), raw)
+    with pytest.raises(ConfigFieldError, match="use_pose"):
+        AODBCConfig(mirror=True, use_pose=True)
 
 
 def test_the_optimal_set_label_is_exported_trained_on_and_never_read(bc_dataset: Path, synth_root: Path, tmp_path: Path) -> None:

@@ -254,18 +254,6 @@ class ImageEncoder(nn.Module):
         return self.backbone(x).reshape(*lead, -1)
 
 
-def random_shift(images: Tensor, pad: int, generator: torch.Generator | None = None) -> Tensor:
-    """(B, 3, H, W) images, each moved by up to `pad` pixels in x and y (edge pixels repeated), as DrQ and
-    lerobot's diffusion policy augment: the same scene a little off-centre, so that features keyed to exact
-    pixel positions of one home stop paying. Training only; evaluation sees the images as they are."""
-    if pad <= 0:
-        return images
-    b, _, h, w = images.shape
-    padded = nn.functional.pad(images, (pad, pad, pad, pad), mode="replicate")
-    dy, dx = torch.randint(0, 2 * pad + 1, (2, b), generator=generator).tolist()
-    return torch.stack([padded[i, :, y : y + h, x : x + w] for i, (y, x) in enumerate(zip(dy, dx, strict=True))])
-
-
 def fingerprint(module: nn.Module, resolution: tuple[int, int]) -> str:
     """A short stable name of an encoder's weights and input resolution (W, H)."""
     h = hashlib.sha256(f"{type(module).__name__}:{resolution[0]}x{resolution[1]}".encode())

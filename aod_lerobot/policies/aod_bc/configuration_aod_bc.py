@@ -41,7 +41,10 @@ class AODBCConfig(PreTrainedConfig):
     home), `use_identity` (an embedding of the target's instance, from the task string) and `history`
     (that many past frames and actions: "BC + history"). `use_image=false` builds
     no image encoder: the image-free reference policy. `random_shift=K` moves each training image by up to
-    K pixels (augmentation; never at evaluation). `target_crop=S` adds an S x S crop of the image
+    K pixels (augmentation; never at evaluation). `mirror` trains on each sample or, half the time, its
+    reflection left to right: the image flipped, the box reflected, left/right and the two rotations
+    swapped in the feasible moves and the label (`policies.augmentation.mirror`; a mirrored home is a
+    home, a mirrored optimal path an optimal path; never at evaluation). `target_crop=S` adds an S x S crop of the image
     around the target's box, encoded by its own small CNN (a target-centred view; with `use_image=false`
     the crop is the only view). `optimal_set_loss` trains on every action the exact expert
     finds optimal at the frame (`observation.optimal_actions`, `aod dataset export --optimal-actions`):
@@ -58,6 +61,7 @@ class AODBCConfig(PreTrainedConfig):
     use_image: bool = True
     # Pixels each training image is moved by at most (DrQ's random shift; 0: off); evaluation never shifts.
     random_shift: int = ranged(0, NON_NEGATIVE_INT)
+    mirror: bool = False  # train on each sample or its mirror image, half and half (policies.augmentation)
     # Side in pixels of a crop of the image around the target's box (the box's longer side x 2, resampled),
     # encoded by its own small CNN beside the whole image: a target-centred view (0: off). Needs pixels.
     target_crop: int = ranged(0, NON_NEGATIVE_INT)
@@ -104,6 +108,8 @@ class AODBCConfig(PreTrainedConfig):
         check_encoder_name(self.encoder)
         if self.random_shift and not self.use_image:
             raise ConfigFieldError("--policy.random_shift augments images: a policy with --policy.use_image=false reads none")
+        if self.mirror and self.use_pose:
+            raise ConfigFieldError("--policy.mirror reflects the view, and the scan-frame pose (--policy.use_pose=true) has no reflection")
         if 0 < self.target_crop < 4:
             raise ConfigFieldError(f"--policy.target_crop must be 0 (off) or at least 4 pixels, got {self.target_crop}")
         GFEConfig(self.gfe_n_step, self.gfe_time_unit, self.gfe_tau)  # fails early on a bad setting
@@ -134,6 +140,9 @@ class AODBCConfig(PreTrainedConfig):
             raise AODInputError("aod_bc needs observation.image or observation.view_features in the dataset")
         if self.robot_state_feature is None:
             raise AODInputError("aod_bc needs observation.state (target box, feasible moves, pose)")
+        if self.mirror and "observation.cmg" in self.input_features:
+            raise AODInputError("aod_bc: --policy.mirror reflects the view, and the CMG feature (observation.cmg, BC-G) describes the "
+                                "unreflected home: train it with --policy.use_cmg_feature=false")  # fmt: skip
         if self.target_crop and "observation.image" not in self.input_features:
             raise AODInputError("aod_bc: --policy.target_crop crops observation.image around the box: the dataset has no observation.image")
 

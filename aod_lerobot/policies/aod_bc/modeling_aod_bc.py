@@ -10,11 +10,12 @@ from lerobot.configs import NormalizationMode
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor, nn
 
-from aod_lerobot.avdb.state import BOX, OBS_OPTIMAL, state_inputs
+from aod_lerobot.avdb.state import BOX, OBS_OPTIMAL, STATE_DIM, state_inputs
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.policies.aod_bc.configuration_aod_bc import AODBCConfig
+from aod_lerobot.policies.augmentation import mirror, random_shift
 from aod_lerobot.policies.checks import check_dataset
-from aod_lerobot.policies.encoders import TargetCrop, TargetIdentity, build_policy_encoder, random_shift, target_ids
+from aod_lerobot.policies.encoders import TargetCrop, TargetIdentity, build_policy_encoder, target_ids
 from aod_lerobot.policies.saved import LoadsFromOwnFolder
 
 OBS_IMAGE = "observation.image"
@@ -27,6 +28,17 @@ ACTION = "action"
 def last_frame(x: Tensor, ndim: int) -> Tensor:
     """The newest frame when a sampler adds a time axis (B, T, ...)."""
     return x[:, -1] if x.ndim == ndim + 1 else x
+
+
+def state_statistics(config: AODBCConfig, dataset_meta: object | None) -> tuple[Tensor, Tensor]:
+    """(STATE_DIM,) mean and std + eps such that the preprocessor's `observation.state` is (x - mean) / std;
+    zeros and ones when it is not normalised (or before a saved policy's buffers are loaded)."""
+    mean, std = torch.zeros(STATE_DIM), torch.ones(STATE_DIM)
+    stats = (getattr(dataset_meta, "stats", None) or {}).get(OBS_STATE)
+    if stats is not None and config.normalization_mapping.get("STATE") == NormalizationMode.MEAN_STD:
+        mean = torch.as_tensor(stats["mean"], dtype=torch.float32).reshape(-1).clone()
+        std = torch.as_tensor(stats["std"], dtype=torch.float32).reshape(-1) + 1e-8  # lerobot's eps
+    return mean, std
 
 
 class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
@@ -45,17 +57,19 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
         if config.target_crop and self.on_features:
             raise AODInputError("aod_bc: --policy.target_crop crops the image around the box, but the dataset holds per-image features "
                                 "(observation.view_features): train it on a dataset with observation.image")  # fmt: skip
+        if config.mirror and self.on_features:
+            raise AODInputError("aod_bc: --policy.mirror flips images, but the dataset holds per-image features (observation.view_features)")
         self.crop = TargetCrop(config.target_crop, config.target_crop_dim) if config.target_crop else None
+        # The preprocessor hands the state over normalised: the crop needs the box in image coordinates and
+        # the mirror reflects the state in the env's units, so they keep the statistics with the weights.
         if self.crop is not None:
-            # The preprocessor hands the state over normalised (MEAN_STD): the crop needs the box in image
-            # coordinates, so the box columns' statistics are kept with the weights (saved, loaded with them).
-            mean, std = torch.zeros(4), torch.ones(4)
-            stats = (getattr(dataset_meta, "stats", None) or {}).get(OBS_STATE)
-            if stats is not None and config.normalization_mapping.get("STATE") == NormalizationMode.MEAN_STD:
-                mean = torch.as_tensor(stats["mean"], dtype=torch.float32).reshape(-1)[BOX].clone()
-                std = torch.as_tensor(stats["std"], dtype=torch.float32).reshape(-1)[BOX] + 1e-8  # lerobot's eps
-            self.register_buffer("box_mean", mean)
-            self.register_buffer("box_std", std)
+            mean, std = state_statistics(config, dataset_meta)
+            self.register_buffer("box_mean", mean[BOX].clone())
+            self.register_buffer("box_std", std[BOX].clone())
+        if config.mirror:
+            mean, std = state_statistics(config, dataset_meta)
+            self.register_buffer("state_mean", mean)
+            self.register_buffer("state_std", std)
         img_dim = self.image_dim + (config.target_crop_dim if self.crop is not None else 0)
         index = state_inputs(config.use_pose, config.use_distance)
         self.register_buffer("state_index", torch.tensor(index, dtype=torch.long), persistent=False)
@@ -155,6 +169,10 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
         return self._head(frames, actions, batch)
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
+        if self.training and self.config.mirror:
+            state = batch[OBS_STATE]
+            which = torch.rand(state.shape[0], device=state.device) < 0.5
+            batch = mirror(batch, which, self.state_mean, self.state_std)
         logits = self.logits(batch)
         target = batch[ACTION].long().reshape(logits.shape[0], -1)[:, -1]
         pick = logits.argmax(-1)
