@@ -124,3 +124,46 @@ def test_lerobot_train_with_every_input_then_eval(bc_dataset: Path, synth_root: 
     ckpt = out / "checkpoints" / "last" / "pretrained_model"
     res = tmp_path / "eval"
     assert main(["eval", "--policy", str(ckpt), "--scenes", str(synth_root / "Home_001_1"), "--tasks-per-scene", "3", "--out", str(res)]) == 0
+
+
+def test_the_box_alone_moves_the_logits_of_aod_bc_and_gail_aod(bc_checkpoint: Path, bc_dataset: Path, gail_dataset: Path) -> None:
+    """The target's box reaches the decision of both learners: the same frames with only the box columns of
+    `observation.state` moved give other logits; a column the policies do not read (the pose) changes none."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_policy
+
+    from aod_lerobot.avdb.state import BOX, POSE
+    from aod_lerobot.eval.agents import LeRobotAgent
+    from aod_lerobot.policies.gail_aod.configuration_gail_aod import GAILAODConfig
+
+    frames = LeRobotDataset("local/aod_bc_test", root=bc_dataset).hf_dataset.with_format("torch")[:32]
+    image = frames["observation.image"].float()
+    image = image.permute(0, 3, 1, 2) if image.shape[-1] == 3 else image
+    batch = {"observation.image": image / 255.0 if image.max() > 1.5 else image, "observation.state": frames["observation.state"].float()}
+    moved, posed = dict(batch), dict(batch)
+    moved["observation.state"] = batch["observation.state"].clone()
+    moved["observation.state"][:, BOX] = (batch["observation.state"][:, BOX] + torch.tensor([0.3, 0.0, 0.3, 0.0])).clamp(max=1.0)
+    posed["observation.state"] = batch["observation.state"].clone()
+    posed["observation.state"][:, POSE] += 5.0
+
+    bc = LeRobotAgent(bc_checkpoint)
+    meta = LeRobotDatasetMetadata("local/gail_test", root=gail_dataset)
+    small = {"device": "cpu", "lstm_hidden_size": 32, "use_cmg_feature": False}
+    gails = {
+        "gail_aod started as the BC": make_policy(GAILAODConfig(**small, actor_reads_frame=True, init_from_bc=str(bc_checkpoint)), ds_meta=meta),
+        "gail_aod of its own": make_policy(GAILAODConfig(**small, head_hidden_dim=32, image_feature_dim=32), ds_meta=meta),
+    }
+    runs = {"aod_bc": lambda b: bc.policy.logits(bc.pre(dict(b)))}
+    for name, policy in gails.items():
+        policy.eval()
+
+        def step(b: dict, policy: object = policy) -> torch.Tensor:
+            policy.reset()
+            return policy.step(dict(b))
+
+        runs[name] = step
+    with torch.no_grad():
+        for name, logits_of in runs.items():
+            base = logits_of(batch)
+            assert (logits_of(moved) - base).abs().max() > 1e-3, name
+            torch.testing.assert_close(logits_of(posed), base, msg=name)
