@@ -118,6 +118,7 @@ def test_lerobot_train_with_every_input_then_eval(bc_dataset: Path, synth_root: 
         f"--dataset.root={bc_dataset}", "--steps=4", "--batch_size=8", f"--output_dir={out}", "--policy.push_to_hub=false",
         "--policy.device=cpu", "--save_freq=4", "--log_freq=2", "--num_workers=0", "--wandb.enable=false",
         "--policy.use_distance=true", "--policy.use_identity=true", "--policy.history=2", "--policy.mirror=true",
+        "--policy.box_channel=true",
     ]  # fmt: skip
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]

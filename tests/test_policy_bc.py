@@ -324,6 +324,39 @@ def test_mirror_reaches_the_training_forward_and_never_evaluation(bc_dataset: Pa
         AODBCConfig(mirror=True, use_pose=True)
 
 
+def test_the_box_channel_marks_the_target_and_reaches_the_encoder(bc_dataset: Path, tmp_path: Path) -> None:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+
+    from aod_lerobot.errors import AODInputError, ConfigFieldError
+    from aod_lerobot.policies.encoders import box_mask, build_encoder
+
+    mask = box_mask(torch.tensor([[0.25, 0.0, 0.5, 1.0], [0.0, 0.0, 0.0, 0.0]]), 2, 8)
+    assert mask.shape == (2, 1, 2, 8)
+    assert mask[0, 0].tolist() == [[0, 0, 1, 1, 0, 0, 0, 0]] * 2 and mask[1].sum() == 0  # pixel centres inside; none out of view
+    ds = LeRobotDataset("local/aod_bc_test", root=bc_dataset)
+    policy = make_policy(AODBCConfig(device="cpu", dropout=0.0, box_channel=True), ds_meta=ds.meta).eval()
+    assert policy.backbone.backbone.net[0].in_channels == 4
+    pre, post = make_pre_post_processors(policy.config, dataset_stats=ds.meta.stats)
+    batch = pre(next(iter(torch.utils.data.DataLoader(ds, batch_size=8, shuffle=False))))
+    box = policy.raw_box(batch)
+    torch.testing.assert_close(box, torch.stack([ds[i]["observation.state"][:4] for i in range(8)]), atol=1e-5, rtol=0)
+    moved = {**batch, "observation.state": batch["observation.state"].clone()}
+    moved["observation.state"][:, 0] += 0.5  # x1 only: a wider box in the same image
+    dim = policy.image_dim
+    with torch.no_grad():
+        assert (policy.frame_features(moved)[:, :dim] - policy.frame_features(batch)[:, :dim]).abs().max() > 1e-4  # the encoder sees the box
+    with pytest.raises(AODInputError, match="fourth channel"):
+        _ = policy.encoder  # no features of an image alone, for gail_aod or a feature dataset
+    policy.save_pretrained(tmp_path / "p")
+    with pytest.raises(AODInputError, match="fourth image channel"):
+        build_encoder("cnn", 128, str(tmp_path / "p"))
+    with pytest.raises(AODInputError, match="encoder=cnn"):
+        make_policy(AODBCConfig(device="cpu", box_channel=True, encoder="torchvision:resnet18"), ds_meta=ds.meta)
+    with pytest.raises(ConfigFieldError, match="random_shift"):
+        AODBCConfig(box_channel=True, random_shift=2)
+
+
 def test_the_optimal_set_label_is_exported_trained_on_and_never_read(bc_dataset: Path, synth_root: Path, tmp_path: Path) -> None:
     """`--optimal-actions` writes the exact expert's optimal actions beside each frame (its own action among
     them, ties present); `optimal_set_loss` is -log P(that set), and the column is never an input."""

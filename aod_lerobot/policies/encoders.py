@@ -56,11 +56,11 @@ class SmallCNN(nn.Module):
     """A compact encoder that trains from scratch on a CPU in minutes; `width` channels in its first layer,
     doubling twice (32: 32, 64, 64, 128), the lever of how much of the train homes' views it can hold."""
 
-    def __init__(self, out_dim: int, width: int = CNN_WIDTH) -> None:
+    def __init__(self, out_dim: int, width: int = CNN_WIDTH, in_channels: int = 3) -> None:
         super().__init__()
         w = width
         self.net = nn.Sequential(
-            nn.Conv2d(3, w, 5, stride=2, padding=2), nn.ReLU(),
+            nn.Conv2d(in_channels, w, 5, stride=2, padding=2), nn.ReLU(),
             nn.Conv2d(w, 2 * w, 3, stride=2, padding=1), nn.ReLU(),
             nn.Conv2d(2 * w, 2 * w, 3, stride=2, padding=1), nn.ReLU(),
             nn.Conv2d(2 * w, 4 * w, 3, stride=2, padding=1), nn.ReLU(),
@@ -130,6 +130,9 @@ def build_encoder(encoder: str, out_dim: int, weights: str | None = None, freeze
         import json
 
         saved = json.loads((Path(weights) / "config.json").read_text())
+        if saved.get("box_channel"):
+            raise AODInputError(f"backbone weights {weights}: that policy's encoder reads the target's box as a fourth image channel "
+                                "(box_channel), so it has no features of an image alone to give")  # fmt: skip
         if saved.get("encoder", encoder) != encoder:
             raise AODInputError(f"backbone weights {weights}: that policy's encoder is {saved['encoder']!r}, not {encoder!r}")
         out_dim = int(saved.get("image_feature_dim", out_dim))
@@ -175,6 +178,12 @@ def build_policy_encoder(config: object, freeze: bool, from_saved: bool) -> Imag
     config alone rebuilds the architecture; `from_saved` (a policy's own folder, `saved.LoadsFromOwnFolder`)
     reads no weights: every weight is in the folder's model.safetensors."""
     weights = None if from_saved else config.pretrained_backbone_weights
+    if getattr(config, "box_channel", False):
+        kind, _, width = config.encoder.partition(":")
+        if kind != "cnn" or weights:
+            raise AODInputError(f"--policy.box_channel=true gives the encoder a fourth input channel: it needs --policy.encoder=cnn[:width] "
+                                f"trained from scratch, not {config.encoder!r}{' with weights' if weights else ''}")  # fmt: skip
+        return ImageEncoder(SmallCNN(config.image_feature_dim, int(width) if width else CNN_WIDTH, in_channels=4), config.image_feature_dim)
     backbone, dim = build_encoder(config.encoder, config.image_feature_dim, weights, freeze, architecture_only=from_saved)
     config.image_feature_dim = dim
     return ImageEncoder(backbone, dim)
@@ -239,7 +248,8 @@ class Frozen(nn.Module):
 
 
 class ImageEncoder(nn.Module):
-    """(..., 3, H, W) images in [0, 1] -> (..., D) features: ImageNet normalisation, then the backbone."""
+    """(..., 3, H, W) images in [0, 1] -> (..., D) features: ImageNet normalisation, then the backbone.
+    `extra` (..., C, H, W) channels, when given, join the normalised image (`box_mask`'s target channel)."""
 
     def __init__(self, backbone: nn.Module, dim: int) -> None:
         super().__init__()
@@ -248,10 +258,24 @@ class ImageEncoder(nn.Module):
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(3, 1, 1), persistent=False)
 
-    def forward(self, image: Tensor) -> Tensor:
+    def forward(self, image: Tensor, extra: Tensor | None = None) -> Tensor:
         lead = image.shape[:-3]
-        x = ((image - self.mean) / self.std).reshape(-1, *image.shape[-3:])
-        return self.backbone(x).reshape(*lead, -1)
+        x = (image - self.mean) / self.std
+        if extra is not None:
+            x = torch.cat([x, extra], dim=-3)
+        return self.backbone(x.reshape(-1, *x.shape[-3:])).reshape(*lead, -1)
+
+
+def box_mask(box: Tensor, height: int, width: int) -> Tensor:
+    """(B, 4) target boxes (x1, y1, x2, y2 over the image's width and height) -> (B, 1, H, W): 1 at the pixels
+    whose centre lies inside the box, 0 elsewhere and everywhere for a box of zeros (the target out of view).
+    As a fourth image channel (`box_channel`), it lets the encoder's filters see what stands where relative to
+    the target (a wall beside it, the image's edge), the relation that holds in any home."""
+    xs = (torch.arange(width, dtype=box.dtype, device=box.device) + 0.5) / width
+    ys = (torch.arange(height, dtype=box.dtype, device=box.device) + 0.5) / height
+    inside_x = (xs[None] >= box[:, 0:1]) & (xs[None] <= box[:, 2:3])
+    inside_y = (ys[None] >= box[:, 1:2]) & (ys[None] <= box[:, 3:4])
+    return (inside_y[:, :, None] & inside_x[:, None, :]).to(box.dtype)[:, None]
 
 
 def fingerprint(module: nn.Module, resolution: tuple[int, int]) -> str:

@@ -44,7 +44,10 @@ class AODBCConfig(PreTrainedConfig):
     K pixels (augmentation; never at evaluation). `mirror` trains on each sample or, half the time, its
     reflection left to right: the image flipped, the box reflected, left/right and the two rotations
     swapped in the feasible moves and the label (`policies.augmentation.mirror`; a mirrored home is a
-    home, a mirrored optimal path an optimal path; never at evaluation). `target_crop=S` adds an S x S crop of the image
+    home, a mirrored optimal path an optimal path; never at evaluation). `box_channel` gives the image
+    encoder a fourth channel, 1 inside the target's box (`encoders.box_mask`): its filters see what
+    stands where relative to the target, not the image alone (`cnn` encoders, trained from scratch; a
+    policy so built has no per-image features for gail_aod or a feature dataset). `target_crop=S` adds an S x S crop of the image
     around the target's box, encoded by its own small CNN (a target-centred view; with `use_image=false`
     the crop is the only view). `optimal_set_loss` trains on every action the exact expert
     finds optimal at the frame (`observation.optimal_actions`, `aod dataset export --optimal-actions`):
@@ -62,6 +65,7 @@ class AODBCConfig(PreTrainedConfig):
     # Pixels each training image is moved by at most (DrQ's random shift; 0: off); evaluation never shifts.
     random_shift: int = ranged(0, NON_NEGATIVE_INT)
     mirror: bool = False  # train on each sample or its mirror image, half and half (policies.augmentation)
+    box_channel: bool = False  # the target's box as a fourth image channel of the encoder (encoders.box_mask)
     # Side in pixels of a crop of the image around the target's box (the box's longer side x 2, resampled),
     # encoded by its own small CNN beside the whole image: a target-centred view (0: off). Needs pixels.
     target_crop: int = ranged(0, NON_NEGATIVE_INT)
@@ -108,6 +112,11 @@ class AODBCConfig(PreTrainedConfig):
         check_encoder_name(self.encoder)
         if self.random_shift and not self.use_image:
             raise ConfigFieldError("--policy.random_shift augments images: a policy with --policy.use_image=false reads none")
+        if self.box_channel and not self.use_image:
+            raise ConfigFieldError("--policy.box_channel adds the box to the image encoder's input: a policy with --policy.use_image=false has none")
+        if self.box_channel and (self.random_shift or self.freeze_backbone):
+            raise ConfigFieldError("--policy.box_channel: the box channel is drawn where the image shows the target, so the image cannot be "
+                                   "shifted (random_shift) and the encoder, trained with it from scratch, cannot be frozen (freeze_backbone)")  # fmt: skip
         if self.mirror and self.use_pose:
             raise ConfigFieldError("--policy.mirror reflects the view, and the scan-frame pose (--policy.use_pose=true) has no reflection")
         if 0 < self.target_crop < 4:

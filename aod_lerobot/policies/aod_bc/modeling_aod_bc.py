@@ -15,7 +15,7 @@ from aod_lerobot.errors import AODInputError
 from aod_lerobot.policies.aod_bc.configuration_aod_bc import AODBCConfig
 from aod_lerobot.policies.augmentation import mirror, random_shift
 from aod_lerobot.policies.checks import check_dataset
-from aod_lerobot.policies.encoders import TargetCrop, TargetIdentity, build_policy_encoder, target_ids
+from aod_lerobot.policies.encoders import TargetCrop, TargetIdentity, box_mask, build_policy_encoder, target_ids
 from aod_lerobot.policies.saved import LoadsFromOwnFolder
 
 OBS_IMAGE = "observation.image"
@@ -57,12 +57,15 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
         if config.target_crop and self.on_features:
             raise AODInputError("aod_bc: --policy.target_crop crops the image around the box, but the dataset holds per-image features "
                                 "(observation.view_features): train it on a dataset with observation.image")  # fmt: skip
+        if config.box_channel and self.on_features:
+            raise AODInputError("aod_bc: --policy.box_channel draws the box into the image, but the dataset holds per-image features "
+                                "(observation.view_features): train it on a dataset with observation.image")  # fmt: skip
         if config.mirror and self.on_features:
             raise AODInputError("aod_bc: --policy.mirror flips images, but the dataset holds per-image features (observation.view_features)")
         self.crop = TargetCrop(config.target_crop, config.target_crop_dim) if config.target_crop else None
         # The preprocessor hands the state over normalised: the crop needs the box in image coordinates and
         # the mirror reflects the state in the env's units, so they keep the statistics with the weights.
-        if self.crop is not None:
+        if self.crop is not None or config.box_channel:
             mean, std = state_statistics(config, dataset_meta)
             self.register_buffer("box_mean", mean[BOX].clone())
             self.register_buffer("box_std", std[BOX].clone())
@@ -117,7 +120,14 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
     def encoder(self) -> nn.Module:
         if self.backbone is None:
             raise AODInputError("this aod_bc policy reads no image (use_image=false): it has no image encoder to take or run")
+        if self.config.box_channel:
+            raise AODInputError("this aod_bc policy's encoder reads the target's box as a fourth channel (box_channel): it has no "
+                                "encoder of an image alone to take or run")  # fmt: skip
         return self.backbone
+
+    def raw_box(self, batch: dict[str, Tensor]) -> Tensor:
+        """(..., 4) the target's box in image coordinates, the preprocessor's normalisation undone."""
+        return batch[OBS_STATE][..., BOX] * self.box_std + self.box_mean
 
     def frame_features(self, batch: dict[str, Tensor]) -> Tensor:
         """(..., image features + target crop features + state embedding) of every frame the batch holds."""
@@ -131,13 +141,13 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
             flat = image.reshape(-1, *image.shape[-3:])
             if self.training:
                 flat = random_shift(flat, self.config.random_shift)
-            parts.append(self.backbone(flat).reshape(*lead, -1))
+            mask = box_mask(self.raw_box(batch).reshape(-1, 4), *flat.shape[-2:]) if self.config.box_channel else None
+            parts.append(self.backbone(flat, mask).reshape(*lead, -1))
         if self.crop is not None:
             # From the unshifted image: the box locates the target in it as the env gave it.
             image = batch[OBS_IMAGE]
             lead = image.shape[:-3]
-            box = (batch[OBS_STATE][..., BOX] * self.box_std + self.box_mean).reshape(-1, 4)
-            parts.append(self.crop(image.reshape(-1, *image.shape[-3:]), box).reshape(*lead, -1))
+            parts.append(self.crop(image.reshape(-1, *image.shape[-3:]), self.raw_box(batch).reshape(-1, 4)).reshape(*lead, -1))
         return torch.cat([*parts, self.state_mlp(state)], dim=-1)
 
     def _head(self, frames: Tensor, past_actions: Tensor | None, batch: dict[str, Tensor]) -> Tensor:
