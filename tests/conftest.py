@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -7,6 +8,15 @@ import pytest
 
 from aod_lerobot.avdb.synth import SynthConfig, make_homes
 from aod_lerobot.avdb.writer import ImageRecord, ScanWriter
+
+# Under pytest-xdist (scripts/test.sh), each worker's torch and the trainings it starts (lerobot-train) share
+# the cores with the other workers: one worker's threads on each core, not every worker's on all of them.
+if os.environ.get("PYTEST_XDIST_WORKER_COUNT"):
+    _threads = str(max(1, (os.cpu_count() or 1) // int(os.environ["PYTEST_XDIST_WORKER_COUNT"])))
+    os.environ.setdefault("OMP_NUM_THREADS", _threads)
+    import torch
+
+    torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
 
 # Small homes keep the suite fast on 2 cores while running every real code path.
 SMALL = SynthConfig(size=(3.6, 3.0), rotations=12, resolution=(160, 90), n_objects=8)
@@ -160,3 +170,9 @@ def target_box_logit_change(policy_dir: Path, scan: Path, n_starts: int = 8) -> 
         assert torch.equal(logits(obs), logits(obs))  # deterministic: any change below is the box's
         change = max(change, float((logits(obs) - logits(moved)).abs().max()))
     return change
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    # The slowest tests first (a stable sort keeps the rest in order): under pytest-xdist, a long test that
+    # starts last keeps one worker busy while the others are done.
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)

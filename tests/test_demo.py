@@ -4,9 +4,12 @@ import json
 import sys
 from pathlib import Path
 
+import pytest
+
 from aod_lerobot.demo import DemoConfig, run_demo
 
 
+@pytest.mark.slow
 def test_main_job_end_to_end_on_a_tiny_split(tmp_path: Path) -> None:
     split = tmp_path / "tiny.json"
     split.write_text(json.dumps({

@@ -240,6 +240,7 @@ def test_a_c_variant_trains_its_classifier_first(synth_root: Path, tmp_path: Pat
     assert callable(reward.wrapper()) and reward.classifier is not None
 
 
+@pytest.mark.slow
 def test_dqn_learns_to_beat_random_on_a_small_scan(synth_root: Path, tmp_path: Path) -> None:
     """A real, small run on the batched env: D3QN on the box reward, 200k frames, then the long-term
     harness on the same scan's tasks against Random's SR on the very same task sequence. Batches of 64 give

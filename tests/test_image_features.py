@@ -62,6 +62,7 @@ def feature_dataset(bc_checkpoint: Path, synth_root: Path, tmp_path_factory: pyt
     return Path(r["root"])
 
 
+@pytest.mark.slow
 def test_policies_train_on_features_and_run_on_pixels(feature_dataset: Path, bc_checkpoint: Path, synth_root: Path, tmp_path: Path) -> None:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 

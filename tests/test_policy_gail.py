@@ -331,6 +331,8 @@ def test_bad_input_fails_before_training(gail_dataset: Path, bc_dataset: Path, s
     assert not any((tmp_path / f"x{i}" / "checkpoints").exists() for i in range(1, 5))
 
 
+@pytest.mark.slow
+@pytest.mark.xdist_group("ray")  # one local Ray cluster at a time on the machine
 def test_ray_collector(gail_dataset: Path, synth_root: Path, tmp_path: Path) -> None:
     import ray  # the ray extra, which the README's test command installs (scripts/bootstrap.sh ray)
 

@@ -255,6 +255,7 @@ def test_a_real_adversarial_run_trains_d_warms_the_critic_and_logs_every_gauge(g
     assert (out / "gauges.png").is_file()
 
 
+@pytest.mark.slow
 def test_a_trained_gail_aod_loads_from_its_own_folder_anywhere(bc_checkpoint: Path, gail_dataset: Path, synth_root: Path, tmp_path: Path) -> None:
     """Backbone weights named (by a relative path) at training are read only when the policy is built
     fresh: the saved folder alone, copied elsewhere after its run is gone, evaluates with `aod eval` and

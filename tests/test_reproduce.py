@@ -21,6 +21,8 @@ from aod_lerobot.reproduce.steps import slug
 from aod_lerobot.reproduce.study import build_study_plan
 
 
+@pytest.mark.slow
+@pytest.mark.xdist_group("ray")  # one local Ray cluster at a time on the machine
 def test_tiny_profile_end_to_end_on_a_local_ray_cluster_and_resumable(tmp_path: Path) -> None:
     out, keep = tmp_path / "work", tmp_path / "paper"
     profile = load_profile("tiny")
@@ -68,11 +70,11 @@ def test_tiny_profile_end_to_end_on_a_local_ray_cluster_and_resumable(tmp_path: 
     assert (keep / "figures" / "episode_Ours.png").read_bytes() == kept_fig9
     # A changed evaluation setting runs the evaluations it names, never a training (which fields move which
     # keys: test_step_keys_move_with_every_setting_that_changes_a_steps_output).
-    changed = tmp_path / "tiny_bc_all.json"
-    changed.write_text(json.dumps({**json.loads(Path(profile.source).read_text()), "all_tasks_rows": ["Ours", "BC"]}))
+    changed = tmp_path / "tiny_expert_all.json"
+    changed.write_text(json.dumps({**json.loads(Path(profile.source).read_text()), "all_tasks_rows": ["BC", "Expert"]}))
     plan = build_plan(out, load_profile(changed), [0], keep=keep)
     plan.run(progress=False)
-    assert set(plan.steps) - set(plan.reused) == {"seed0/eval/BC/ke_all", "seed0/eval/BC/ue_all"}
+    assert set(plan.steps) - set(plan.reused) == {"seed0/eval/Expert/ke_all", "seed0/eval/Expert/ue_all"}
 
 
 def test_profile_errors_name_the_file_and_field(tmp_path: Path) -> None:
@@ -127,7 +129,7 @@ def test_step_keys_move_with_every_setting_that_changes_a_steps_output(tmp_path:
         "dataset_episodes": (named("expert/"), 30),
         "bc_steps": (named("seed0/bc"), 21),
         "batch_size": (named("seed0/bc"), 8),
-        "gail_warm_steps": ({f"seed0/gail_warm/{s}" for s in ("paper", "astar", "heuristic")}, 11),  # the others start as the BC
+        "gail_warm_steps": ({"seed0/gail_warm/paper"}, 11),  # the others start as the BC
         "gail_lstm": (named("/gail_warm/"), 16),
         "gail_frames": ({"seed0/gail/optimal", "seed0/gail/dagger"}, 4096 * 3),
         "variant_frames": (named("/gail/", not_=("/gail/optimal", "/gail/dagger")), 4096 * 2),
@@ -196,6 +198,7 @@ def test_plan_keeps_records_apart_from_files_and_rebuilds_only_what_a_new_step_r
     assert kept_seeds(tmp_path / "keep") == [0, 1]
 
 
+@pytest.mark.slow
 def test_tiny_study_every_kind_of_row_kept_and_extended(tmp_path: Path) -> None:
     """A study plan (`configs/reproduce/tiny_study.json`): bc, gail from a bc row, dagger and an eval row with
     the lifelong memory, each evaluated on train, KE and UE; adding a row runs only that row's steps."""
