@@ -53,10 +53,10 @@ def mirror_state(state: Tensor) -> Tensor:
 
 
 def mirror(batch: dict[str, Tensor], which: Tensor, state_mean: Tensor, state_std: Tensor) -> dict[str, Tensor]:
-    """The batch with the samples where `which` (B,) is true reflected. A sample's whole window is reflected
-    when the batch holds windows (B, T, ...); B is `observation.state`'s first axis. `observation.state` arrives as lerobot's processor normalised
-    it, (x - mean) / (std + eps), and `state_mean` and `state_std` (STATE_DIM,) are those statistics; it is
-    reflected in the units the env wrote, then normalised again."""
+    """The batch with the samples where `which` (B,) is true reflected; B is `observation.state`'s first axis,
+    and a sample's whole window is reflected when the batch holds windows (B, T, ...). `observation.state`
+    arrives as lerobot's processor normalised it, (x - mean) / (std + eps), with `state_mean` and `state_std`
+    (STATE_DIM,) those statistics: it is reflected in the units the env wrote, then normalised again."""
     out = dict(batch)
 
     def pick(x: Tensor, reflected: Tensor) -> Tensor:
