@@ -125,6 +125,13 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from aod_lerobot.reproduce.run import load_plan_file, run_reproduce
 
+    if args.scaling:
+        from aod_lerobot.reproduce.scaling import load_series, write_scaling_report
+
+        kept_root = Path("docs") / "reproduction"
+        keep = args.keep or kept_root / f"{load_series(args.scaling)[0].split}_scaling"
+        print(f"wrote {write_scaling_report(keep, args.scaling, kept_root=kept_root, command='aod reproduce ' + ' '.join(sys.argv[2:]))}")
+        return 0
     profile = load_plan_file(args.profile)
     out = args.out or Path("runs") / "reproduce" / profile.profile
     keep = args.keep or Path("docs") / "reproduction" / profile.profile
@@ -408,6 +415,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="run the steps matching this pattern again although their records are current (after a code change), e.g. 'seed*/drl/*'")  # fmt: skip
     rep.add_argument("--ray", default=None, metavar="ADDRESS", help="run the steps as Ray tasks on this cluster ('auto', 'HOST:PORT'; 'local': a cluster "
                      "of this machine's cores); the work folder must be one every worker sees")  # fmt: skip
+    rep.add_argument("--scaling", nargs="+", default=None, metavar="STUDY",
+                     help="train nothing: draw test SR against the number of train homes from these studies' kept records (e.g. many_homes_4 "
+                     "many_homes_16 many_homes_64), in KEEP/SCALING.md (default docs/reproduction/SPLIT_scaling)")  # fmt: skip
     rep.set_defaults(func=_cmd_reproduce)
 
     demo = sub.add_parser("demo", help="the main job on the embedded default (synthetic split)")

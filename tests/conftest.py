@@ -1,6 +1,8 @@
 from __future__ import annotations
 
 import os
+import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -22,23 +24,50 @@ if os.environ.get("PYTEST_XDIST_WORKER_COUNT"):
 SMALL = SynthConfig(size=(3.6, 3.0), rotations=12, resolution=(160, 90), n_objects=8)
 
 
-@pytest.fixture(scope="session")
-def synth_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Home 1 (scans 1 and 2) and home 2 (scan 1) at 12 headings."""
-    root = tmp_path_factory.mktemp("avdb")
+def once_per_run(tmp_path_factory: pytest.TempPathFactory, name: str, build: Callable[[Path], Path]) -> Path:
+    """`build(folder)` once for the whole run, its result read by every test that asks for it.
+
+    Under pytest-xdist a session fixture is per worker: each worker would render the same scans and train the
+    same checkpoint again. The first worker to ask builds it in the run's shared temporary folder; the others
+    wait on its lock and read the folder. Nothing in the suite writes into these folders after they are built.
+    """
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
+        return build(tmp_path_factory.mktemp(name))
+    from filelock import FileLock
+
+    shared = tmp_path_factory.getbasetemp().parent  # the run's folder, above every worker's own
+    root, built = shared / name, shared / f"{name}.built"
+    with FileLock(str(shared / f"{name}.lock")):
+        if not built.is_file():  # a worker whose build failed left no marker: build afresh
+            shutil.rmtree(root, ignore_errors=True)
+            root.mkdir()
+            built.write_text(str(build(root).relative_to(root)))
+    return root / built.read_text()
+
+
+def _homes(root: Path) -> Path:
     make_homes(root, [1], [1, 2], seed=3, cfg=SMALL, workers=1, progress=False)
     make_homes(root, [2], [1], seed=3, cfg=SMALL, workers=1, progress=False)
     return root
 
 
 @pytest.fixture(scope="session")
+def synth_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Home 1 (scans 1 and 2) and home 2 (scan 1) at 12 headings."""
+    return once_per_run(tmp_path_factory, "avdb", _homes)
+
+
+@pytest.fixture(scope="session")
 def synth_root8(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """One home at 8 headings of 45 degrees, like the paper's own real scene: a diagonal move is sqrt(2)
     times a straight one, and its walls are plain (views of different places look alike)."""
-    root = tmp_path_factory.mktemp("avdb8")
     cfg = SynthConfig(size=(3.6, 3.0), rotations=8, resolution=(160, 90), n_objects=8, textured=False)
-    make_homes(root, [3], [1], seed=5, cfg=cfg, workers=1, progress=False)
-    return root
+
+    def build(root: Path) -> Path:
+        make_homes(root, [3], [1], seed=5, cfg=cfg, workers=1, progress=False)
+        return root
+
+    return once_per_run(tmp_path_factory, "avdb8", build)
 
 
 @pytest.fixture(scope="session")
@@ -48,12 +77,14 @@ def bc_dataset(synth_root: Path, tmp_path_factory: pytest.TempPathFactory) -> Pa
     from aod_lerobot.expert import generate, write_trajectories
     from aod_lerobot.expert.generate import write_trajectory_meta
 
-    tmp = tmp_path_factory.mktemp("bcds")
-    report = generate([synth_root / "Home_001_1"], "optimal", max_tasks=60, seed=0, progress=False)
-    traj = tmp / "opt.jsonl"
-    write_trajectories(traj, report.trajectories)
-    write_trajectory_meta(traj, [synth_root / "Home_001_1"], report, 1.0)
-    return Path(export_dataset(traj, "local/aod_bc_test", tmp / "ds", resolution=(80, 45), progress=False)["root"])
+    def build(tmp: Path) -> Path:
+        report = generate([synth_root / "Home_001_1"], "optimal", max_tasks=60, seed=0, progress=False)
+        traj = tmp / "opt.jsonl"
+        write_trajectories(traj, report.trajectories)
+        write_trajectory_meta(traj, [synth_root / "Home_001_1"], report, 1.0)
+        return Path(export_dataset(traj, "local/aod_bc_test", tmp / "ds", resolution=(80, 45), progress=False)["root"])
+
+    return once_per_run(tmp_path_factory, "bcds", build)
 
 
 @pytest.fixture(scope="session")
@@ -63,12 +94,14 @@ def gail_dataset(synth_root: Path, tmp_path_factory: pytest.TempPathFactory) -> 
     from aod_lerobot.expert import generate, write_trajectories
     from aod_lerobot.expert.generate import write_trajectory_meta
 
-    tmp = tmp_path_factory.mktemp("gailds")
-    report = generate([synth_root / "Home_001_1"], "optimal", max_tasks=60, seed=1, progress=False)
-    traj = tmp / "opt.jsonl"
-    write_trajectories(traj, report.trajectories)
-    write_trajectory_meta(traj, [synth_root / "Home_001_1"], report, 1.0)
-    return Path(export_dataset(traj, "local/gail_test", tmp / "ds", resolution=(80, 45), cmg_feature=True, progress=False)["root"])
+    def build(tmp: Path) -> Path:
+        report = generate([synth_root / "Home_001_1"], "optimal", max_tasks=60, seed=1, progress=False)
+        traj = tmp / "opt.jsonl"
+        write_trajectories(traj, report.trajectories)
+        write_trajectory_meta(traj, [synth_root / "Home_001_1"], report, 1.0)
+        return Path(export_dataset(traj, "local/gail_test", tmp / "ds", resolution=(80, 45), cmg_feature=True, progress=False)["root"])
+
+    return once_per_run(tmp_path_factory, "gailds", build)
 
 
 @pytest.fixture(scope="session")
@@ -77,16 +110,19 @@ def bc_checkpoint(bc_dataset: Path, tmp_path_factory: pytest.TempPathFactory) ->
     import subprocess
     import sys
 
-    out = tmp_path_factory.mktemp("bctrain") / "run"
-    exe = Path(sys.executable).with_name("lerobot-train")
-    cmd = [
-        str(exe), "--policy.type=aod_bc", "--policy.discover_packages_path=aod_lerobot", "--dataset.repo_id=local/aod_bc_test",
-        f"--dataset.root={bc_dataset}", "--steps=30", "--batch_size=16", f"--output_dir={out}", "--policy.push_to_hub=false",
-        "--policy.device=cpu", "--save_freq=30", "--log_freq=10", "--num_workers=0", "--wandb.enable=false",
-    ]  # fmt: skip
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    return out / "checkpoints" / "last" / "pretrained_model"
+    def build(tmp: Path) -> Path:
+        out = tmp / "run"
+        exe = Path(sys.executable).with_name("lerobot-train")
+        cmd = [
+            str(exe), "--policy.type=aod_bc", "--policy.discover_packages_path=aod_lerobot", "--dataset.repo_id=local/aod_bc_test",
+            f"--dataset.root={bc_dataset}", "--steps=30", "--batch_size=16", f"--output_dir={out}", "--policy.push_to_hub=false",
+            "--policy.device=cpu", "--save_freq=30", "--log_freq=10", "--num_workers=0", "--wandb.enable=false",
+        ]  # fmt: skip
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+        assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+        return out / "checkpoints" / "last" / "pretrained_model"
+
+    return once_per_run(tmp_path_factory, "bctrain", build)
 
 
 def hand_scan(root: Path, name: str, records: list[ImageRecord], depth_mm: dict[str, int], present: list[str]) -> Path:

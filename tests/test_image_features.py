@@ -89,6 +89,8 @@ def test_policies_train_on_features_and_run_on_pixels(feature_dataset: Path, bc_
         if policy_type == "aod_bc":
             _same_input_from_features_and_pixels(ckpt, ds[3], synth_root)
         assert main(["eval", "--policy", str(ckpt), "--scenes", str(synth_root / "Home_002_1"), "--tasks-per-scene", "3", "--out", str(out / "eval")]) == 0
+        if policy_type != "aod_bc":  # lerobot-eval's own path for gail_aod: test_reliability's saved folder
+            continue
         exe = Path(sys.executable).with_name("lerobot-eval")
         cmd = [
             str(exe), "--env.type=avdb", "--env.discover_packages_path=aod_lerobot", f'--env.scene_dirs=["{synth_root / "Home_002_1"}"]',

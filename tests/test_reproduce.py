@@ -283,8 +283,8 @@ def test_a_study_row_on_the_optimal_set_trains_on_the_dataset_that_has_it(tmp_pa
     plan = build_study_plan(tmp_path, load_plan_file("tiny_study"), [0])
     sets = plan.steps["dataset/images_optimal_sets"]
     assert sets.deps == ["expert/optimal"] and sets.fn.keywords == {} and sets.fn.args[-1] is True
-    assert plan.steps["seed0/BC___optimal_set"].deps == ["dataset/images_optimal_sets"]
-    assert plan.steps["seed0/BC___optimal_set"].fn.args[1] == tmp_path / "lerobot" / "optimal_images_sets"
+    assert plan.steps["seed0/BC___depth___optimal_set"].deps == ["dataset/images_optimal_sets"]
+    assert plan.steps["seed0/BC___depth___optimal_set"].fn.args[1] == tmp_path / "lerobot" / "optimal_images_sets"
     assert plan.steps["seed0/BC"].deps == ["dataset/images"] and plan.steps["seed0/BC"].fn.args[1] == tmp_path / "lerobot" / "optimal_images"
     plain = load_plan_file("tiny_study")
     data = json.loads(Path(plain.source).read_text())
@@ -422,3 +422,54 @@ def test_an_interrupted_aod_train_step_goes_on_from_its_last_checkpoint(bc_check
     assert [v[0] for v in again["val_sr"]] == [0, 1, 2, 3]  # the curve goes on where the interrupted run's stopped
     seconds = [v[2] for v in again["val_sr"]]
     assert seconds == sorted(seconds) and seconds[3] > seconds[2] > 0  # and so does its clock (Fig. 7 against wall time)
+
+
+def test_the_scaling_figure_reads_each_studys_kept_seeds(tmp_path: Path) -> None:
+    """`aod reproduce --scaling`: one point per study and row, from the seeds whose every part has a current
+    record (a seed half evaluated, or a record of other settings, is left out), fewest homes first; a series
+    whose studies do not share a split, or one without `train_homes`, is refused naming the file and field."""
+    from aod_lerobot.cli import main
+    from aod_lerobot.reproduce.scaling import load_series, write_scaling_report
+
+    config = Path(__file__).resolve().parents[1] / "configs" / "reproduce"
+    files = {}
+    for homes, name in ((16, "scale_b"), (4, "scale_a")):
+        data = {**json.loads((config / f"many_homes_{homes}.json").read_text()), "profile": name}
+        files[homes] = tmp_path / f"{name}.json"
+        files[homes].write_text(json.dumps(data))
+    kept = tmp_path / "kept"
+    srs = {4: {0: (0.9, 0.8, 0.6), 1: (0.8, 0.7, 0.5), 2: (0.85, 0.75, 0.7)}, 16: {0: (0.95, 0.85, 0.8), 1: (0.9, 0.8, 0.7)}}
+    for homes, by_seed in srs.items():
+        study = load_plan_file(files[homes])
+        plan = build_study_plan(tmp_path / "work", study, [0, 1, 2], keep=kept / study.profile)
+        row = "BC with depth"
+        for seed, values in by_seed.items():
+            for part, sr in zip(("train", "ke", "ue"), values, strict=True):
+                plan.finish(f"seed{seed}/eval/{slug(row)}/{part}", {"sr": sr}, 1.0)
+        if homes == 16:
+            plan.finish(f"seed2/eval/{slug(row)}/train", {"sr": 0.1}, 1.0)  # seed 2 half evaluated: left out
+            plan.finish(f"seed2/eval/{slug(row)}/ke", {"sr": 0.1}, 1.0)
+            stale = plan.marker(f"seed1/eval/{slug(row)}/ue")
+            record = json.loads(stale.read_text())
+            stale.write_text(json.dumps({**record, "key": "0" * 16}))  # made with other settings: seed 1 is left out
+            srs[16].pop(1)
+    keep = tmp_path / "scaling"
+    report = write_scaling_report(keep, [str(files[16]), str(files[4])], kept_root=kept, command="aod reproduce --scaling")
+    points = json.loads((keep / "scaling.json").read_text())["points"]
+    assert [(p["train_homes"], sorted(p["seeds"])) for p in points] == [(4, ["0", "1", "2"]), (16, ["0"])]
+    assert points[0]["mean"]["ue"] == pytest.approx(0.6) and points[0]["std"]["ue"] == pytest.approx(0.1)
+    assert points[1]["mean"] == {"train": 0.95, "ke": 0.85, "ue": 0.8} and points[1]["std"]["ue"] is None
+    text = report.read_text()
+    assert "| 4 | BC with depth | 3 | 0.850 ± 0.050 | 0.750 ± 0.050 | 0.600 ± 0.100 | 0.250 | 2,000 steps | 2,000 |" in text
+    assert "| 16 | BC with depth | 1 | 0.950 | 0.850 | 0.800 | 0.150 | 8,000 steps | 8,000 |" in text
+    assert (keep / "figures" / "scaling.png").is_file() and str(tmp_path) not in text
+
+    with pytest.raises(AODInputError, match=r"bc_levers.json: field 'train_homes' is needed"):
+        load_series(["bc_levers", str(files[4])])
+    other = {**json.loads(files[4].read_text()), "profile": "scale_c", "split": "synthetic"}
+    (tmp_path / "scale_c.json").write_text(json.dumps(other))
+    with pytest.raises(AODInputError, match=r"scale_c.json: field 'split' is 'synthetic'.*a scaling series shares its test scans"):
+        load_series([str(files[4]), str(tmp_path / "scale_c.json")])
+    with pytest.raises(AODInputError, match="the same number of homes"):
+        load_series([str(files[4]), str(files[4])])
+    assert main(["reproduce", "--scaling", str(files[4]), "bc_levers"]) == 2  # the CLI's one-line refusal

@@ -5,8 +5,9 @@ Without a memory across tasks the order of a sequence changes nothing, so the ta
 (`batch_size`) start together and step together: one policy forward for every robot still going (the
 policy's own preprocessor on a stacked batch of the same observations `AODEnv` gives), then one
 table lookup per robot (`envs.batched.ScanTables`, built by the same code as `AODEnv`, with its rules:
-collision, the target lost, done, max steps). The policy's image encoder runs once per image of the
-scan (`LeRobotAgent.encode_images`), not once per decision. A finished robot leaves the batch; a policy that keeps a
+collision, the target lost, done, max steps). The policy's image encoder runs once per image a robot
+stands at (`LeRobotAgent.encode_images`, the first time one does), not once per decision, and not on the
+images of the scan no task of the sample reaches. A finished robot leaves the batch; a policy that keeps a
 state per batch row (GAIL-AOD's LSTM, `aod_bc` with history) is told which rows stay
 (`keep_rows`), and one that cannot be told runs every row of its chunk to the end.
 
@@ -64,8 +65,8 @@ def run_batched(
         tables = scan_tables(scene, loaded_scan.tasks, pixels=None if expert else loaded_scan.pixels, oracle=expert)
         if image_features is not None:
             features = np.asarray(image_features[scene.name], dtype=np.float32)
-        else:  # a policy's own encoder once per image, not once per decision
-            features = None if expert or not tasks else agent.encode_images(loaded_scan.pixels, tasks[0].target)
+        else:
+            features = None if expert or not tasks else EncodedOnVisit.of(agent, loaded_scan.pixels, tasks[0].target)
         planner = ExpertPlanner(loaded_scan.tasks)
         row_of = {int(t): k for k, t in enumerate(tables.targets)}
         scan_results = []
@@ -90,6 +91,34 @@ def run_batched(
     return summary, results
 
 
+class EncodedOnVisit:
+    """A policy's encoder output for each image of a scan, computed the first time a robot stands there, in
+    one batch for every image a step reaches first. An evaluation of every task visits most images of the
+    scan; one of a few tasks, a few of them, and encoding the whole scan would be most of its time."""
+
+    def __init__(self, agent: LeRobotAgent, pixels: np.ndarray, task: str, first: np.ndarray) -> None:
+        self.agent, self.pixels, self.task = agent, pixels, task
+        self.table = np.zeros((len(pixels), first.shape[1]), np.float32)
+        self.known = np.zeros(len(pixels), dtype=bool)
+
+    @classmethod
+    def of(cls, agent: LeRobotAgent, pixels: np.ndarray, task: str) -> EncodedOnVisit | None:
+        """None for a policy without an encoder of its own (it reads the pixels as they are)."""
+        first = agent.encode_images(pixels[:1], task)
+        if first is None:
+            return None
+        table = cls(agent, pixels, task, first)
+        table.table[0], table.known[0] = first[0], True
+        return table
+
+    def __getitem__(self, images: np.ndarray) -> np.ndarray:
+        new = np.unique(images[~self.known[images]])
+        if len(new):
+            self.table[new] = self.agent.encode_images(self.pixels[new], self.task)
+            self.known[new] = True
+        return self.table[images]
+
+
 def _summary_of(results: list[TaskResult]) -> dict:
     m = metrics(results)
     m["adt_batched"] = m.pop("adt")
@@ -97,8 +126,8 @@ def _summary_of(results: list[TaskResult]) -> dict:
 
 
 def _run_chunk(
-    agent: LeRobotAgent | ExpertAgent, tables: object, features: np.ndarray | None, image: np.ndarray, target: np.ndarray, task_names: list[str],
-    max_steps: int,
+    agent: LeRobotAgent | ExpertAgent, tables: object, features: np.ndarray | EncodedOnVisit | None, image: np.ndarray, target: np.ndarray,
+    task_names: list[str], max_steps: int,
 ) -> tuple[list[tuple[list[str], list[str], str]], np.ndarray]:  # fmt: skip
     """Every task of a chunk to its end: per task (the images visited, the actions, the failure or "") and
     its share of the decision time."""
