@@ -114,3 +114,28 @@ def test_the_harness_runs_a_saved_policys_encoder_once_per_image(bc_checkpoint: 
     assert runs[True][0] == runs[False][0]
     decisions = sum(len(actions) for _, actions, _ in runs[False][0])
     assert runs[False][1] == decisions and runs[True][1] <= len(runs[True][2]) < decisions
+
+
+def test_a_sample_of_tasks_encodes_only_the_images_its_robots_reach(bc_checkpoint: Path, synth_root: Path) -> None:
+    """`EncodedOnVisit`: each image the first time a robot stands there, once; the same results as the
+    encoder's output on the whole scan handed in at once."""
+    from aod_lerobot.envs.aod_env import LoadedScan
+
+    agent = LeRobotAgent(bc_checkpoint)
+    scan = synth_root / "Home_002_1"
+    encoded: list[int] = []
+    encode = agent.encode_images
+
+    def counted(pixels, task):  # noqa: ANN001, ANN202
+        encoded.append(len(pixels))
+        return encode(pixels, task)
+
+    agent.encode_images = counted
+    lazy, lazy_results = run_batched(agent, [scan], tasks_per_scene=4, seed=1, resolution=agent.resolution, progress=False)
+    visited = {name for r in lazy_results for name in r.path}
+    pixels = LoadedScan(scan, tuple(agent.resolution), 1.0, True).pixels
+    assert sum(encoded) <= 1 + len(visited) and sum(encoded) < len(pixels) / 4  # the probe, then each image decided at, once
+    agent.encode_images = encode
+    whole = {scan.name: encode(pixels, "x")}
+    full, full_results = run_batched(agent, [scan], tasks_per_scene=4, seed=1, resolution=agent.resolution, progress=False, image_features=whole)
+    assert [(r.path, r.actions, r.failure) for r in lazy_results] == [(r.path, r.actions, r.failure) for r in full_results] and lazy["sr"] == full["sr"]
