@@ -135,14 +135,31 @@ def write_recipe(artefact: Path, recipe: dict) -> None:
 def lerobot_train_command(
     policy_type: str, dataset_root: Path, repo_id: str, output_dir: Path, steps: int, batch_size: int, seed: int, extra: list[str] | None = None,
 ) -> list[str]:  # fmt: skip
-    """Stock lerobot-train with this project's policy type discovered as a plugin."""
+    """Stock lerobot-train with this project's policy type discovered as a plugin; its data workers start
+    by fork where the dataset holds no videos (`dataloader_start_method`)."""
     exe = Path(sys.executable).with_name("lerobot-train")
     return [
         str(exe), f"--policy.type={policy_type}", "--policy.discover_packages_path=aod_lerobot", f"--dataset.repo_id={repo_id}",
         f"--dataset.root={dataset_root}", f"--steps={steps}", f"--batch_size={batch_size}", f"--output_dir={output_dir}",
         "--policy.push_to_hub=false", "--policy.device=cpu", f"--save_freq={steps}", "--log_freq=100", "--num_workers=2",
-        "--wandb.enable=false", f"--seed={seed}", *(extra or []),
+        "--wandb.enable=false", f"--seed={seed}", f"--dataloader_multiprocessing_context={dataloader_start_method(dataset_root)}",
+        *(extra or []),
     ]  # fmt: skip
+
+
+def dataloader_start_method(dataset_root: Path) -> str:
+    """`fork` for a dataset without video features, else lerobot's default `spawn`.
+
+    lerobot spawns its data workers because PyAV and torchcodec are not fork-safe; a spawned worker re-imports
+    torch and lerobot, which costs a 20-step training more than the training itself (33 s against 15 s at
+    2 workers on 2 cores, BENCHMARKS.md). Images in parquet decode with PIL, which forks safely. A dataset
+    whose `meta/info.json` cannot be read keeps lerobot's default."""
+    try:
+        features = json.loads((Path(dataset_root) / "meta" / "info.json").read_text())["features"]
+        videos = any(f.get("dtype") == "video" for f in features.values())
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return "spawn"
+    return "spawn" if videos else "fork"
 
 
 def _run_logged(cmd: list[str], log: Path, what: str) -> None:

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from aod_lerobot.demo import DemoConfig, run_demo
+from aod_lerobot.demo import DemoConfig, dataloader_start_method, lerobot_train_command, run_demo
 
 
 @pytest.mark.slow
@@ -32,6 +32,9 @@ def test_main_job_end_to_end_on_a_tiny_split(tmp_path: Path) -> None:
         # The default inputs read the target's distance; GAIL-AOD, started as the BC, takes the BC's.
         assert json.loads((out / run / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text())["use_distance"] is True
     assert json.loads((out / "bc.recipe.json").read_text())["use_distance"] is True
+    # An image dataset: lerobot-train's data workers fork instead of spawning fresh interpreters.
+    assert json.loads((out / "bc" / "checkpoints" / "last" / "pretrained_model" / "train_config.json").read_text())[
+        "dataloader_multiprocessing_context"] == "fork"  # fmt: skip
     assert (out / "gail" / "val_sr.png").is_file() and (out / "gail" / "gauges.png").is_file()
     warm = [json.loads(x) for x in (out / "gail_warm" / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in warm if r["kind"] == "warm"][-1] == cfg.gail_warm_steps and [r["kind"] for r in warm][-1] == "val"
@@ -45,6 +48,18 @@ def test_main_job_end_to_end_on_a_tiny_split(tmp_path: Path) -> None:
               ("features", "lerobot/aod_optimal_demo_features.recipe.json"), ("gail", "gail.recipe.json"))}  # fmt: skip
     assert recipe["bc"]["dataset"] == recipe["data"] and recipe["features"] == {**recipe["features"], "dataset": recipe["data"], "bc": recipe["bc"]}
     assert recipe["gail"]["features"] == recipe["features"] and recipe["gail"]["gail_steps"] == cfg.gail_steps
+
+
+def test_data_workers_fork_only_for_a_dataset_without_videos(tmp_path: Path) -> None:
+    meta = tmp_path / "meta"
+    meta.mkdir()
+    assert dataloader_start_method(tmp_path) == "spawn"  # no info.json: lerobot's default
+    for dtype, method in (("image", "fork"), ("video", "spawn")):
+        (meta / "info.json").write_text(json.dumps({"features": {"observation.image": {"dtype": dtype}, "action": {"dtype": "int64"}}}))
+        assert dataloader_start_method(tmp_path) == method, dtype
+        assert f"--dataloader_multiprocessing_context={method}" in lerobot_train_command("aod_bc", tmp_path, "local/x", tmp_path / "run", 2, 4, 0)
+    (meta / "info.json").write_text("{not json")
+    assert dataloader_start_method(tmp_path) == "spawn"
 
 
 def test_a_training_reruns_only_when_its_recipe_changes(tmp_path: Path) -> None:
