@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from aod_lerobot.avdb.synth.generate import load_split
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.reproduce import load_profile
 from aod_lerobot.reproduce.pipeline import build_plan
@@ -52,6 +53,8 @@ def test_tiny_profile_end_to_end_on_a_local_ray_cluster_and_resumable(tmp_path: 
             assert (tasks == 6) if not part.endswith("_all") else tasks > 6, (label, part)
     expert = json.loads((keep / "steps" / "seed0" / "eval" / "Expert" / "ke.json").read_text())["result"]
     assert expert["sr"] == 1.0 and expert["evaluated"] == "batched" and expert["adt"] == expert["adt"]  # ADT from the harness's sample
+    sampled = json.loads((out / "seed0" / "eval" / "Expert" / "ke" / "results.json").read_text())["adt_tasks"]
+    assert sampled == len(load_split("tiny")["ke_test"]) * profile.adt_tasks_per_scene == 1  # tiny's ADT sample: one task a scan
     assert json.loads((keep / "steps" / "seed0" / "eval" / "Ours" / "ke.json").read_text())["result"]["evaluated"] == "harness"
     assert json.loads((keep / "steps" / "seed0" / "bc.json").read_text())["commit"]
     for method in DRL:
@@ -139,6 +142,7 @@ def test_step_keys_move_with_every_setting_that_changes_a_steps_output(tmp_path:
         "drl_frames": (named("/drl/"), 4096 * 3),
         "val_tasks_per_scene": (named(*trainings), 4),
         "tasks_per_scene": ({n for n in ref if "/eval/" in n and not n.endswith("_all")}, 5),
+        "adt_tasks_per_scene": ({n for n in ref if "/eval/" in n}, 2),
         "profile": (set(), "tiny2"),
         "description": (set(), "other"),
     }
@@ -147,6 +151,10 @@ def test_step_keys_move_with_every_setting_that_changes_a_steps_output(tmp_path:
         new = plan_of({**base, field: value})
         moved = {n for n in ref if new.key(n) != ref[n]}
         assert moved == downstream(acted_on), (field, sorted(moved ^ downstream(acted_on))[:8])
+    # ADT's sample at its default is no setting: a profile that names 5 plans the keys of one kept before the field existed.
+    unnamed, five = plan_of({k: v for k, v in base.items() if k != "adt_tasks_per_scene"}), plan_of({**base, "adt_tasks_per_scene": 5})
+    assert {n: unnamed.key(n) for n in ref} == {n: five.key(n) for n in ref} and unnamed.steps["seed0/eval/BC/ke"].settings.keys() == {
+        "tasks", "memory", "u_th", "carried", "seed"}  # fmt: skip
     # The fields left out above change which steps there are, not their keys: a split or seed count plans other steps.
     assert set(plan_of({**base, "n_steps": [3]}).steps) < set(ref_plan.steps)
 
@@ -259,7 +267,6 @@ def test_a_scaling_study_trains_on_the_first_n_homes_and_shares_the_test_scans(t
     """`train_homes` (the many_homes_N studies): the scans step renders, the expert data reads and the train
     evaluations use the split's first N train scans; the test scans are the split's whatever N; and N is
     in the scans step's key, so another N is another plan's data."""
-    from aod_lerobot.avdb.synth.generate import load_split
     from aod_lerobot.reproduce.steps import scans_of
 
     split = load_split("many_homes")

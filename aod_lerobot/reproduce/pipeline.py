@@ -16,7 +16,7 @@ from pathlib import Path
 
 from aod_lerobot.policies.gail_aod.configuration_gail_aod import start_as_bc_flags
 from aod_lerobot.reproduce.plan import Plan
-from aod_lerobot.reproduce.profile import PlanSettings, Profile
+from aod_lerobot.reproduce.profile import PlanSettings, Profile, adt_settings
 from aod_lerobot.reproduce.rows import DRL, DRL_REWARD, PAPER_INPUTS, evaluations, gail_start, gail_variants
 from aod_lerobot.reproduce.steps import (
     CHECKPOINT,
@@ -125,6 +125,7 @@ def _plan_seed(plan: Plan, out: Path, p: Profile, seed: int) -> None:
             settings = {"tasks": tasks, "memory": row["memory"], "u_th": row["u_th"], "carried": row["carried"], "seed": seed}
             if row["mode"] != "paper":  # settings recorded before the lifelong mode existed stay valid
                 settings["mode"] = row["mode"]
+            settings |= adt_settings(p)
             dest = d / "eval" / slug(label) / part
             plan.add(f"seed{seed}/eval/{label}/{part}", settings, deps, partial(evaluate, out, p, spec, part, row, seed, dest, tasks))
     if seed == 0:  # Table IV: one seed's networks

@@ -10,10 +10,12 @@ from pathlib import Path
 from typing import Protocol
 
 from aod_lerobot.errors import AODInputError
-from aod_lerobot.ranges import COUNT, NON_NEGATIVE_INT, UNIT, check_values, optional, required
+from aod_lerobot.ranges import COUNT, NON_NEGATIVE_INT, UNIT, check_values, optional, ranged, required
 
 PROFILES_DIR = Path(__file__).resolve().parents[2] / "configs" / "reproduce"
 DEFAULT_N = 3  # the sub-CMG radius the main rows (Ours, GAIL-AOD) use, as in the paper
+# Tasks per scan of the long-term harness that measure ADT (one decision's time) for a row evaluated batched.
+ADT_TASKS = 5
 
 
 class PlanSettings(Protocol):
@@ -24,6 +26,7 @@ class PlanSettings(Protocol):
     dataset_episodes: int | None
     tasks_per_scene: int | str
     val_tasks_per_scene: int
+    adt_tasks_per_scene: int
 
 
 @dataclass(frozen=True)
@@ -51,10 +54,19 @@ class Profile:
     u_th: tuple[float, ...] = required(UNIT, each=True)  # Table VII
     seeds: int = required(COUNT)
     variant_seeds: int = required(COUNT)  # seeds that also train the variants of Tables V, VI, VII and Fig. 10
+    # ADT's sample for a row evaluated batched; a plan whose evaluations are a few tasks (tiny) takes fewer.
+    adt_tasks_per_scene: int = ranged(ADT_TASKS, COUNT)
     source: str = ""
 
     def settings(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("description", "source")}
+
+
+def adt_settings(p: PlanSettings) -> dict:
+    """An evaluation step's settings for its ADT sample: none at the default, so that the records kept
+    before the sample was a setting stay current."""
+    n = getattr(p, "adt_tasks_per_scene", ADT_TASKS)
+    return {} if n == ADT_TASKS else {"adt_tasks": n}
 
 
 def plan_file(name_or_path: str | Path) -> Path:
@@ -89,7 +101,7 @@ def load_profile(name_or_path: str | Path) -> Profile:
         raise AODInputError(f"{path}: a profile is a JSON object")
     names = {f.name for f in fields(Profile)} - {"source"}
     unknown = sorted(set(data) - names)
-    missing = sorted(names - set(data))
+    missing = sorted(names - set(data) - {"adt_tasks_per_scene"})  # a field with a default
     if unknown or missing:
         raise AODInputError(f"{path}: " + "; ".join(x for x in (unknown and f"unknown field(s) {unknown}", missing and f"missing field(s) {missing}") if x))
     _check(path, data)

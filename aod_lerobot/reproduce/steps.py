@@ -19,7 +19,6 @@ from aod_lerobot.reproduce.profile import PlanSettings
 
 CHECKPOINT = Path("checkpoints") / "last" / "pretrained_model"
 WEIGHTS = CHECKPOINT / "model.safetensors"  # written last by a saved policy: a training's product
-ADT_TASKS = 5  # tasks per scan of the long-term harness that measure ADT for a row evaluated batched
 # lerobot-train steps between a training step's checkpoints: what an interrupted step resumes from (a many-homes
 # training is hours on 2 cores; a session is not). `aod train` steps save at each of their validations.
 RESUME_EVERY = 1000
@@ -233,7 +232,7 @@ def evaluate(out: Path, p: PlanSettings, spec: str, part: str, row: dict, seed: 
         # outcomes, `eval.batched`), and ADT — one decision's time — from the harness on a sample.
         summary, results = run_batched(agent, scans, tasks_per_scene=tasks, seed=seed, resolution=resolution, progress=False)
         sample_agent, _ = make_eval_agent(spec, seed, resolution=p.resolution)
-        sample, _ = run_long_term(sample_agent, scans, tasks_per_scene=ADT_TASKS, seed=seed, resolution=resolution, progress=False)
+        sample, _ = run_long_term(sample_agent, scans, tasks_per_scene=p.adt_tasks_per_scene, seed=seed, resolution=resolution, progress=False)
         summary |= {"adt": sample["adt"], "adt_tasks": sample["tasks"], "evaluated": "batched"}
     else:
         summary, results = run_long_term(agent, scans, tasks_per_scene=tasks, seed=seed, resolution=resolution, progress=False)

@@ -35,7 +35,7 @@ from aod_lerobot.policies.gail_aod.configuration_gail_aod import start_as_bc_fla
 from aod_lerobot.ranges import COUNT, UNIT, optional, ranged, required
 from aod_lerobot.reproduce.pipeline import plan_data
 from aod_lerobot.reproduce.plan import Plan
-from aod_lerobot.reproduce.profile import DEFAULT_N
+from aod_lerobot.reproduce.profile import ADT_TASKS, DEFAULT_N, adt_settings
 from aod_lerobot.reproduce.rows import DEFAULT_U_TH, PAPER_INPUTS
 from aod_lerobot.reproduce.steps import (
     CHECKPOINT,
@@ -103,6 +103,7 @@ class Study:
     reference: str = ""  # the row every other is compared with (Δ)
     train_homes: int | None = ranged(None, optional(COUNT))  # train on the split's first N train scans (a scaling point)
     classifier_steps: int | None = ranged(None, optional(COUNT))  # the instance classifier that `{classifier}` in a row's flags names
+    adt_tasks_per_scene: int = ranged(ADT_TASKS, COUNT)  # ADT's harness sample for a row evaluated batched
     rows: tuple[StudyRow, ...] = ()
     source: str = ""
 
@@ -118,7 +119,7 @@ def load_study(path: Path) -> Study:
     except json.JSONDecodeError as exc:
         raise AODInputError(f"{path}: not valid JSON ({exc})") from exc
     names = {f.name for f in fields(Study)} - {"source"}
-    unknown, missing = sorted(set(data) - names), sorted(names - set(data) - {"reference", "train_homes", "classifier_steps"})
+    unknown, missing = sorted(set(data) - names), sorted(names - set(data) - {"reference", "train_homes", "classifier_steps", "adt_tasks_per_scene"})
     if unknown or missing:
         raise AODInputError(f"{path}: " + "; ".join(x for x in (unknown and f"unknown field(s) {unknown}", missing and f"missing field(s) {missing}") if x))
     from aod_lerobot.avdb.synth.generate import load_split
@@ -231,7 +232,7 @@ def build_study_plan(out: Path, s: Study, seeds: list[int], *, keep: Path | None
             how = {"memory": row.memory, "u_th": row.u_th, "carried": row.carried, "mode": row.mode, "map_plans": row.map_plans}
             for part in row.parts:
                 tasks = s.train_tasks_per_scene if part == "train" else s.tasks_per_scene
-                plan.add(f"seed{seed}/eval/{slug(row.row)}/{part}", {"tasks": tasks, **how, "seed": seed},
+                plan.add(f"seed{seed}/eval/{slug(row.row)}/{part}", {"tasks": tasks, **how, "seed": seed, **adt_settings(s)},
                          [trained], partial(evaluate, out, s, str(spec), part, how, seed, d / "eval" / slug(row.row) / part, tasks))  # fmt: skip
     return plan
 
