@@ -142,7 +142,7 @@ def test_step_keys_move_with_every_setting_that_changes_a_steps_output(tmp_path:
         "drl_frames": (named("/drl/"), 4096 * 3),
         "val_tasks_per_scene": (named(*trainings), 4),
         "tasks_per_scene": ({n for n in ref if "/eval/" in n and not n.endswith("_all")}, 5),
-        "adt_tasks_per_scene": ({n for n in ref if "/eval/" in n}, 2),
+        "adt_tasks_per_scene": ({n for n in ref if "/eval/" in n and not ref_plan.steps[n].settings["memory"]}, 2),
         "profile": (set(), "tiny2"),
         "description": (set(), "other"),
     }
