@@ -125,8 +125,7 @@ def _plan_seed(plan: Plan, out: Path, p: Profile, seed: int) -> None:
             settings = {"tasks": tasks, "memory": row["memory"], "u_th": row["u_th"], "carried": row["carried"], "seed": seed}
             if row["mode"] != "paper":  # settings recorded before the lifelong mode existed stay valid
                 settings["mode"] = row["mode"]
-            if not row["memory"]:  # a memory row runs in the harness whole and takes no ADT sample
-                settings |= adt_settings(p)
+            settings |= adt_settings(p, row["memory"])
             dest = d / "eval" / slug(label) / part
             plan.add(f"seed{seed}/eval/{label}/{part}", settings, deps, partial(evaluate, out, p, spec, part, row, seed, dest, tasks))
     if seed == 0:  # Table IV: one seed's networks

@@ -62,11 +62,12 @@ class Profile:
         return {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("description", "source")}
 
 
-def adt_settings(p: PlanSettings) -> dict:
-    """An evaluation step's settings for its ADT sample: none at the default, so that the records kept
-    before the sample was a setting stay current."""
-    n = getattr(p, "adt_tasks_per_scene", ADT_TASKS)
-    return {} if n == ADT_TASKS else {"adt_tasks": n}
+def adt_settings(p: PlanSettings, memory: bool) -> dict:
+    """An evaluation step's settings for its ADT sample: none for a row with memory (it runs whole in the
+    harness and takes no sample), none at the default, so that the records kept before the sample was a
+    setting stay current."""
+    n = p.adt_tasks_per_scene
+    return {} if memory or n == ADT_TASKS else {"adt_tasks": n}
 
 
 def plan_file(name_or_path: str | Path) -> Path:

@@ -232,7 +232,7 @@ def build_study_plan(out: Path, s: Study, seeds: list[int], *, keep: Path | None
             how = {"memory": row.memory, "u_th": row.u_th, "carried": row.carried, "mode": row.mode, "map_plans": row.map_plans}
             for part in row.parts:
                 tasks = s.train_tasks_per_scene if part == "train" else s.tasks_per_scene
-                plan.add(f"seed{seed}/eval/{slug(row.row)}/{part}", {"tasks": tasks, **how, "seed": seed, **({} if row.memory else adt_settings(s))},
+                plan.add(f"seed{seed}/eval/{slug(row.row)}/{part}", {"tasks": tasks, **how, "seed": seed, **adt_settings(s, row.memory)},
                          [trained], partial(evaluate, out, s, str(spec), part, how, seed, d / "eval" / slug(row.row) / part, tasks))  # fmt: skip
     return plan
 
