@@ -196,6 +196,17 @@ def _cmd_dataset_pull(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_policy_average(args: argparse.Namespace) -> int:
+    from aod_lerobot.policies.averaging import average_checkpoints, run_checkpoints
+
+    if bool(args.run) == bool(args.checkpoints):
+        raise AODInputError("aod policy average: give either --run (a lerobot-train output folder) or the checkpoint folders, not both")
+    paths = run_checkpoints(args.run, args.from_step) if args.run else args.checkpoints
+    out = average_checkpoints(paths, args.out, overwrite=args.overwrite)
+    print(f"averaged {len(paths)} checkpoints ({paths[0]} ... {paths[-1]}) into {out}")
+    return 0
+
+
 def _cmd_eval(args: argparse.Namespace) -> int:
     from aod_lerobot.avdb.scene import find_scans
     from aod_lerobot.avdb.synth.generate import split_scans
@@ -363,6 +374,15 @@ def build_parser() -> argparse.ArgumentParser:
     pull.add_argument("--repo-id", required=True)
     pull.add_argument("--root", type=Path, default=None)
     pull.set_defaults(func=_cmd_dataset_pull)
+
+    pol = sub.add_parser("policy", help="saved lerobot policies").add_subparsers(dest="policy_command", required=True)
+    avg = pol.add_parser("average", help="one policy whose weights are the mean of one training's checkpoints (stochastic weight averaging)")
+    avg.add_argument("checkpoints", nargs="*", type=Path, help="pretrained_model folders of one training, oldest first")
+    avg.add_argument("--run", type=Path, default=None, help="instead: a lerobot-train output folder; its checkpoints/NNNNNN/pretrained_model")
+    avg.add_argument("--from-step", type=NON_NEGATIVE_INT.arg(), default=0, help="with --run: average the checkpoints of this step and later")
+    avg.add_argument("--out", type=Path, required=True, help="the averaged policy's folder (a pretrained_model like any other)")
+    avg.add_argument("--overwrite", action="store_true")
+    avg.set_defaults(func=_cmd_policy_average)
 
     ev = sub.add_parser("eval", help="long-term evaluation: SR, APL, ADT per eqs. (8)-(10)")
     ev.add_argument("--policy", required=True, help="random, forward, expert, or a saved lerobot policy folder (pretrained_model)")

@@ -200,3 +200,29 @@ def test_the_failure_analysis_accounts_for_every_task(synth_root: Path, bc_check
     assert bins[0]["expert"] > bins[-1]["expert"]  # forward keeps a centred target in view more often than one at the edge
     acc = decision_accuracy(agent, [scan], n_states=30)
     assert acc["move"]["states"] == 30 and acc["done"]["states"] > 0 and all(0 <= v["accuracy"] <= 1 for v in acc.values())
+
+
+def test_seed_agreement_counts_the_tasks_each_number_of_seeds_fails() -> None:
+    from aod_lerobot.eval.analysis import seed_agreement
+
+    a = seed_agreement([{"A": "1100", "B": "0"}, {"A": "1010", "B": "0"}])
+    assert a["tasks"] == 5 and a["seeds"] == 2
+    assert a["failed_by"] == {0: 0.2, 1: 0.4, 2: 0.4}
+    assert a["sr_per_seed"] == [0.4, 0.4]
+    assert abs(a["failed_by_all_if_independent"] - 0.36) < 1e-12 and a["failed_by_all_if_shared"] == 0.6
+    assert a["majority_sr"] == 0.2 and a["any_success"] == 0.6  # of two seeds, a majority is both
+    with pytest.raises(ValueError, match="other scans or sequence lengths"):
+        seed_agreement([{"A": "11"}, {"A": "1"}])
+    with pytest.raises(ValueError, match="at least two seeds"):
+        seed_agreement([{"A": "1"}])
+
+
+def test_in_task_order_undoes_the_task_seeds_shuffle() -> None:
+    from aod_lerobot.eval.harness import in_task_order, sequence_order
+
+    outcomes = "0110100111"  # per task of the scan's list
+    for seed in (0, 1, 7):
+        order = sequence_order(len(outcomes), "Home_001_2", "all", seed)
+        ran = "".join(outcomes[t] for t in order)  # as a run with this task seed records them
+        assert in_task_order(ran, "Home_001_2", seed) == outcomes
+    assert sequence_order(10, "Home_001_2", "all", 0).tolist() != sequence_order(10, "Home_001_2", "all", 1).tolist()

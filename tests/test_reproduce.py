@@ -247,8 +247,8 @@ def test_study_errors_name_the_file_the_row_and_the_field(tmp_path: Path) -> Non
     bad = tmp_path / "bad.json"
     rows = data["rows"]
     for change, message in (
-        ({"rows": [*rows, {"row": "x", "train": "gail", "start": "nowhere", "frames": 10}]}, r"row 'x': field 'start' must name a bc row above it"),
-        ({"rows": [*rows, {"row": "x", "train": "dqn"}]}, r"row 'x': field 'train' must be one of bc, gail, dagger, eval"),
+        ({"rows": [*rows, {"row": "x", "train": "gail", "start": "nowhere", "frames": 10}]}, r"row 'x': field 'start' must name a bc or average row above it"),
+        ({"rows": [*rows, {"row": "x", "train": "dqn"}]}, r"row 'x': field 'train' must be one of bc, gail, dagger, average, eval"),
         ({"rows": [*rows, {"row": "x", "train": "bc"}]}, r"row 'x': field 'steps' must be an integer >= 1, got None"),
         ({"rows": [*rows, {"row": "x", "train": "bc", "steps": 2, "lr": 1}]}, r"row 'x': unknown field\(s\) \['lr'\]"),
         ({"rows": [*rows, {"row": "B C", "train": "bc", "steps": 2}, {"row": "B+C", "train": "bc", "steps": 2}]}, r"row .B\+C.: planned twice"),
@@ -340,6 +340,58 @@ def test_kept_rows_read_the_paper_inputs_unless_their_flags_say_otherwise(tmp_pa
         elif row.train == "gail":
             assert _last(step.fn.args[3], "--policy.use_distance") == asked and _last(step.fn.args[3], "--policy.init_from_bc"), row.row
     assert any(r.train == "bc" and _last(list(r.flags), "--policy.use_distance") == "true" for r in study.rows)
+
+
+def test_an_average_row_averages_its_bc_rows_checkpoints_and_is_evaluated_like_a_policy(tmp_path: Path) -> None:
+    """`train: average`: one step after the bc row's training that writes the mean of its checkpoints from
+    `from_step` on (`policies.averaging`) as the row's saved policy; the row's evaluations read that folder,
+    and rows may start from it as from a bc row."""
+    data = json.loads(Path(load_plan_file("tiny_study").source).read_text())
+    bc = {"row": "BC long", "train": "bc", "steps": 3000, "batch_size": 16}
+    avg = {"row": "BC long, averaged", "train": "average", "start": "BC long", "from_step": 2000}
+    behind = {"row": "averaged + memory", "train": "eval", "start": "BC long, averaged", "memory": True, "mode": "lifelong"}
+    path = tmp_path / "avg.json"
+    data["reference"] = "BC long"
+    path.write_text(json.dumps({**data, "rows": [bc, avg, behind]}))
+    plan = build_study_plan(tmp_path / "out", load_plan_file(path), [0])
+    step = plan.steps["seed0/BC_long__averaged"]
+    assert step.deps == ["seed0/BC_long"] and step.settings["from_step"] == 2000 and step.settings["every"] == 1000
+    dest = tmp_path / "out" / "seed0" / "BC_long__averaged" / "pretrained_model"
+    assert step.fn.args == (tmp_path / "out" / "seed0" / "BC_long", 2000, dest) and list(step.products) == [dest / "model.safetensors"]
+    for part in ("train", "ke", "ue"):
+        ev = plan.steps[f"seed0/eval/BC_long__averaged/{part}"]
+        assert ev.deps == ["seed0/BC_long__averaged"] and ev.fn.args[2] == str(dest)
+    assert plan.steps["seed0/eval/averaged___memory/ke"].deps == ["seed0/BC_long__averaged"]
+    for change, message in (
+        ({**avg, "from_step": 1500}, r"field 'from_step' must be a multiple of 1000 .* below the 3000 steps of row 'BC long', got 1500"),
+        ({**avg, "from_step": 3000}, r"field 'from_step' must be a multiple of 1000"),
+        ({**avg, "from_step": None}, r"field 'from_step' must be a multiple of 1000"),
+        ({**avg, "start": "nowhere"}, r"field 'start' must name a bc row above it"),
+        ({**bc, "row": "x", "from_step": 1000}, r"'x': field 'from_step' is for an average row"),
+    ):
+        path.write_text(json.dumps({**data, "rows": [bc, change]}))
+        with pytest.raises(AODInputError, match="avg.json: row .*" + message):
+            load_plan_file(path)
+
+
+def test_average_weights_step_writes_the_mean_of_the_checkpoints_from_a_step(bc_checkpoint: Path, tmp_path: Path) -> None:
+    from safetensors.torch import load_file, save_file
+
+    from aod_lerobot.reproduce.steps import average_weights
+
+    run = tmp_path / "run"
+    for step, shift in ((1000, 0.0), (2000, 1.0), (3000, 3.0)):
+        d = run / "checkpoints" / f"{step:06d}" / "pretrained_model"
+        shutil.copytree(bc_checkpoint, d)
+        state = load_file(str(d / "model.safetensors"))
+        save_file({k: v + shift if v.is_floating_point() else v for k, v in state.items()}, str(d / "model.safetensors"), metadata={"format": "pt"})
+    dest = tmp_path / "out" / "seed0" / "avg" / "pretrained_model"
+    assert average_weights(run, 2000, dest) == {"checkpoints": [2000, 3000], "policy": "avg/pretrained_model"}
+    base, got = load_file(str(bc_checkpoint / "model.safetensors")), load_file(str(dest / "model.safetensors"))
+    assert all(torch.allclose(got[k], base[k] + 2.0) for k in base if base[k].is_floating_point())
+    average_weights(run, 1000, dest)  # a rerun replaces the product
+    got = load_file(str(dest / "model.safetensors"))
+    assert all(torch.allclose(got[k], base[k] + 4.0 / 3, atol=1e-5) for k in base if base[k].is_floating_point())
 
 
 def test_a_study_row_on_the_classifier_trunk_waits_for_the_studys_classifier(tmp_path: Path) -> None:

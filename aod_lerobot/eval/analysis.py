@@ -152,3 +152,36 @@ def decision_accuracy(agent: object, scans: Iterable[str | Path], *, n_states: i
         hits[kind][0] += 1
         hits[kind][1] += bool(optimal[a]) if kind == "move" else a == done
     return {k: {"states": n, "accuracy": h / n if n else float("nan")} for k, (n, h) in hits.items()}
+
+
+def seed_agreement(outcomes: list[dict[str, str]]) -> dict:
+    """How far training seeds fail on the same tasks. `outcomes`: per seed, per scan the tasks' outcomes in
+    sequence order ("1" success; a kept evaluation's `sequence[scan]["success"]`), the same sequences for
+    every seed. If the seeds' failures were one policy's (a bias every training shares: information the
+    inputs lack, a state no home taught), a failed task would fail for every seed; if they were independent
+    (each training's own wrong moves), a task would fail for all k seeds with probability p1 * ... * pk.
+    Returns the share of tasks failed by exactly j seeds, that product, and the SR of a task-by-task
+    majority of the seeds' outcomes: not a policy, an upper reference for what combining them could give."""
+    if len(outcomes) < 2:
+        raise ValueError("seed_agreement needs the outcomes of at least two seeds")
+    scans = sorted(outcomes[0])
+    for k, o in enumerate(outcomes[1:], 1):
+        if sorted(o) != scans or any(len(o[s]) != len(outcomes[0][s]) for s in scans):
+            raise ValueError(f"seed_agreement: outcome set {k} holds other scans or sequence lengths than set 0")
+    rows = [tuple(o[s][i] == "1" for o in outcomes) for s in scans for i in range(len(outcomes[0][s]))]
+    n, k = len(rows), len(outcomes)
+    failed = Counter(sum(not x for x in r) for r in rows)
+    p_fail = [sum(not r[i] for r in rows) / n for i in range(k)]
+    independent = 1.0
+    for p in p_fail:
+        independent *= p
+    return {
+        "tasks": n,
+        "seeds": k,
+        "sr_per_seed": [1 - p for p in p_fail],
+        "failed_by": {j: failed.get(j, 0) / n for j in range(k + 1)},
+        "failed_by_all_if_independent": independent,
+        "failed_by_all_if_shared": min(p_fail),
+        "majority_sr": sum(1 for r in rows if sum(r) * 2 > k) / n,
+        "any_success": sum(1 for r in rows if any(r)) / n,
+    }

@@ -137,6 +137,17 @@ def sequence_order(n_tasks: int, scan: str, n: int | str, seed: int) -> np.ndarr
     return rng.choice(n_tasks, size=int(n), replace=int(n) > n_tasks)
 
 
+def in_task_order(outcomes: str, scan: str, seed: int) -> str:
+    """A sequence of every task's outcomes (one character per task, in the order task seed `seed` ran them:
+    `sequence_order(..., "all", seed)`) put back in the order of the scan's task list, so that runs of
+    different task seeds compare task by task."""
+    order = sequence_order(len(outcomes), scan, ALL_TASKS, seed)
+    back = [""] * len(order)
+    for pos, task in enumerate(order.tolist()):
+        back[task] = outcomes[pos]
+    return "".join(back)
+
+
 def task_sequence(env: AODEnv, n: int | str, seed: int) -> list:
     """The seeded sequence of `n` tasks of the env's current scan (`sequence_order`)."""
     tasks = env.task_list

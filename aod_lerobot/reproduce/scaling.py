@@ -17,7 +17,7 @@ from pathlib import Path
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.reproduce.run import kept_seeds, load_plan_file
 from aod_lerobot.reproduce.steps import slug
-from aod_lerobot.reproduce.study import PARTS, Study, build_study_plan
+from aod_lerobot.reproduce.study import PARTS, Study, build_study_plan, row_budget
 
 PART_NAMES = {"train": "train scans", "ke": "KE", "ue": "UE"}
 # Issue 26's goal for BC in homes it never trained on, drawn beside the points.
@@ -64,9 +64,7 @@ def scaling_points(studies: list[Study], kept_root: Path) -> list[dict]:
                 continue
             mean = {p: statistics.mean(v[p] for v in per_seed.values()) for p in PARTS}
             std = {p: statistics.stdev(v[p] for v in per_seed.values()) if len(per_seed) > 1 else None for p in PARTS}
-            trained = s.row(row.start) if row.train == "eval" else row
-            budget = f"{trained.frames:,} frames" if trained.train == "gail" else f"{trained.steps:,} steps"
-            points.append({"study": s.profile, "train_homes": s.train_homes, "row": row.row, "budget": budget, "episodes": s.dataset_episodes,
+            points.append({"study": s.profile, "train_homes": s.train_homes, "row": row.row, "budget": row_budget(s, row), "episodes": s.dataset_episodes,
                            "seeds": {str(k): v for k, v in per_seed.items()}, "mean": mean, "std": std,
                            "gap": statistics.mean(v["train"] - v["ue"] for v in per_seed.values())})  # fmt: skip
     return points

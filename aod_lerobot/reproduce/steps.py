@@ -166,6 +166,15 @@ def lerobot_train(policy_type: str, dataset: Path, run: Path, steps: int, batch:
     return {"checkpoint": f"{run.parent.name}/{run.name}/{CHECKPOINT}", **({"resumed_from": resumed} if resumed is not None else {})}
 
 
+def average_weights(run: Path, from_step: int, dest: Path) -> dict:
+    """A bc row's checkpoints from `from_step` on, averaged into one saved policy at `dest` (`policies.averaging`)."""
+    from aod_lerobot.policies.averaging import average_checkpoints, run_checkpoints
+
+    paths = run_checkpoints(run, from_step)
+    average_checkpoints(paths, dest, overwrite=True)
+    return {"checkpoints": [int(x.parent.name) for x in paths], "policy": f"{dest.parent.name}/{dest.name}"}
+
+
 def aod_train(out: Path, p: PlanSettings, algo: str, flags: list[str], run: Path, steps: int | None, seed: int, *, frames: int | None = None) -> dict:
     """`aod train <algo>` with these flags, in this process: `steps` iterations, or a frame budget."""
     from aod_lerobot.rl.logging import read_metrics

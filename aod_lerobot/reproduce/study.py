@@ -11,6 +11,9 @@ one split's optimal expert data, each trained per seed and evaluated on every ta
   BC encoder's features; the generator reads that BC's inputs), then `frames` env frames of `aod train
   gail`; `--policy.*` flags build the generator, the others steer the adversarial phase;
 - `dagger`: `steps` iterations of `aod train dagger` from the `bc` row `start` names;
+- `average`: no training: the weights of the `bc` row `start` names, averaged over its checkpoints from step
+  `from_step` to its last (`policies.averaging`: stochastic weight averaging of the checkpoints lerobot-train
+  saved every 1,000 steps), a saved policy evaluated like the others;
 - `eval`: no training: the row `start` names evaluated again, e.g. behind the CMG (`memory`, `mode`, `u_th`;
   `map_plans: false` keeps the lifelong memory's vetoes without its map plans; `carried: true` starts each KE
   scan from the memory the policy built over every task of its home's scan 1, and evaluates KE alone).
@@ -39,8 +42,10 @@ from aod_lerobot.reproduce.profile import ADT_TASKS, DEFAULT_N, adt_settings
 from aod_lerobot.reproduce.rows import DEFAULT_U_TH, PAPER_INPUTS
 from aod_lerobot.reproduce.steps import (
     CHECKPOINT,
+    RESUME_EVERY,
     WEIGHTS,
     aod_train,
+    average_weights,
     evaluate,
     feature_dataset,
     image_dataset,
@@ -50,7 +55,7 @@ from aod_lerobot.reproduce.steps import (
     train_classifier,
 )
 
-TRAINERS = ("bc", "gail", "dagger", "eval")
+TRAINERS = ("bc", "gail", "dagger", "average", "eval")
 # A bc row with this flag trains on the image dataset exported with the exact expert's optimal actions.
 SET_LOSS = "--policy.optimal_set_loss=true"
 # In a row's flags, the folder of the study's instance classifier (`aod train classifier` on the train scans,
@@ -67,6 +72,7 @@ class StudyRow:
     start: str | None = None  # the row a gail / dagger / eval row starts from
     steps: int | None = None  # bc: lerobot-train steps; dagger: iterations
     frames: int | None = None  # gail: env frames of the adversarial phase
+    from_step: int | None = None  # average: the first checkpoint averaged (a multiple of the checkpoints' spacing)
     batch_size: int = 64
     flags: tuple[str, ...] = ()
     memory: bool = False
@@ -161,9 +167,17 @@ def _check_row(where: str, row: StudyRow, before: dict[str, StudyRow]) -> None:
         raise AODInputError(f"{where}: field 'train' must be one of {', '.join(TRAINERS)}, got {row.train!r}")
     if row.train != "bc":
         # DAgger from a GAIL-AOD would need its feature dataset's flags: the reproduction's `gail/dagger` row does that one.
-        kinds = {"gail": ("bc",), "dagger": ("bc",), "eval": ("bc", "gail", "dagger")}[row.train]
+        kinds = {"gail": ("bc", "average"), "dagger": ("bc", "average"), "average": ("bc",), "eval": ("bc", "gail", "dagger", "average")}[row.train]
         if row.start not in before or before[row.start].train not in kinds:
             raise AODInputError(f"{where}: field 'start' must name a {' or '.join(kinds)} row above it, got {row.start!r}")
+    if row.train == "average":
+        last = before[row.start].steps
+        f = row.from_step
+        if not (isinstance(f, int) and not isinstance(f, bool) and f >= 1 and f % RESUME_EVERY == 0 and f < last):
+            raise AODInputError(f"{where}: field 'from_step' must be a multiple of {RESUME_EVERY} (the spacing of the saved checkpoints) below "
+                                f"the {last} steps of row {row.start!r}, got {f!r}")  # fmt: skip
+    elif row.from_step is not None:
+        raise AODInputError(f"{where}: field 'from_step' is for an average row (train: average)")
     need = {"bc": "steps", "gail": "frames", "dagger": "steps"}.get(row.train)
     if need and not (isinstance(getattr(row, need), int) and getattr(row, need) >= 1):
         raise AODInputError(f"{where}: field {need!r} must be an integer >= 1, got {getattr(row, need)!r}")
@@ -208,8 +222,12 @@ def build_study_plan(out: Path, s: Study, seeds: list[int], *, keep: Path | None
                 train = partial(lerobot_train, "aod_bc", data, run, row.steps, row.batch_size, seed, flags)
                 deps = [step, "classifier"] if row.names_classifier else [step]
                 plan.add(name, {**settings, "batch": row.batch_size}, deps, train, [run / WEIGHTS])
+            elif row.train == "average":
+                dest = _checkpoint(s, d, row.row)
+                plan.add(name, {**settings, "from_step": row.from_step, "every": RESUME_EVERY}, [f"seed{seed}/{slug(row.start)}"],
+                         partial(average_weights, d / slug(row.start), row.from_step, dest), [dest / "model.safetensors"])  # fmt: skip
             elif row.train == "gail":
-                bc = d / slug(row.start) / CHECKPOINT
+                bc = _checkpoint(s, d, row.start)
                 feats, root = f"seed{seed}/features/{slug(row.start)}", d / "lerobot" / f"features_{slug(row.start)}"
                 if feats not in plan.steps:
                     plan.add(feats, {"n_step": DEFAULT_N, "resolution": s.resolution}, [f"seed{seed}/{slug(row.start)}"],
@@ -242,6 +260,8 @@ def _checkpoint(s: Study, d: Path, name: str) -> Path:
     row = s.row(name)
     if row.train == "eval":
         return _checkpoint(s, d, row.start)
+    if row.train == "average":
+        return d / slug(name) / "pretrained_model"
     return d / slug(name) / ("phase" if row.train == "gail" else "") / CHECKPOINT
 
 
@@ -263,11 +283,26 @@ def study_table(s: Study, plan: Plan, seeds: list[int]) -> str:
         delta = (mean_std([(_sr(plan, row.row, "ke", x) + _sr(plan, row.row, "ue", x) - _sr(plan, s.reference, "ke", x) - _sr(plan, s.reference, "ue", x)) / 2
                            for x in ref], sign=True)
                  if ref and row.row != s.reference and row.parts == PARTS else "-")  # fmt: skip
-        trained = s.row(row.start) if row.train == "eval" else row
+        trained = trained_row(s, row)
         secs = [plan.seconds.get(f"seed{x}/{slug(trained.row)}", float("nan")) for x in have]
-        budget = f"{trained.frames:,} frames" if trained.train == "gail" else f"{trained.steps:,} steps"
+        budget = row_budget(s, row)
         lines.append(f"| {row.row} | {len(have)} | {' | '.join(cells)} | {gap} | {delta} | {statistics.mean(secs):.0f} | {budget} |")
     return "\n".join(lines)
+
+
+def trained_row(s: Study, row: StudyRow) -> StudyRow:
+    """The row whose training made `row`'s policy: its own, an eval row's start's, an average row's bc row."""
+    if row.train in ("eval", "average"):
+        return trained_row(s, s.row(row.start))
+    return row
+
+
+def row_budget(s: Study, row: StudyRow) -> str:
+    """What bounds the training behind `row`: its steps or frames, and for an averaged policy which checkpoints."""
+    trained = trained_row(s, row)
+    budget = f"{trained.frames:,} frames" if trained.train == "gail" else f"{trained.steps:,} steps"
+    own = s.row(row.start) if row.train == "eval" else row
+    return f"{budget}, averaged from {own.from_step:,}" if own.train == "average" else budget
 
 
 def _eval(plan: Plan, row: str, part: str, seed: int) -> dict | None:
