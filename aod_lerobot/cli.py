@@ -172,7 +172,7 @@ def _cmd_dataset_export(args: argparse.Namespace) -> int:
     r = export_dataset(args.trajectories, args.repo_id, args.root, scenes=args.scenes, resolution=args.resolution, overwrite=args.overwrite,
                        cmg_feature=args.cmg_feature, gfe=_gfe(args), cmg_sequence_length=args.cmg_sequence_length, seed=args.seed,
                        image_features=args.image_features, encoder=args.encoder, images=not args.no_images, feature_cache_dir=args.feature_cache_dir,
-                       writer=args.writer, optimal=args.optimal_actions)  # fmt: skip
+                       writer=args.writer, optimal=args.optimal_actions, move_outcomes=args.move_outcomes)  # fmt: skip
     print(
         f"dataset {args.repo_id} at {r['root']}: {r['episodes']} episodes, {r['frames']} frames in {r['seconds']:.1f} s "
         f"({r['frames'] / r['seconds']:.0f} frames/s), {r['bytes'] / 1e6:.1f} MB on disk"
@@ -363,6 +363,9 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--optimal-actions", action="store_true",
                     help="add observation.optimal_actions: every action optimal at the frame's state (the exact expert's ties), "
                          "the label of --policy.optimal_set_loss")  # fmt: skip
+    ex.add_argument("--move-outcomes", action="store_true",
+                    help="add observation.move_outcomes: per move, whether it keeps the target in view (the scan's graph), "
+                         "the label of --policy.move_outcome_loss")  # fmt: skip
     _gfe_flags(ex)
     ex.set_defaults(func=_cmd_dataset_export)
     push = dataset.add_parser("push", help="upload a dataset folder to the Hugging Face Hub")

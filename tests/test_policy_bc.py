@@ -413,6 +413,70 @@ def test_the_optimal_set_label_is_exported_trained_on_and_never_read(bc_dataset:
         make_policy(AODBCConfig(device="cpu", optimal_set_loss=True), ds_meta=LeRobotDataset("local/aod_bc_test", root=bc_dataset).meta)
 
 
+def test_the_move_outcome_label_is_the_scans_graph_and_trains_a_head_never_read(bc_dataset: Path, synth_root: Path, tmp_path: Path) -> None:
+    """`--move-outcomes` writes, per move, whether it is feasible and leaves the target in view (every move's,
+    not only the trajectory's); `move_outcome_loss` adds a BCE of a second head on the same features to the
+    action loss, the head never decides, the mirror swaps the moves' flags as it swaps the moves, and a policy
+    saved with the head loads and acts like one without."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+
+    from aod_lerobot.avdb.scene import MOVES, load_scene
+    from aod_lerobot.avdb.state import OBS_MOVE_OUTCOMES
+    from aod_lerobot.avdb.tasks import SceneTasks
+    from aod_lerobot.datasets import export_dataset
+    from aod_lerobot.errors import AODInputError
+    from aod_lerobot.expert import generate, write_trajectories
+    from aod_lerobot.expert.generate import write_trajectory_meta
+    from aod_lerobot.policies.aod_bc.modeling_aod_bc import AODBCPolicy
+    from aod_lerobot.policies.augmentation import ACTION_MIRROR, mirror
+
+    scan = synth_root / "Home_001_1"
+    report = generate([scan], "optimal", max_tasks=40, seed=1, progress=False)
+    traj = tmp_path / "opt.jsonl"
+    write_trajectories(traj, report.trajectories)
+    write_trajectory_meta(traj, [scan], report, 1.0)
+    root = Path(export_dataset(traj, "local/aod_mo_test", tmp_path / "ds", resolution=(80, 45), progress=False, move_outcomes=True)["root"])
+    ds = LeRobotDataset("local/aod_mo_test", root=root)
+    flags = np.stack([np.asarray(x) for x in ds.hf_dataset[OBS_MOVE_OUTCOMES]])
+    actions = np.asarray(ds.hf_dataset["action"]).reshape(-1)
+    assert flags.shape == (len(actions), len(MOVES)) and set(np.unique(flags)) == {0.0, 1.0}
+    moved = actions < len(MOVES)
+    assert flags[np.nonzero(moved)[0], actions[moved]].all()  # the expert's own moves keep the target in view
+    tasks = SceneTasks(load_scene(scan), 1.0)
+    first = report.trajectories[0]
+    in_view = tasks.targets[first.target_id].in_view
+    for k, name in enumerate(first.images):
+        nxt = tasks.scene.pointers[tasks.scene.index[name]]
+        np.testing.assert_array_equal(flags[k], [float(j >= 0 and in_view[j]) for j in nxt])
+
+    cfg = AODBCConfig(device="cpu", dropout=0.0, move_outcome_loss=0.5)
+    policy = make_policy(cfg, ds_meta=ds.meta)
+    assert OBS_MOVE_OUTCOMES not in cfg.input_features  # a label, not an input
+    pre, _ = make_pre_post_processors(cfg, dataset_stats=ds.meta.stats)
+    batch = pre(next(iter(torch.utils.data.DataLoader(ds, batch_size=64, shuffle=False))))
+    torch.testing.assert_close(batch[OBS_MOVE_OUTCOMES], torch.as_tensor(flags[:64]))
+    policy.eval()
+    loss, info = policy.forward(batch)
+    ce = torch.nn.functional.cross_entropy(policy.logits(batch), batch["action"].long().reshape(-1))
+    bce = torch.nn.functional.binary_cross_entropy_with_logits(policy.outcome_head(policy.fused_features(batch)), batch[OBS_MOVE_OUTCOMES])
+    torch.testing.assert_close(loss, ce + 0.5 * bce)
+    assert 0.0 <= info["move_outcome_accuracy"] <= 1.0
+    blind = {**batch, OBS_MOVE_OUTCOMES: 1 - batch[OBS_MOVE_OUTCOMES]}
+    torch.testing.assert_close(policy.logits(blind), policy.logits(batch))  # never read when deciding
+    assert abs(float(policy.forward(blind)[0] - loss)) > 1e-5  # the labels reach the loss
+    which = torch.ones(64, dtype=torch.bool)
+    width = batch["observation.state"].shape[-1]
+    swapped = mirror(batch, which, torch.zeros(width), torch.ones(width))  # the state's statistics do not matter here
+    torch.testing.assert_close(swapped[OBS_MOVE_OUTCOMES], batch[OBS_MOVE_OUTCOMES][:, list(ACTION_MIRROR[: len(MOVES)])])
+    policy.save_pretrained(tmp_path / "saved")
+    again = AODBCPolicy.from_pretrained(tmp_path / "saved")
+    torch.testing.assert_close(again.logits(batch), policy.logits(batch))
+    assert again.outcome_head is not None and make_policy(AODBCConfig(device="cpu"), ds_meta=ds.meta).outcome_head is None
+    with pytest.raises(AODInputError, match="--move-outcomes"):
+        make_policy(AODBCConfig(device="cpu", move_outcome_loss=1.0), ds_meta=LeRobotDataset("local/aod_bc_test", root=bc_dataset).meta)
+
+
 def test_the_target_crop_reads_the_pixels_around_the_box_and_nowhere_else(bc_dataset: Path, synth_root: Path, tmp_path: Path) -> None:
     """`target_crop`: the crop is the image around the box (in image coordinates although the policy reads the
     state normalised), pixels far from the box never move the logits of a crop-only policy, pixels inside it

@@ -342,6 +342,26 @@ def test_kept_rows_read_the_paper_inputs_unless_their_flags_say_otherwise(tmp_pa
     assert any(r.train == "bc" and _last(list(r.flags), "--policy.use_distance") == "true" for r in study.rows)
 
 
+def test_a_study_row_on_move_outcomes_trains_on_the_dataset_that_has_them(tmp_path: Path) -> None:
+    """`--policy.move_outcome_loss=W` (W > 0) needs `observation.move_outcomes`: such a bc row depends on the
+    image dataset exported with them (its own step and folder); a weight that is no number is refused."""
+    data = json.loads(Path(load_plan_file("tiny_study").source).read_text())
+    row = {"row": "BC + outcomes", "train": "bc", "steps": 5, "flags": ["--policy.move_outcome_loss=0.5"]}
+    off = {"row": "BC + no outcomes", "train": "bc", "steps": 5, "flags": ["--policy.move_outcome_loss=0"]}
+    path = tmp_path / "mo.json"
+    path.write_text(json.dumps({**data, "rows": [data["rows"][0], row, off]}))
+    plan = build_study_plan(tmp_path / "out", load_plan_file(path), [0])
+    step = plan.steps["dataset/images_move_outcomes"]
+    assert step.deps == ["expert/optimal"] and step.fn.args[2:] == (False, True)
+    assert plan.steps["seed0/BC___outcomes"].deps == ["dataset/images_move_outcomes"]
+    assert plan.steps["seed0/BC___outcomes"].fn.args[1] == tmp_path / "out" / "lerobot" / "optimal_images_outcomes"
+    assert plan.steps["seed0/BC___no_outcomes"].deps == ["dataset/images"]
+    path.write_text(json.dumps({**data, "rows": [data["rows"][0], {**row, "flags": ["--policy.move_outcome_loss=high"]}]}))
+    with pytest.raises(AODInputError, match=r"mo.json: row 'BC \+ outcomes': field 'flags' has '--policy.move_outcome_loss=high'"):
+        load_plan_file(path)
+    assert "dataset/images_move_outcomes" not in build_study_plan(tmp_path / "o2", load_plan_file("tiny_study"), [0]).steps
+
+
 def test_an_average_row_averages_its_bc_rows_checkpoints_and_is_evaluated_like_a_policy(tmp_path: Path) -> None:
     """`train: average`: one step after the bc row's training that writes the mean of its checkpoints from
     `from_step` on (`policies.averaging`) as the row's saved policy; the row's evaluations read that folder,

@@ -38,6 +38,10 @@ PAPER_STATE_DIM = FEASIBLE.stop
 # `--optimal-actions`: a training label, not an input. It sits under `observation.` because lerobot's
 # processors pass only observation keys (and `action`) on to a policy; no policy reads it as an input.
 OBS_OPTIMAL = "observation.optimal_actions"
+# Per move (`MOVES` order), whether taking it from the frame's state keeps the target in view (1: the move is
+# feasible and the target has a box in the image it leads to), a column exported with `--move-outcomes`: what
+# the scan's graph says about every move, the expert's and the others. A training label, like OBS_OPTIMAL.
+OBS_MOVE_OUTCOMES = "observation.move_outcomes"
 
 
 def state_inputs(use_pose: bool = False, use_distance: bool = False) -> list[int]:

@@ -13,8 +13,8 @@ from tqdm.auto import tqdm
 
 from aod_lerobot import __version__
 from aod_lerobot.avdb.names import scan_seed
-from aod_lerobot.avdb.scene import ACTION_INDEX, ACTIONS, find_scans, load_scene
-from aod_lerobot.avdb.state import OBS_OPTIMAL, STATE_DIM, STATE_NAMES, state_vector
+from aod_lerobot.avdb.scene import ACTION_INDEX, ACTIONS, MOVES, find_scans, load_scene
+from aod_lerobot.avdb.state import OBS_MOVE_OUTCOMES, OBS_OPTIMAL, STATE_DIM, STATE_NAMES, state_vector
 from aod_lerobot.avdb.tasks import DEFAULT_GOAL_DISTANCE, SceneTasks
 from aod_lerobot.cmg.features import GFE_DIM, GFEConfig
 from aod_lerobot.cmg.memory import CMGConfig
@@ -28,11 +28,16 @@ AOD_META_FILE = "meta/aod_lerobot.json"
 FPS = 10  # nominal: one frame per decision; AOD steps are discrete, not timed
 
 
-def features(resolution: tuple[int, int], cmg_feature: bool = False, image_feature_dim: int | None = None, images: bool = True, optimal: bool = False) -> dict:
+def features(
+    resolution: tuple[int, int], cmg_feature: bool = False, image_feature_dim: int | None = None, images: bool = True, optimal: bool = False,
+    move_outcomes: bool = False,
+) -> dict:  # fmt: skip
     w, h = resolution
     extra = {}
     if optimal:
         extra[OBS_OPTIMAL] = {"dtype": "float32", "shape": (len(ACTIONS),), "names": list(ACTIONS)}
+    if move_outcomes:
+        extra[OBS_MOVE_OUTCOMES] = {"dtype": "float32", "shape": (len(MOVES),), "names": list(MOVES)}
     if cmg_feature:
         extra["observation.cmg"] = {"dtype": "float32", "shape": (GFE_DIM,), "names": None}
     if image_feature_dim is not None:
@@ -75,7 +80,7 @@ def export_dataset(
     trajectories: str | Path, repo_id: str, root: str | Path, *, scenes: list[str | Path] | None = None,
     resolution: tuple[int, int] = (160, 90), overwrite: bool = False, progress: bool = True, cmg_feature: bool = False,
     gfe: GFEConfig | None = None, cmg_sequence_length: int = 50, seed: int = 0, image_features: str | None = None, encoder: str = "cnn",
-    images: bool = True, feature_cache_dir: str | Path | None = None, writer: str = "fast", optimal: bool = False,
+    images: bool = True, feature_cache_dir: str | Path | None = None, writer: str = "fast", optimal: bool = False, move_outcomes: bool = False,
 ) -> dict:  # fmt: skip
     """Write one episode per trajectory; the folder appears at `root` only once it is complete.
 
@@ -94,7 +99,11 @@ def export_dataset(
     With `optimal`, each frame also gets `observation.optimal_actions`: 1 for every action on some optimal
     path from the frame's state to its target (the exact expert's ties; `done` alone at a goal), whatever
     strategy made the trajectory. The trajectory's own action breaks those ties one way (`optimal` takes the
-    first in action order); a policy can learn the set instead (`--policy.optimal_set_loss=true`)."""
+    first in action order); a policy can learn the set instead (`--policy.optimal_set_loss=true`).
+
+    With `move_outcomes`, each frame also gets `observation.move_outcomes`: per move, 1 if it is feasible
+    and the target is still in view after it (the scan's graph and boxes say so for every move, not only
+    the trajectory's), the label of `--policy.move_outcome_loss`."""
     if writer not in WRITERS:
         raise AODInputError(f"writer must be one of {', '.join(WRITERS)}, got {writer!r}")
     if not images and image_features is None:
@@ -111,7 +120,7 @@ def export_dataset(
         raise TrajectoryFileError(f"{traj_file}: no trajectories")
     t0 = time.perf_counter()
     gfe = gfe or GFEConfig()
-    frames = _frames(traj_file, trajs, scans, resolution, side.get("goal_distance") or DEFAULT_GOAL_DISTANCE, progress, optimal)
+    frames = _frames(traj_file, trajs, scans, resolution, side.get("goal_distance") or DEFAULT_GOAL_DISTANCE, progress, optimal, move_outcomes)
     if cmg_feature:
         cmg = _replay_cmg_features(traj_file, trajs, scans, resolution, gfe, cmg_sequence_length, seed, progress)
         frames.values["observation.cmg"] = np.concatenate([np.stack(c) for c in cmg]).astype(np.float32)
@@ -121,14 +130,14 @@ def export_dataset(
         frames.values["observation.view_features"] = table
     if not images:
         frames.images.clear()
-    feats = features(resolution, cmg_feature, feature_info["dim"] if feature_info else None, images, optimal)
+    feats = features(resolution, cmg_feature, feature_info["dim"] if feature_info else None, images, optimal, move_outcomes)
     meta = {
         "aod_lerobot_version": __version__, "actions": list(ACTIONS), "state_names": STATE_NAMES,
         "strategy": side.get("strategy", "unknown"), "generator": side.get("generator"), "generator_seed": side.get("generator_seed"),
         "goal_distance": side.get("goal_distance"), "scans": sorted({t.scene for t in trajs}), "resolution": list(resolution),
         "episodes": len(trajs), "frames": frames.num_frames, "cmg_feature": cmg_feature,
         "gfe": gfe.to_json() if cmg_feature else None, "cmg_sequence_length": cmg_sequence_length if cmg_feature else None,
-        "image_features": feature_info, "images": images, "writer": writer, "optimal_actions": optimal,
+        "image_features": feature_info, "images": images, "writer": writer, "optimal_actions": optimal, "move_outcomes": move_outcomes,
     }  # fmt: skip
     write_dataset(root, repo_id, feats, frames, meta, writer)
     seconds = time.perf_counter() - t0
@@ -163,7 +172,7 @@ WRITERS = ("fast", "lerobot")
 
 def _frames(
     traj_file: Path, trajs: list[Trajectory], scans: dict[str, Path], resolution: tuple[int, int], goal_distance: float, progress: bool,
-    optimal: bool = False,
+    optimal: bool = False, move_outcomes: bool = False,
 ) -> EpisodeColumns:  # fmt: skip
     """The dataset's columns: every frame's state, action, scan and image name (and with `optimal` the
     exact expert's optimal actions), and its image as an index into the distinct images (each decoded and
@@ -172,6 +181,7 @@ def _frames(
     planners: dict[str, ExpertPlanner] = {}
     tables: dict[tuple[str, int], np.ndarray] = {}  # (scan, target) -> (N, 7) optimal flags, one Dijkstra each
     best: list[np.ndarray] = []
+    outcomes: list[np.ndarray] = []
     image_ids: dict[tuple[str, str], int] = {}
     distinct: list[np.ndarray] = []
     states, actions, scene_col, name_col, index = [], [], [], [], []
@@ -198,9 +208,14 @@ def _frames(
                     planner = planners.get(t.scene) or planners.setdefault(t.scene, ExpertPlanner(tasks))
                     tables[key] = optimal_actions(planner, t.target_id)
                 best.append(tables[key][scene.index[name]])
+            if move_outcomes:
+                nxt = scene.pointers[scene.index[name]]
+                outcomes.append((nxt >= 0) & tasks.targets[t.target_id].in_view[np.maximum(nxt, 0)])
     values = {"observation.state": np.stack(states), "action": np.array(actions, dtype=np.int64)[:, None], "scene": scene_col, "image_name": name_col}
     if optimal:
         values[OBS_OPTIMAL] = np.stack(best).astype(np.float32)
+    if move_outcomes:
+        values[OBS_MOVE_OUTCOMES] = np.stack(outcomes).astype(np.float32)
     return EpisodeColumns(
         lengths=np.array([len(t) for t in trajs]), tasks=[t.target for t in trajs], values=values,
         images={"observation.image": ImageColumn(np.stack(distinct), np.array(index))},

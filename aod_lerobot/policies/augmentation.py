@@ -18,8 +18,8 @@ import torch
 from lerobot.utils.constants import ACTION, OBS_IMAGE, OBS_STATE
 from torch import Tensor, nn
 
-from aod_lerobot.avdb.scene import ACTION_INDEX, ACTIONS
-from aod_lerobot.avdb.state import BOX, OBS_OPTIMAL, STATE_NAMES
+from aod_lerobot.avdb.scene import ACTION_INDEX, ACTIONS, MOVES
+from aod_lerobot.avdb.state import BOX, OBS_MOVE_OUTCOMES, OBS_OPTIMAL, STATE_NAMES
 
 _REFLECTED = {"left": "right", "right": "left", "rotate_ccw": "rotate_cw", "rotate_cw": "rotate_ccw"}
 # action index -> the index of its reflection
@@ -74,4 +74,6 @@ def mirror(batch: dict[str, Tensor], which: Tensor, state_mean: Tensor, state_st
     out[ACTION] = pick(rows, table[rows.long()].to(action.dtype)).reshape(action.shape)
     if OBS_OPTIMAL in batch:
         out[OBS_OPTIMAL] = pick(batch[OBS_OPTIMAL], batch[OBS_OPTIMAL][..., list(ACTION_MIRROR)])
+    if OBS_MOVE_OUTCOMES in batch:  # one flag per move: the moves' own reflection
+        out[OBS_MOVE_OUTCOMES] = pick(batch[OBS_MOVE_OUTCOMES], batch[OBS_MOVE_OUTCOMES][..., list(ACTION_MIRROR[: len(MOVES)])])
     return out

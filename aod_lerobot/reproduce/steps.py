@@ -75,19 +75,21 @@ def expert_data(out: Path, p: PlanSettings, strategy: str) -> dict:
             "max_length": max(lengths, default=0), "skipped": dict(s["skipped"])}  # fmt: skip
 
 
-def image_dataset_root(out: Path, optimal: bool = False) -> Path:
-    """Where `image_dataset` writes: `lerobot/optimal_images`, or `lerobot/optimal_images_sets` with `optimal`."""
-    return out / "lerobot" / ("optimal_images_sets" if optimal else "optimal_images")
+def image_dataset_root(out: Path, optimal: bool = False, move_outcomes: bool = False) -> Path:
+    """Where `image_dataset` writes: `lerobot/optimal_images`, `lerobot/optimal_images_sets` with `optimal`,
+    `lerobot/optimal_images_outcomes` with `move_outcomes`."""
+    return out / "lerobot" / ("optimal_images_sets" if optimal else "optimal_images_outcomes" if move_outcomes else "optimal_images")
 
 
-def image_dataset(out: Path, p: PlanSettings, optimal: bool = False) -> dict:
+def image_dataset(out: Path, p: PlanSettings, optimal: bool = False, move_outcomes: bool = False) -> dict:
     """The optimal expert data's image dataset; `optimal`: with the exact expert's optimal actions beside
-    each frame (for `--policy.optimal_set_loss`)."""
+    each frame (for `--policy.optimal_set_loss`); `move_outcomes`: with each move's outcome for the target's
+    view (for `--policy.move_outcome_loss`)."""
     from aod_lerobot.datasets import export_dataset
 
-    root = image_dataset_root(out, optimal)
+    root = image_dataset_root(out, optimal, move_outcomes)
     r = export_dataset(out / "expert" / "optimal_sample.jsonl", "local/aod_optimal", root, resolution=p.resolution,
-                       overwrite=True, cmg_feature=True, progress=False, optimal=optimal)  # fmt: skip
+                       overwrite=True, cmg_feature=True, progress=False, optimal=optimal, move_outcomes=move_outcomes)  # fmt: skip
     return {"episodes": r["episodes"], "frames": r["frames"], "seconds": r["seconds"]}
 
 

@@ -58,6 +58,8 @@ from aod_lerobot.reproduce.steps import (
 TRAINERS = ("bc", "gail", "dagger", "average", "eval")
 # A bc row with this flag trains on the image dataset exported with the exact expert's optimal actions.
 SET_LOSS = "--policy.optimal_set_loss=true"
+# A bc row with this flag (any weight) trains on the image dataset exported with each move's outcome.
+OUTCOME_LOSS = "--policy.move_outcome_loss="
 # In a row's flags, the folder of the study's instance classifier (`aod train classifier` on the train scans,
 # `classifier_steps` steps): e.g. `--policy.encoder=classifier --policy.pretrained_backbone_weights={classifier}
 # --policy.freeze_backbone=true`, a BC on the classifier's frozen trunk. The row then waits for that step.
@@ -84,6 +86,11 @@ class StudyRow:
     @property
     def parts(self) -> tuple[str, ...]:
         return ("ke",) if self.carried else PARTS
+
+    @property
+    def move_outcomes(self) -> bool:
+        """Whether its flags train the move-outcome head (its data then carry `observation.move_outcomes`)."""
+        return any(f.startswith(OUTCOME_LOSS) and float(f.removeprefix(OUTCOME_LOSS)) > 0 for f in self.flags)
 
     @property
     def names_classifier(self) -> bool:
@@ -183,6 +190,14 @@ def _check_row(where: str, row: StudyRow, before: dict[str, StudyRow]) -> None:
         raise AODInputError(f"{where}: field {need!r} must be an integer >= 1, got {getattr(row, need)!r}")
     if not all(isinstance(f, str) and f.startswith("--") for f in row.flags):
         raise AODInputError(f"{where}: field 'flags' must be a list of --flag=value strings, got {list(row.flags)!r}")
+    for f in row.flags:
+        if f.startswith(OUTCOME_LOSS):
+            try:
+                float(f.removeprefix(OUTCOME_LOSS))
+            except ValueError:
+                raise AODInputError(f"{where}: field 'flags' has {f!r}: the weight must be a number") from None
+    if row.move_outcomes and (row.train != "bc" or SET_LOSS in row.flags):
+        raise AODInputError(f"{where}: {OUTCOME_LOSS}W in field 'flags' is for a bc row without {SET_LOSS} (one labelled dataset per row)")
     if row.names_classifier and row.train != "bc":
         # Only a bc row's flags have {classifier} replaced: elsewhere the literal would reach the trainer as a path.
         raise AODInputError(f"{where}: {CLASSIFIER} in field 'flags' is for a bc row (train: bc), got train {row.train!r}")
@@ -205,9 +220,13 @@ def build_study_plan(out: Path, s: Study, seeds: list[int], *, keep: Path | None
     plan = Plan(out, keep, stamp or {})
     plan_data(plan, out, s, ("optimal",))
     images, image_sets = image_dataset_root(out), image_dataset_root(out, optimal=True)
+    image_outcomes = image_dataset_root(out, move_outcomes=True)
     if any(SET_LOSS in row.flags for row in s.rows):
         plan.add("dataset/images_optimal_sets", {"resolution": s.resolution}, ["expert/optimal"], partial(image_dataset, out, s, True),
                  [image_sets / "meta" / "info.json"])  # fmt: skip
+    if any(row.move_outcomes for row in s.rows):
+        plan.add("dataset/images_move_outcomes", {"resolution": s.resolution}, ["expert/optimal"], partial(image_dataset, out, s, False, True),
+                 [image_outcomes / "meta" / "info.json"])  # fmt: skip
     cache = f"--feature_cache_dir={out / 'feature_cache'}"
     if any(row.names_classifier for row in s.rows):
         plan.add("classifier", {"steps": s.classifier_steps}, ["scenes"], partial(train_classifier, out, s), [out / "classifier" / "metrics.json"])
@@ -217,7 +236,11 @@ def build_study_plan(out: Path, s: Study, seeds: list[int], *, keep: Path | None
             name, run = f"seed{seed}/{slug(row.row)}", d / slug(row.row)
             settings = {"train": row.train, "start": row.start, "steps": row.steps, "frames": row.frames, "flags": list(row.flags), "seed": seed}
             if row.train == "bc":
-                data, step = (image_sets, "dataset/images_optimal_sets") if SET_LOSS in row.flags else (images, "dataset/images")
+                data, step = (
+                    (image_sets, "dataset/images_optimal_sets") if SET_LOSS in row.flags
+                    else (image_outcomes, "dataset/images_move_outcomes") if row.move_outcomes
+                    else (images, "dataset/images")
+                )  # fmt: skip
                 flags = ["--policy.use_cmg_feature=false", *PAPER_INPUTS, *(f.replace(CLASSIFIER, str(out / "classifier")) for f in row.flags)]
                 train = partial(lerobot_train, "aod_bc", data, run, row.steps, row.batch_size, seed, flags)
                 deps = [step, "classifier"] if row.names_classifier else [step]

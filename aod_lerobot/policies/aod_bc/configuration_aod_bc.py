@@ -8,7 +8,7 @@ from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
 
 from aod_lerobot.avdb.scene import ACTIONS
-from aod_lerobot.avdb.state import OBS_OPTIMAL
+from aod_lerobot.avdb.state import OBS_MOVE_OUTCOMES, OBS_OPTIMAL
 from aod_lerobot.cmg.features import GFEConfig
 from aod_lerobot.errors import AODInputError, ConfigFieldError
 from aod_lerobot.policies.encoders import check_encoder_name
@@ -52,7 +52,10 @@ class AODBCConfig(PreTrainedConfig):
     the crop is the only view). `optimal_set_loss` trains on every action the exact expert
     finds optimal at the frame (`observation.optimal_actions`, `aod dataset export --optimal-actions`):
     the loss is -log of the probability the policy puts on that set, so ties need not be broken the
-    trajectory's way; that column is a label, never an input.
+    trajectory's way; that column is a label, never an input. `move_outcome_loss` adds a head, trained
+    and never read at decision time, that predicts for each move whether the target stays in view
+    (`observation.move_outcomes`, `aod dataset export --move-outcomes`): its gradient asks the encoder
+    for the geometry that decides it, in every move's case, not only the expert's.
     `gfe_*` are the settings of the CMG feature the policy is evaluated with (they must match the
     dataset's `observation.cmg`, see `aod dataset export --cmg-feature`).
     """
@@ -73,6 +76,10 @@ class AODBCConfig(PreTrainedConfig):
     # true: the label is the set of optimal actions, not the trajectory's one pick among ties (29 % of the main
     # job's frames have several): the policy need not learn which way the expert broke a tie
     optimal_set_loss: bool = False
+    # > 0: a second head learns, from the same features, whether each move keeps the target in view
+    # (`observation.move_outcomes`, `aod dataset export --move-outcomes`), weighted so beside the action loss:
+    # the scan's graph labels every move at every frame, the expert's label only the one it took
+    move_outcome_loss: float = ranged(0.0, NON_NEGATIVE)
     use_pose: bool = False
     use_distance: bool = True  # the target's distance from depth (observation.state[14:16]); false: the paper's inputs
     use_identity: bool = False  # an embedding of the target's identity (the task string's instance)
@@ -139,6 +146,7 @@ class AODBCConfig(PreTrainedConfig):
     def validate_features(self) -> None:
         # A label carried as an observation key (lerobot's processors keep only those): never an input.
         self.input_features.pop(OBS_OPTIMAL, None)
+        self.input_features.pop(OBS_MOVE_OUTCOMES, None)
         if not self.use_cmg_feature:
             # Left out altogether: processors, evaluation and the dataset checks then ignore it too.
             self.input_features.pop("observation.cmg", None)

@@ -10,7 +10,8 @@ from lerobot.configs import NormalizationMode
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor, nn
 
-from aod_lerobot.avdb.state import BOX, OBS_OPTIMAL, STATE_DIM, state_inputs
+from aod_lerobot.avdb.scene import MOVES
+from aod_lerobot.avdb.state import BOX, OBS_MOVE_OUTCOMES, OBS_OPTIMAL, STATE_DIM, state_inputs
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.policies.aod_bc.configuration_aod_bc import AODBCConfig
 from aod_lerobot.policies.augmentation import mirror, random_shift
@@ -88,14 +89,23 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
             check_dataset(self, dataset_meta)
             if config.optimal_set_loss and OBS_OPTIMAL not in getattr(dataset_meta, "features", {}):
                 raise AODInputError(
-                    f"aod_bc: --policy.optimal_set_loss=true needs {OBS_OPTIMAL} in the dataset at {getattr(dataset_meta, 'root', None)}: "
+                    "aod_bc: --policy.optimal_set_loss=true needs {OBS_OPTIMAL} in the dataset at {getattr(dataset_meta, 'root', None)}: "
                     "export it with `aod dataset export --optimal-actions`"
+                )
+            if config.move_outcome_loss and OBS_MOVE_OUTCOMES not in getattr(dataset_meta, "features", {}):
+                raise AODInputError(
+                    f"aod_bc: --policy.move_outcome_loss needs {OBS_MOVE_OUTCOMES} in the dataset at {getattr(dataset_meta, 'root', None)}: "
+                    "export it with `aod dataset export --move-outcomes`"
                 )
         self.head = nn.Sequential(
             nn.Linear(fused, config.hidden_dim), nn.ReLU(), nn.Dropout(config.dropout),
             nn.Linear(config.hidden_dim, config.hidden_dim), nn.ReLU(),
             nn.Linear(config.hidden_dim, config.n_actions),
         )  # fmt: skip
+        # Trained beside the head, never read when deciding: it shapes the features both read.
+        self.outcome_head = (
+            nn.Sequential(nn.Linear(fused, config.hidden_dim), nn.ReLU(), nn.Linear(config.hidden_dim, len(MOVES))) if config.move_outcome_loss else None
+        )
         self.reset()
 
     def get_optim_params(self) -> dict:
@@ -152,6 +162,10 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
 
     def _head(self, frames: Tensor, past_actions: Tensor | None, batch: dict[str, Tensor]) -> Tensor:
         """frames (B, h + 1, F) oldest first, past_actions (B, h, n_actions) -> logits."""
+        return self.head(self._fused(frames, past_actions, batch))
+
+    def _fused(self, frames: Tensor, past_actions: Tensor | None, batch: dict[str, Tensor]) -> Tensor:
+        """What the head reads: the frames, past actions, CMG feature and identity side by side."""
         parts = [frames.flatten(1)]
         if past_actions is not None:
             parts.append(past_actions.flatten(1))
@@ -159,15 +173,19 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
             parts.append(self.cmg_mlp(last_frame(batch[OBS_CMG], 2)))
         if self.identity is not None:
             parts.append(self.identity(target_ids(batch, (frames.shape[0],))))
-        return self.head(torch.cat(parts, dim=-1))
+        return torch.cat(parts, dim=-1)
 
     def logits(self, batch: dict[str, Tensor]) -> Tensor:
         """Logits of the batch's last frame; with `history`, the batch holds windows (lerobot's delta
         indices) and the padded past (before the episode's start) reads as zeros."""
+        return self.head(self.fused_features(batch))
+
+    def fused_features(self, batch: dict[str, Tensor]) -> Tensor:
+        """What the head reads for the batch's last frame (`logits` is the head of it)."""
         h = self.config.history
         if h == 0:
             single = {k: (last_frame(v, 4 if k == OBS_IMAGE else 2) if k in (OBS_IMAGE, OBS_STATE, OBS_IMAGE_FEATURES) else v) for k, v in batch.items()}
-            return self._head(self.frame_features(single)[:, None], None, batch)
+            return self._fused(self.frame_features(single)[:, None], None, batch)
         frames = self.frame_features(batch)  # (B, h + 1, F)
         pad = batch.get(f"{OBS_STATE}_is_pad")
         if pad is not None:
@@ -176,28 +194,38 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
         apad = batch.get(f"{ACTION}_is_pad")
         if apad is not None:
             actions = actions.masked_fill(apad.bool()[:, :h, None], 0.0)
-        return self._head(frames, actions, batch)
+        return self._fused(frames, actions, batch)
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         if self.training and self.config.mirror:
             state = batch[OBS_STATE]
             which = torch.rand(state.shape[0], device=state.device) < 0.5
             batch = mirror(batch, which, self.state_mean, self.state_std)
-        logits = self.logits(batch)
+        fused = self.fused_features(batch)
+        logits = self.head(fused)
         target = batch[ACTION].long().reshape(logits.shape[0], -1)[:, -1]
         pick = logits.argmax(-1)
+        stats = {"accuracy": (pick == target).float().mean().item()}
         if not self.config.optimal_set_loss:
             loss = F.cross_entropy(logits, target, reduction=reduction)
-            return loss, {"accuracy": (pick == target).float().mean().item()}
-        if OBS_OPTIMAL not in batch:
-            raise AODInputError(f"aod_bc: --policy.optimal_set_loss=true, but the batch has no {OBS_OPTIMAL} (export with --optimal-actions)")
-        optimal = last_frame(batch[OBS_OPTIMAL], 2) > 0.5
-        # A state with no optimal action (no goal reachable from it) keeps the trajectory's own label.
-        optimal = torch.where(optimal.any(-1, keepdim=True), optimal, F.one_hot(target, logits.shape[-1]).bool())
-        log_p = logits.log_softmax(-1)
-        loss = -torch.logsumexp(log_p.masked_fill(~optimal, float("-inf")), dim=-1)
-        loss = loss.mean() if reduction == "mean" else loss
-        stats = {"accuracy": (pick == target).float().mean().item(), "optimal_accuracy": optimal.gather(-1, pick[:, None]).float().mean().item()}
+        else:
+            if OBS_OPTIMAL not in batch:
+                raise AODInputError(f"aod_bc: --policy.optimal_set_loss=true, but the batch has no {OBS_OPTIMAL} (export with --optimal-actions)")
+            optimal = last_frame(batch[OBS_OPTIMAL], 2) > 0.5
+            # A state with no optimal action (no goal reachable from it) keeps the trajectory's own label.
+            optimal = torch.where(optimal.any(-1, keepdim=True), optimal, F.one_hot(target, logits.shape[-1]).bool())
+            log_p = logits.log_softmax(-1)
+            loss = -torch.logsumexp(log_p.masked_fill(~optimal, float("-inf")), dim=-1)
+            loss = loss.mean() if reduction == "mean" else loss
+            stats["optimal_accuracy"] = optimal.gather(-1, pick[:, None]).float().mean().item()
+        if self.outcome_head is not None:
+            if OBS_MOVE_OUTCOMES not in batch:
+                raise AODInputError(f"aod_bc: --policy.move_outcome_loss, but the batch has no {OBS_MOVE_OUTCOMES} (export with --move-outcomes)")
+            keeps = last_frame(batch[OBS_MOVE_OUTCOMES], 2)
+            guess = self.outcome_head(fused)
+            aux = F.binary_cross_entropy_with_logits(guess, keeps, reduction="none").mean(-1)
+            loss = loss + self.config.move_outcome_loss * (aux.mean() if reduction == "mean" else aux)
+            stats["move_outcome_accuracy"] = ((guess > 0) == (keeps > 0.5)).float().mean().item()
         return loss, stats
 
     @torch.no_grad()
