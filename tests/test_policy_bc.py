@@ -357,6 +357,22 @@ def test_the_box_channel_marks_the_target_and_reaches_the_encoder(bc_dataset: Pa
         AODBCConfig(box_channel=True, random_shift=2)
 
 
+def _labelled_dataset(scan: Path, tmp_path: Path, repo_id: str, **labels: bool) -> tuple[object, object]:
+    """The exact expert's report on 40 tasks of `scan` and its dataset exported with these label columns."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from aod_lerobot.datasets import export_dataset
+    from aod_lerobot.expert import generate, write_trajectories
+    from aod_lerobot.expert.generate import write_trajectory_meta
+
+    report = generate([scan], "optimal", max_tasks=40, seed=1, progress=False)
+    traj = tmp_path / "opt.jsonl"
+    write_trajectories(traj, report.trajectories)
+    write_trajectory_meta(traj, [scan], report, 1.0)
+    root = Path(export_dataset(traj, repo_id, tmp_path / "ds", resolution=(80, 45), progress=False, **labels)["root"])
+    return report, LeRobotDataset(repo_id, root=root)
+
+
 def test_the_optimal_set_label_is_exported_trained_on_and_never_read(bc_dataset: Path, synth_root: Path, tmp_path: Path) -> None:
     """`--optimal-actions` writes the exact expert's optimal actions beside each frame (its own action among
     them, ties present); `optimal_set_loss` is -log P(that set), and the column is never an input."""
@@ -366,20 +382,12 @@ def test_the_optimal_set_label_is_exported_trained_on_and_never_read(bc_dataset:
     from aod_lerobot.avdb.scene import load_scene
     from aod_lerobot.avdb.state import OBS_OPTIMAL
     from aod_lerobot.avdb.tasks import SceneTasks
-    from aod_lerobot.datasets import export_dataset
     from aod_lerobot.errors import AODInputError
-    from aod_lerobot.expert import generate, write_trajectories
-    from aod_lerobot.expert.generate import write_trajectory_meta
     from aod_lerobot.expert.information import optimal_actions
     from aod_lerobot.expert.strategies import ExpertPlanner
 
     scan = synth_root / "Home_001_1"
-    report = generate([scan], "optimal", max_tasks=40, seed=1, progress=False)
-    traj = tmp_path / "opt.jsonl"
-    write_trajectories(traj, report.trajectories)
-    write_trajectory_meta(traj, [scan], report, 1.0)
-    root = Path(export_dataset(traj, "local/aod_opt_test", tmp_path / "ds", resolution=(80, 45), progress=False, optimal=True)["root"])
-    ds = LeRobotDataset("local/aod_opt_test", root=root)
+    report, ds = _labelled_dataset(scan, tmp_path, "local/aod_opt_test", optimal=True)
     flags = np.stack([np.asarray(x) for x in ds.hf_dataset[OBS_OPTIMAL]])
     actions = np.asarray(ds.hf_dataset["action"]).reshape(-1)
     assert flags.shape == (len(actions), len(ACTIONS)) and set(np.unique(flags)) <= {0.0, 1.0}
@@ -424,20 +432,12 @@ def test_the_move_outcome_label_is_the_scans_graph_and_trains_a_head_never_read(
     from aod_lerobot.avdb.scene import MOVES, load_scene
     from aod_lerobot.avdb.state import OBS_MOVE_OUTCOMES
     from aod_lerobot.avdb.tasks import SceneTasks
-    from aod_lerobot.datasets import export_dataset
     from aod_lerobot.errors import AODInputError
-    from aod_lerobot.expert import generate, write_trajectories
-    from aod_lerobot.expert.generate import write_trajectory_meta
     from aod_lerobot.policies.aod_bc.modeling_aod_bc import AODBCPolicy
     from aod_lerobot.policies.augmentation import ACTION_MIRROR, mirror
 
     scan = synth_root / "Home_001_1"
-    report = generate([scan], "optimal", max_tasks=40, seed=1, progress=False)
-    traj = tmp_path / "opt.jsonl"
-    write_trajectories(traj, report.trajectories)
-    write_trajectory_meta(traj, [scan], report, 1.0)
-    root = Path(export_dataset(traj, "local/aod_mo_test", tmp_path / "ds", resolution=(80, 45), progress=False, move_outcomes=True)["root"])
-    ds = LeRobotDataset("local/aod_mo_test", root=root)
+    report, ds = _labelled_dataset(scan, tmp_path, "local/aod_mo_test", move_outcomes=True)
     flags = np.stack([np.asarray(x) for x in ds.hf_dataset[OBS_MOVE_OUTCOMES]])
     actions = np.asarray(ds.hf_dataset["action"]).reshape(-1)
     assert flags.shape == (len(actions), len(MOVES)) and set(np.unique(flags)) == {0.0, 1.0}
