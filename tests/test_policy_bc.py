@@ -469,6 +469,21 @@ def test_the_move_outcome_label_is_the_scans_graph_and_trains_a_head_never_read(
     width = batch["observation.state"].shape[-1]
     swapped = mirror(batch, which, torch.zeros(width), torch.ones(width))  # the state's statistics do not matter here
     torch.testing.assert_close(swapped[OBS_MOVE_OUTCOMES], batch[OBS_MOVE_OUTCOMES][:, list(ACTION_MIRROR[: len(MOVES)])])
+    # The veto: a move the head expects to lose the target is pushed below every other action, unless all are.
+    scores = policy.action_scores(batch)
+    last = policy.outcome_head[-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.copy_(torch.tensor([-9.0, 9.0, 9.0, 9.0, 9.0, 9.0]))  # forward alone loses the target
+    torch.testing.assert_close(policy.action_scores(batch), scores)  # the head decides nothing unless asked
+    policy.config.move_outcome_veto = 0.5
+    vetoed = policy.action_scores(batch)
+    assert (vetoed.argmax(-1) != MOVES.index("forward")).all()
+    torch.testing.assert_close(vetoed[:, 1:], scores[:, 1:])
+    with torch.no_grad():
+        last.bias.fill_(-9.0)  # every move: nothing to choose between, nothing vetoed
+    torch.testing.assert_close(policy.action_scores(batch), scores)
+    policy.config.move_outcome_veto = 0.0
     policy.save_pretrained(tmp_path / "saved")
     again = AODBCPolicy.from_pretrained(tmp_path / "saved")
     torch.testing.assert_close(again.logits(batch), policy.logits(batch))

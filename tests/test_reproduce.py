@@ -362,6 +362,34 @@ def test_a_study_row_on_move_outcomes_trains_on_the_dataset_that_has_them(tmp_pa
     assert "dataset/images_move_outcomes" not in build_study_plan(tmp_path / "o2", load_plan_file("tiny_study"), [0]).steps
 
 
+def test_an_eval_rows_policy_config_changes_the_saved_policy_for_its_evaluation_alone(bc_checkpoint: Path, tmp_path: Path) -> None:
+    """`policy_config` on an eval row: in that row's evaluation keys (and no other row's), set on the loaded
+    policy (through the CMG wrapper too), range-checked, and refused on a field the config lacks or a row that trains."""
+    from aod_lerobot.eval.agents import make_eval_agent
+    from aod_lerobot.reproduce.steps import configure_policy
+
+    data = json.loads(Path(load_plan_file("tiny_study").source).read_text())
+    veto = {"row": "BC, dropout 0.3", "train": "eval", "start": "BC", "policy_config": {"dropout": 0.3}}
+    path = tmp_path / "pc.json"
+    path.write_text(json.dumps({**data, "rows": [data["rows"][0], veto]}))
+    plan = build_study_plan(tmp_path / "out", load_plan_file(path), [0])
+    assert plan.steps["seed0/eval/BC__dropout_0.3/ue"].settings["policy_config"] == {"dropout": 0.3}
+    assert "policy_config" not in plan.steps["seed0/eval/BC/ue"].settings
+    for change, message in (({**veto, "train": "bc", "steps": 2, "start": None}, "field 'policy_config' is for an eval row"),
+                            ({**veto, "policy_config": {"dropout": [0.3]}}, "field 'policy_config' must map config field names")):  # fmt: skip
+        path.write_text(json.dumps({**data, "rows": [data["rows"][0], change]}))
+        with pytest.raises(AODInputError, match="pc.json: row 'BC, dropout 0.3': " + message):
+            load_plan_file(path)
+    for memory in (False, True):
+        agent, _ = make_eval_agent(str(bc_checkpoint), memory=memory)
+        configure_policy(agent, {"dropout": 0.3}, "ckpt")
+        assert getattr(agent, "inner", agent).policy.config.dropout == 0.3
+    with pytest.raises(AODInputError, match="ckpt: policy_config field 'no_such' is not a field of aod_bc's config"):
+        configure_policy(agent, {"no_such": 1}, "ckpt")
+    with pytest.raises(AODInputError, match=r"ckpt: policy_config field dropout must be"):
+        configure_policy(agent, {"dropout": 1.0}, "ckpt")
+
+
 def test_an_average_row_averages_its_bc_rows_checkpoints_and_is_evaluated_like_a_policy(tmp_path: Path) -> None:
     """`train: average`: one step after the bc row's training that writes the mean of its checkpoints from
     `from_step` on (`policies.averaging`) as the row's saved policy; the row's evaluations read that folder,

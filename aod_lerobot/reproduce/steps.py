@@ -15,6 +15,8 @@ from pathlib import Path
 
 from aod_lerobot.avdb.synth.generate import load_split, make_split
 from aod_lerobot.demo import lerobot_train_command
+from aod_lerobot.errors import AODInputError
+from aod_lerobot.ranges import check_ranges
 from aod_lerobot.reproduce.profile import PlanSettings
 
 CHECKPOINT = Path("checkpoints") / "last" / "pretrained_model"
@@ -231,6 +233,7 @@ def evaluate(out: Path, p: PlanSettings, spec: str, part: str, row: dict, seed: 
     from aod_lerobot.reproduce.stats import first_divergences
 
     agent, resolution = make_eval_agent(spec, seed, memory=row["memory"], u_th=row["u_th"], resolution=p.resolution, mode=row["mode"])
+    configure_policy(agent, row.get("policy_config", {}), spec)
     if row["memory"]:
         agent.map_plans = row.get("map_plans", True)  # False: the lifelong memory's vetoes alone (an ablation)
     scans = scans_of(out, p, part)
@@ -243,6 +246,7 @@ def evaluate(out: Path, p: PlanSettings, spec: str, part: str, row: dict, seed: 
         # outcomes, `eval.batched`), and ADT — one decision's time — from the harness on a sample.
         summary, results = run_batched(agent, scans, tasks_per_scene=tasks, seed=seed, resolution=resolution, progress=False)
         sample_agent, _ = make_eval_agent(spec, seed, resolution=p.resolution)
+        configure_policy(sample_agent, row.get("policy_config", {}), spec)
         sample, _ = run_long_term(sample_agent, scans, tasks_per_scene=p.adt_tasks_per_scene, seed=seed, resolution=resolution, progress=False)
         summary |= {"adt": sample["adt"], "adt_tasks": sample["tasks"], "evaluated": "batched"}
     else:
@@ -256,6 +260,21 @@ def evaluate(out: Path, p: PlanSettings, spec: str, part: str, row: dict, seed: 
     return {**{k: summary[k] for k in keep}, "tasks_file": str((dest / "tasks.jsonl").relative_to(out)), "optimal_apl": _optimal_apl(results),
             "divergence": first_divergences(results, scans), "sequence": outcome_sequences(results),
             **({"memory_from": carried} if carried is not None else {})}  # fmt: skip
+
+
+def configure_policy(agent: object, changes: dict, spec: str) -> None:
+    """Set fields of the saved policy's config for this evaluation (a study row's `policy_config`), the CMG
+    wrapper looked through; a field the config lacks is an error naming it."""
+    if not changes:
+        return
+    policy = getattr(getattr(agent, "inner", agent), "policy", None)
+    if policy is None:
+        raise AODInputError(f"{spec}: policy_config {changes!r} needs a saved lerobot policy, not {getattr(agent, 'name', agent)!r}")
+    for name, value in changes.items():
+        if not hasattr(policy.config, name):
+            raise AODInputError(f"{spec}: policy_config field {name!r} is not a field of {policy.config.type}'s config")
+        setattr(policy.config, name, value)
+    check_ranges(policy.config, f"{spec}: policy_config field ")
 
 
 def outcome_sequences(results: list) -> dict[str, dict[str, str]]:

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import json
 import statistics
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from functools import partial
 from pathlib import Path
 
@@ -82,6 +82,8 @@ class StudyRow:
     u_th: float = DEFAULT_U_TH
     map_plans: bool = True  # lifelong memory: plan on the robot's own map (False: its vetoes alone)
     carried: bool = False  # KE scans start from the memory of their home's scan 1
+    # eval: fields of the saved policy's config set for this evaluation (e.g. {"move_outcome_veto": 0.5})
+    policy_config: dict = field(default_factory=dict)
 
     @property
     def parts(self) -> tuple[str, ...]:
@@ -210,6 +212,10 @@ def _check_row(where: str, row: StudyRow, before: dict[str, StudyRow]) -> None:
             raise AODInputError(f"{where}: field {name!r} must be true or false, got {getattr(row, name)!r}")
         if getattr(row, name) != default and not (row.train == "eval" and (name == "memory" or row.memory)):
             raise AODInputError(f"{where}: field {name!r} is for an eval row behind the memory (train: eval, memory: true)")
+    if not isinstance(row.policy_config, dict) or not all(isinstance(k, str) and isinstance(v, (bool, int, float, str)) for k, v in row.policy_config.items()):
+        raise AODInputError(f"{where}: field 'policy_config' must map config field names to numbers, booleans or strings, got {row.policy_config!r}")
+    if row.policy_config and row.train != "eval":
+        raise AODInputError(f"{where}: field 'policy_config' is for an eval row (train: eval): it changes a saved policy at evaluation")
     if not row.map_plans and row.mode != "lifelong":
         raise AODInputError(f"{where}: field 'map_plans' is the lifelong memory's (mode: lifelong)")
 
@@ -271,6 +277,8 @@ def build_study_plan(out: Path, s: Study, seeds: list[int], *, keep: Path | None
             spec = _checkpoint(s, d, row.start if row.train == "eval" else row.row)
             trained = f"seed{seed}/{slug(row.start if row.train == 'eval' else row.row)}"
             how = {"memory": row.memory, "u_th": row.u_th, "carried": row.carried, "mode": row.mode, "map_plans": row.map_plans}
+            if row.policy_config:  # only where set: the other rows' keys stay as they were
+                how["policy_config"] = dict(row.policy_config)
             for part in row.parts:
                 tasks = s.train_tasks_per_scene if part == "train" else s.tasks_per_scene
                 plan.add(f"seed{seed}/eval/{slug(row.row)}/{part}", {"tasks": tasks, **how, "seed": seed, **adt_settings(s, row.memory)},

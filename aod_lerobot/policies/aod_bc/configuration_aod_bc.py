@@ -12,7 +12,7 @@ from aod_lerobot.avdb.state import OBS_MOVE_OUTCOMES, OBS_OPTIMAL
 from aod_lerobot.cmg.features import GFEConfig
 from aod_lerobot.errors import AODInputError, ConfigFieldError
 from aod_lerobot.policies.encoders import check_encoder_name
-from aod_lerobot.ranges import COUNT, DECAY, NON_NEGATIVE, NON_NEGATIVE_INT, POSITIVE, Range, check_config, ranged
+from aod_lerobot.ranges import COUNT, DECAY, NON_NEGATIVE, NON_NEGATIVE_INT, POSITIVE, UNIT, Range, check_config, ranged
 
 
 @PreTrainedConfig.register_subclass("aod_bc")
@@ -80,6 +80,9 @@ class AODBCConfig(PreTrainedConfig):
     # (`observation.move_outcomes`, `aod dataset export --move-outcomes`), weighted so beside the action loss:
     # the scan's graph labels every move at every frame, the expert's label only the one it took
     move_outcome_loss: float = ranged(0.0, NON_NEGATIVE)
+    # > 0 (with that head): at decision time a move the head gives less than this probability of keeping the
+    # target in view is taken only when it says so of every move; 0: the head never decides
+    move_outcome_veto: float = ranged(0.0, UNIT)
     use_pose: bool = False
     use_distance: bool = True  # the target's distance from depth (observation.state[14:16]); false: the paper's inputs
     use_identity: bool = False  # an embedding of the target's identity (the task string's instance)

@@ -244,7 +244,8 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
         the greedy action join the task's past."""
         h = self.config.history
         if h == 0:
-            return self.logits(batch)
+            fused = self.fused_features(batch)
+            return self._vetoed(self.head(fused), fused)
         current = self.frame_features(batch)  # (B, F)
         b = current.shape[0]
         past = list(self._frames)
@@ -252,10 +253,21 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
         acts = list(self._actions)
         zeros = torch.zeros(b, self.config.n_actions)
         actions = torch.stack([zeros] * (h - len(acts)) + acts, dim=1)
-        scores = self._head(frames, actions, batch)
+        fused = self._fused(frames, actions, batch)
+        scores = self._vetoed(self.head(fused), fused)
         self._frames.append(current)
         self._actions.append(F.one_hot(scores.argmax(-1), self.config.n_actions).float())
         return scores
+
+    def _vetoed(self, scores: Tensor, fused: Tensor) -> Tensor:
+        """With `move_outcome_veto`, the moves the outcome head expects to lose the target pushed below every
+        other action, unless it expects that of every move."""
+        if self.outcome_head is None or not self.config.move_outcome_veto:
+            return scores
+        lose = torch.sigmoid(self.outcome_head(fused)) < self.config.move_outcome_veto
+        lose &= ~lose.all(-1, keepdim=True)
+        moves = scores[:, : lose.shape[-1]].masked_fill(lose, torch.finfo(scores.dtype).min)
+        return torch.cat([moves, scores[:, lose.shape[-1] :]], dim=-1)
 
     def choose(self, scores: Tensor, batch: dict[str, Tensor]) -> Tensor:
         """`select_action`'s rule over `action_scores`: the greedy action."""
