@@ -55,7 +55,9 @@ class AODBCConfig(PreTrainedConfig):
     trajectory's way; that column is a label, never an input. `move_outcome_loss` adds a head, trained
     and never read at decision time, that predicts for each move whether the target stays in view
     (`observation.move_outcomes`, `aod dataset export --move-outcomes`): its gradient asks the encoder
-    for the geometry that decides it, in every move's case, not only the expert's.
+    for the geometry that decides it, in every move's case, not only the expert's. `move_outcome_veto=P`
+    lets that head decide too: a move it gives less than P of keeping the target in view is taken only
+    when it says so of every move (set on a trained policy at evaluation by a study row's `policy_config`).
     `gfe_*` are the settings of the CMG feature the policy is evaluated with (they must match the
     dataset's `observation.cmg`, see `aod dataset export --cmg-feature`).
     """
