@@ -92,16 +92,13 @@ def test_history_acts_as_it_trains(bc_dataset: Path) -> None:
     assert n >= 3
     loss, _ = policy.forward({k: v[None] if isinstance(v, torch.Tensor) else [v] for k, v in windows[n - 1].items()})
     assert torch.isfinite(loss)
-    seen = []
-    head = policy._head
-    policy._head = lambda *a: seen.append(head(*a)) or seen[-1]
     policy.reset()
     for t in range(n):
         expected = policy.logits({k: v[None] for k, v in windows[t].items() if isinstance(v, torch.Tensor)})
         frame = single[t]
-        policy.select_action({k: frame[k][None] for k in ("observation.image", "observation.state")})
+        decided = policy.action_scores({k: frame[k][None] for k in ("observation.image", "observation.state")})  # select_action's argmax
         policy._actions[-1] = torch.nn.functional.one_hot(frame["action"].long().view(1), 7).float()  # the expert's, as in training
-        torch.testing.assert_close(seen[-1], expected, atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(decided, expected, atol=1e-5, rtol=1e-5)
 
 
 def test_lerobot_train_with_every_input_then_eval(bc_dataset: Path, synth_root: Path, tmp_path: Path) -> None:
