@@ -417,7 +417,7 @@ def test_the_optimal_set_label_is_exported_trained_on_and_never_read(bc_dataset:
     torch.testing.assert_close(policy.forward(blind)[0], torch.nn.functional.cross_entropy(policy.logits(batch), batch["action"].long().reshape(-1)))
     plain = make_policy(AODBCConfig(device="cpu"), ds_meta=ds.meta)  # the same dataset, the usual label
     assert OBS_OPTIMAL not in plain.config.input_features
-    with pytest.raises(AODInputError, match="--optimal-actions"):
+    with pytest.raises(AODInputError, match=r"needs observation\.optimal_actions in the dataset at .*--optimal-actions"):
         make_policy(AODBCConfig(device="cpu", optimal_set_loss=True), ds_meta=LeRobotDataset("local/aod_bc_test", root=bc_dataset).meta)
 
 

@@ -89,7 +89,7 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
             check_dataset(self, dataset_meta)
             if config.optimal_set_loss and OBS_OPTIMAL not in getattr(dataset_meta, "features", {}):
                 raise AODInputError(
-                    "aod_bc: --policy.optimal_set_loss=true needs {OBS_OPTIMAL} in the dataset at {getattr(dataset_meta, 'root', None)}: "
+                    f"aod_bc: --policy.optimal_set_loss=true needs {OBS_OPTIMAL} in the dataset at {getattr(dataset_meta, 'root', None)}: "
                     "export it with `aod dataset export --optimal-actions`"
                 )
             if config.move_outcome_loss and OBS_MOVE_OUTCOMES not in getattr(dataset_meta, "features", {}):
@@ -102,7 +102,7 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
             nn.Linear(config.hidden_dim, config.hidden_dim), nn.ReLU(),
             nn.Linear(config.hidden_dim, config.n_actions),
         )  # fmt: skip
-        # Trained beside the head, never read when deciding: it shapes the features both read.
+        # Trained beside the head on the same features; it decides only with `move_outcome_veto` (`_vetoed`).
         self.outcome_head = (
             nn.Sequential(nn.Linear(fused, config.hidden_dim), nn.ReLU(), nn.Linear(config.hidden_dim, len(MOVES))) if config.move_outcome_loss else None
         )
