@@ -9,6 +9,7 @@ the policy reads: a `forward` that loses a target whose box stood at the image's
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
@@ -172,15 +173,12 @@ def seed_agreement(outcomes: list[dict[str, str]]) -> dict:
     n, k = len(rows), len(outcomes)
     failed = Counter(sum(not x for x in r) for r in rows)
     p_fail = [sum(not r[i] for r in rows) / n for i in range(k)]
-    independent = 1.0
-    for p in p_fail:
-        independent *= p
     return {
         "tasks": n,
         "seeds": k,
         "sr_per_seed": [1 - p for p in p_fail],
         "failed_by": {j: failed.get(j, 0) / n for j in range(k + 1)},
-        "failed_by_all_if_independent": independent,
+        "failed_by_all_if_independent": math.prod(p_fail),
         "failed_by_all_if_shared": min(p_fail),
         "majority_sr": sum(1 for r in rows if sum(r) * 2 > k) / n,
         "any_success": sum(1 for r in rows if any(r)) / n,
