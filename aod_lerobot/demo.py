@@ -17,6 +17,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from aod_lerobot.atomic import write_json
 from aod_lerobot.avdb.scene import load_scene
 from aod_lerobot.avdb.synth import make_split
 from aod_lerobot.avdb.viz import draw_map, draw_view
@@ -127,9 +128,7 @@ def recipe_matches(artefact: Path, recipe: dict) -> bool:
 
 
 def write_recipe(artefact: Path, recipe: dict) -> None:
-    tmp = _recipe_path(artefact).with_suffix(".tmp")
-    tmp.write_text(json.dumps(recipe, indent=2, sort_keys=True))
-    tmp.replace(_recipe_path(artefact))
+    write_json(_recipe_path(artefact), recipe, indent=2, sort_keys=True)
 
 
 def lerobot_train_command(

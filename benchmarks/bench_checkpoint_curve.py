@@ -27,6 +27,7 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
+from aod_lerobot.atomic import atomic_path, write_text
 from aod_lerobot.eval.agents import make_eval_agent
 from aod_lerobot.eval.batched import run_batched
 from aod_lerobot.reproduce.profile import plan_file
@@ -34,12 +35,6 @@ from aod_lerobot.reproduce.steps import scans_of, slug
 from aod_lerobot.reproduce.study import load_study
 
 PARTS = ("train", "ke", "ue")
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
 
 
 def checkpoints(run: Path, steps: list[int] | None) -> dict[int, Path]:
@@ -112,7 +107,7 @@ def run_study(name: str, args: argparse.Namespace, cells: Path) -> None:
             cell = {"study": name, "row": row.row, "seed": seed, "step": step, "part": part, "tasks_per_scene": tasks, "sr": summary["sr"],
                     "tasks": summary["tasks"], "failures": summary["failures"], "seconds": time.perf_counter() - t0,
                     "train_samples": step * row.batch_size, "final_step": row.steps}  # fmt: skip
-            atomic_write_text(cells / _cell_name(name, row.row, seed, step, part), json.dumps(cell, indent=1))
+            write_text(cells / _cell_name(name, row.row, seed, step, part), json.dumps(cell, indent=1))
 
 
 def _cell_name(study: str, row: str, seed: int, step: int, part: str) -> str:
@@ -140,8 +135,8 @@ def write_summary(args: argparse.Namespace, cells: Path) -> None:
             checks.append({"study": c["study"], "seed": c["seed"], "part": c["part"], "curve": c["sr"], "kept": kept, "equal": abs(c["sr"] - kept) < 1e-9})
     summary = {"command": "benchmarks/bench_checkpoint_curve.py", "cells": len(rows), "checks_against_kept_records": checks,
                "table": lines}  # fmt: skip
-    atomic_write_text(args.out / "checkpoint_curve.json", json.dumps(summary, indent=1))
-    atomic_write_text(args.out / "checkpoint_curve.md", "\n".join(lines) + "\n")
+    write_text(args.out / "checkpoint_curve.json", json.dumps(summary, indent=1))
+    write_text(args.out / "checkpoint_curve.md", "\n".join(lines) + "\n")
     print("\n".join(lines))
     for c in checks:
         if not c["equal"]:
@@ -175,11 +170,9 @@ def _plot(series: dict, path: Path) -> None:
     axes[0].legend(fontsize=8)
     fig.suptitle("SR at each saved checkpoint of one training (mean ± std over seeds)")
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110)
+    with atomic_path(path, keep_suffix=True) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
-    tmp.replace(path)
 
 
 if __name__ == "__main__":

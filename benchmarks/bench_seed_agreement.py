@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from aod_lerobot.atomic import write_text
 from aod_lerobot.eval.agents import LeRobotAgent
 from aod_lerobot.eval.analysis import seed_agreement
 from aod_lerobot.eval.batched import run_batched
@@ -179,9 +180,8 @@ def main() -> None:
     if args.out:
         old = json.loads(args.out.read_text()) if args.out.is_file() else {}
         kept = [e for e in old.get("ensembles", []) if (e["study"], e["row"]) not in {(x["study"], x["row"]) for x in ensembles}]
-        tmp = args.out.with_name(args.out.name + ".tmp")
-        tmp.parent.mkdir(parents=True, exist_ok=True)
-        tmp.write_text(
+        write_text(
+            args.out,
             json.dumps(
                 {
                     "command": "benchmarks/bench_seed_agreement.py",
@@ -191,9 +191,8 @@ def main() -> None:
                 },
                 indent=1,
             )
-            + "\n"
+            + "\n",
         )
-        tmp.replace(args.out)
 
 
 if __name__ == "__main__":

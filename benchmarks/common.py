@@ -4,7 +4,6 @@ and table formatting. Run the scripts from the repository root (`.venv/bin/pytho
 from __future__ import annotations
 
 import json
-import os
 import re
 import shutil
 import subprocess
@@ -12,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+from aod_lerobot.atomic import write_json
 from aod_lerobot.avdb.synth.generate import load_split
 from aod_lerobot.demo import lerobot_train_command
 from aod_lerobot.eval import run_long_term
@@ -73,7 +73,4 @@ def evaluate(spec: str, scans: list[Path], tasks: int | str, seed: int = 0, *, c
 def keep_json(path: Path, obj: object, indent: int | None = None) -> None:
     """Write `obj` as JSON to `path` through a temporary file of this process, renamed into place: a kept
     result is whole or absent, also with several benchmark processes sharing one output folder."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(obj, indent=indent))
-    tmp.replace(path)
+    write_json(path, obj, indent=indent)

@@ -346,6 +346,86 @@ def test_ray_collector(gail_dataset: Path, synth_root: Path, tmp_path: Path) -> 
         ray.shutdown()
 
 
+def test_a_generator_started_as_a_bc_with_an_outcome_head_keeps_it_and_vetoes_as_that_bc(
+    gail_dataset: Path, bc_checkpoint: Path, synth_root: Path, tmp_path: Path
+) -> None:  # fmt: skip
+    """`init_from_bc` naming a BC trained with `move_outcome_loss` hands its outcome head over (frozen, on
+    the frame columns of N): under `move_outcome_veto` the generator's step and its torchrl rollout veto the
+    moves the BC's head vetoes, the behaviour-cloning loss reads the scores before the veto, and a veto
+    asked of a generator without the head is refused, at the door and on a loaded policy."""
+    import shutil
+
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.factory import make_policy
+
+    from aod_lerobot.avdb.scene import MOVES
+    from aod_lerobot.errors import AODInputError
+    from aod_lerobot.eval.agents import LeRobotAgent
+    from aod_lerobot.policies.encoders import VETOED, outcome_head
+    from aod_lerobot.policies.gail_aod.modeling_gail_aod import GAILAODPolicy
+
+    # A BC with an outcome head whose forward is always vetoed: the test's BC, a head added and saved.
+    folder = tmp_path / "bc_mo"
+    shutil.copytree(bc_checkpoint, folder)
+    bc = LeRobotAgent(folder)
+    bc.policy.config.move_outcome_loss = 1.0
+    bc.policy.outcome_head = outcome_head(bc.policy.head[0].in_features, bc.policy.config.hidden_dim, len(MOVES))
+    with torch.no_grad():
+        bc.policy.outcome_head[-1].weight.zero_()
+        bc.policy.outcome_head[-1].bias.copy_(torch.tensor([-9.0, 9.0, 9.0, 9.0, 9.0, 9.0]))
+    bc.policy.save_pretrained(folder)
+    bc = LeRobotAgent(folder)
+    kw = {"use_cmg_feature": False, "actor_reads_frame": True, "init_from_bc": str(folder)}
+    policy = make_policy(GAILAODConfig(device="cpu", lstm_hidden_size=32, **kw), ds_meta=_meta(gail_dataset)).eval()
+    assert policy.config.move_outcome_head is True and policy.actor.outcomes is not None
+    assert not any(p.requires_grad for p in policy.actor.outcomes.parameters())
+    assert all(p.requires_grad for p in policy.actor.net.parameters())
+    frames = LeRobotDataset("local/gail_test", root=gail_dataset).hf_dataset.with_format("torch")[:40]
+    batch = {"observation.image": frames["observation.image"].float(), "observation.state": frames["observation.state"].float()}
+    if batch["observation.image"].shape[-1] == 3:
+        batch["observation.image"] = batch["observation.image"].permute(0, 3, 1, 2)
+    if batch["observation.image"].max() > 1.5:
+        batch["observation.image"] = batch["observation.image"] / 255.0
+    forward = MOVES.index("forward")
+    with torch.no_grad():
+        policy.reset()
+        free = policy.step(dict(batch))
+        for p in (policy, bc.policy):
+            p.config.move_outcome_veto = 0.5
+        want = bc.policy.action_scores(bc.pre(dict(batch)))
+        policy.reset()
+        got = policy.step(dict(batch))
+    assert (want[:, forward] == VETOED).all() and (got[:, forward] == VETOED).all()
+    torch.testing.assert_close(got.argmax(-1), want.argmax(-1))
+    keep = [i for i in range(got.shape[-1]) if i != forward]
+    torch.testing.assert_close(got[:, keep], free[:, keep])
+    # The rollout's actor is the same head: the veto holds in training as at evaluation.
+    td, _ = _rollout(policy, synth_root, 12)
+    assert (td["logits"][:, forward] == VETOED).all() and (td["action"].argmax(-1) != forward).all()
+    # The BC loss scores the head's logits before the decision rule (a vetoed expert action is no 1e9 loss).
+    lerobot_batch = {k: v[:, None] for k, v in batch.items()} | {"action": frames["action"].long().reshape(-1, 1, 1)}
+    loss, _ = policy.forward(lerobot_batch)
+    assert float(loss) < 100.0
+    policy.save_pretrained(tmp_path / "g")
+    again = GAILAODPolicy.from_pretrained(tmp_path / "g").eval()
+    assert again.config.move_outcome_veto == 0.5
+    with torch.no_grad():
+        again.reset()
+        torch.testing.assert_close(again.step(dict(batch)), got, atol=1e-4, rtol=1e-4)
+    with pytest.raises(AODInputError, match="move_outcome_veto needs the move-outcome head"):
+        GAILAODConfig(move_outcome_veto=0.5)
+    with pytest.raises(AODInputError, match="move_outcome_head is the head of the BC"):
+        GAILAODConfig(move_outcome_head=True)
+    with pytest.raises(AODInputError, match=r"move outcome head False \(gail_aod needs True\)"):
+        make_policy(GAILAODConfig(device="cpu", lstm_hidden_size=32, move_outcome_head=True, **{**kw, "init_from_bc": str(bc_checkpoint)}),
+                    ds_meta=_meta(gail_dataset))  # fmt: skip
+    plain = make_policy(GAILAODConfig(device="cpu", lstm_hidden_size=32, **{**kw, "init_from_bc": str(bc_checkpoint)}), ds_meta=_meta(gail_dataset))
+    assert plain.config.move_outcome_head is False and plain.actor.outcomes is None
+    plain.config.move_outcome_veto = 0.5  # as a study's policy_config would set it on a loaded generator
+    with pytest.raises(AODInputError, match="move_outcome_veto needs the move-outcome head"):
+        plain.step(dict(batch))
+
+
 def test_init_from_bc_starts_as_that_bc_and_trains_through_torchrl(gail_dataset: Path, bc_checkpoint: Path, synth_root: Path, tmp_path: Path) -> None:
     """The generator built with `init_from_bc` computes the BC's logits (its normaliser folded into the
     state embedding, the LSTM's columns at zero), keeps them through save/load, and the torchrl

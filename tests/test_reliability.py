@@ -111,6 +111,32 @@ def test_a_killed_write_leaves_nothing_behind(tmp_path: Path) -> None:
     assert not list((tmp_path / "mem").iterdir())
 
 
+def test_an_atomic_write_is_whole_or_absent(tmp_path: Path) -> None:
+    from aod_lerobot.atomic import atomic_path, write_json
+
+    path = write_json(tmp_path / "sub" / "record.json", {"a": 1})
+    assert json.loads(path.read_text()) == {"a": 1}
+    assert path.stat().st_mode & 0o777 == 0o666 & ~_umask()  # not mkstemp's private 0600
+    with pytest.raises(RuntimeError), atomic_path(path) as tmp:
+        tmp.write_text('{"a": 2')  # a writer that dies half-way
+        raise RuntimeError
+    assert json.loads(path.read_text()) == {"a": 1}
+    assert sorted(p.name for p in path.parent.iterdir()) == ["record.json"]
+    with atomic_path(path) as one, atomic_path(path) as two:  # two processes writing one file at once
+        assert one != two and one.name.startswith(".record.json.") and one.suffix == ".tmp"
+        one.write_text("1")
+        two.write_text("2")
+    assert path.read_text() == "1"  # the last rename wins, and each is whole
+    with atomic_path(tmp_path / "f.npz", keep_suffix=True) as tmp:
+        assert tmp.suffix == ".npz"
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def test_workers_die_with_their_parent(tmp_path: Path) -> None:
     code = (
         "import multiprocessing as mp, os, sys, time\n"

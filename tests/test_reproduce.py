@@ -375,8 +375,12 @@ def test_an_eval_rows_policy_config_changes_the_saved_policy_for_its_evaluation_
     plan = build_study_plan(tmp_path / "out", load_plan_file(path), [0])
     assert plan.steps["seed0/eval/BC__dropout_0.3/ue"].settings["policy_config"] == {"dropout": 0.3}
     assert "policy_config" not in plan.steps["seed0/eval/BC/ue"].settings
+    path.write_text(json.dumps({**data, "rows": [data["rows"][0], {**veto, "series": "a line"}]}))
+    named = build_study_plan(tmp_path / "out", load_plan_file(path), [0])
+    assert {n: named.key(n) for n in named.steps} == {n: plan.key(n) for n in plan.steps}  # a figure's grouping, in no key
     for change, message in (({**veto, "train": "bc", "steps": 2, "start": None}, "field 'policy_config' is for an eval row"),
-                            ({**veto, "policy_config": {"dropout": [0.3]}}, "field 'policy_config' must map config field names")):  # fmt: skip
+                            ({**veto, "policy_config": {"dropout": [0.3]}}, "field 'policy_config' must map config field names"),
+                            ({**veto, "series": " "}, "field 'series' must be a non-empty name")):  # fmt: skip
         path.write_text(json.dumps({**data, "rows": [data["rows"][0], change]}))
         with pytest.raises(AODInputError, match="pc.json: row 'BC, dropout 0.3': " + message):
             load_plan_file(path)
@@ -536,7 +540,7 @@ def test_the_scaling_figure_reads_each_studys_kept_seeds(tmp_path: Path) -> None
     record (a seed half evaluated, or a record of other settings, is left out), fewest homes first; a series
     whose studies do not share a split, or one without `train_homes`, is refused naming the file and field."""
     from aod_lerobot.cli import main
-    from aod_lerobot.reproduce.scaling import load_series, write_scaling_report
+    from aod_lerobot.reproduce.scaling import drawn_series, load_series, write_scaling_report
 
     config = Path(__file__).resolve().parents[1] / "configs" / "reproduce"
     files = {}
@@ -553,6 +557,9 @@ def test_the_scaling_figure_reads_each_studys_kept_seeds(tmp_path: Path) -> None
         for seed, values in by_seed.items():
             for part, sr in zip(("train", "ke", "ue"), values, strict=True):
                 plan.finish(f"seed{seed}/eval/{slug(row)}/{part}", {"sr": sr}, 1.0)
+        if homes == 4:  # the 4-home point of the 16-home row's recipe: one line of the figure, whatever each study calls it
+            for part, sr in zip(("train", "ke", "ue"), (0.93, 0.81, 0.71), strict=True):
+                plan.finish(f"seed0/eval/{slug('BC with depth, 8,000 steps')}/{part}", {"sr": sr}, 1.0)
         if homes == 16:
             plan.finish(f"seed2/eval/{slug(row)}/train", {"sr": 0.1}, 1.0)  # seed 2 half evaluated: left out
             plan.finish(f"seed2/eval/{slug(row)}/ke", {"sr": 0.1}, 1.0)
@@ -563,12 +570,16 @@ def test_the_scaling_figure_reads_each_studys_kept_seeds(tmp_path: Path) -> None
     keep = tmp_path / "scaling"
     report = write_scaling_report(keep, [str(files[16]), str(files[4])], kept_root=kept, command="aod reproduce --scaling")
     points = json.loads((keep / "scaling.json").read_text())["points"]
-    assert [(p["train_homes"], sorted(p["seeds"])) for p in points] == [(4, ["0", "1", "2"]), (16, ["0"])]
+    assert [(p["train_homes"], p["row"], sorted(p["seeds"])) for p in points] == [
+        (4, "BC with depth", ["0", "1", "2"]), (4, "BC with depth, 8,000 steps", ["0"]), (16, "BC with depth", ["0"])]  # fmt: skip
     assert points[0]["mean"]["ue"] == pytest.approx(0.6) and points[0]["std"]["ue"] == pytest.approx(0.1)
-    assert points[1]["mean"] == {"train": 0.95, "ke": 0.85, "ue": 0.8} and points[1]["std"]["ue"] is None
+    assert points[2]["mean"] == {"train": 0.95, "ke": 0.85, "ue": 0.8} and points[2]["std"]["ue"] is None
+    assert points[1]["series"] == points[2]["series"] == "BC with depth, long training" and points[0]["series"] == "BC with depth"
+    assert drawn_series(points) == ["BC with depth, long training"]  # a lone point is not a line
+    assert drawn_series(points[:1]) == ["BC with depth"]  # unless no line has two
     text = report.read_text()
-    assert "| 4 | BC with depth | 3 | 0.850 ± 0.050 | 0.750 ± 0.050 | 0.600 ± 0.100 | 0.250 | 2,000 steps | 2,000 |" in text
-    assert "| 16 | BC with depth | 1 | 0.950 | 0.850 | 0.800 | 0.150 | 8,000 steps | 8,000 |" in text
+    assert "| 4 | BC with depth | - | 3 | 0.850 ± 0.050 | 0.750 ± 0.050 | 0.600 ± 0.100 | 0.250 | 2,000 steps | 2,000 |" in text
+    assert "| 16 | BC with depth | BC with depth, long training | 1 | 0.950 | 0.850 | 0.800 | 0.150 | 8,000 steps | 8,000 |" in text
     assert (keep / "figures" / "scaling.png").is_file() and str(tmp_path) not in text
 
     with pytest.raises(AODInputError, match=r"bc_levers.json: field 'train_homes' is needed"):

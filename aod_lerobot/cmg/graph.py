@@ -22,14 +22,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import networkx as nx
 import numpy as np
 
+from aod_lerobot.atomic import write_json
 from aod_lerobot.avdb.poses import wrap_angle
 from aod_lerobot.avdb.scene import ACTIONS
 from aod_lerobot.errors import AODInputError
@@ -353,17 +352,7 @@ class ContextualizedMemoryGraph:
 
     def save(self, path: str | Path) -> Path:
         """Written to a temporary file and renamed into place: a crash never leaves half a memory."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "w") as fh:
-                json.dump(self.to_json(), fh)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return path
+        return write_json(path, self.to_json())
 
     @classmethod
     def load(cls, path: str | Path, *, scene: str | None = None) -> ContextualizedMemoryGraph:

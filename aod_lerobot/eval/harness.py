@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
+from aod_lerobot.atomic import write_json
 from aod_lerobot.avdb.names import scan_seed
 from aod_lerobot.avdb.scene import ACTIONS
 from aod_lerobot.cmg.algorithm import BRANCHES
@@ -241,9 +242,7 @@ def write_results(out: str | Path, summary: dict, results: list[TaskResult]) -> 
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    tmp = out / ".results.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=2))
-    tmp.replace(out / "results.json")
+    write_json(out / "results.json", summary, indent=2)
     (out / "results.md").write_text(f"# {summary['policy']}\n\n" + markdown_table(summary) + f"\nfailures: {summary['failures']}\n")
     with (out / "tasks.jsonl").open("w") as fh:
         for r in results:

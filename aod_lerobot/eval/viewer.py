@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from aod_lerobot.atomic import atomic_path
 from aod_lerobot.avdb.scene import MOVES, Scene, find_scans, load_scene
 from aod_lerobot.avdb.viz import annotated_view, plot_map
 from aod_lerobot.errors import AODInputError
@@ -110,9 +111,8 @@ def draw_episode(rec: dict, scene: Scene, out: str | Path) -> Path:
         fig.savefig(buf, format="png", dpi=80)
         plt.close(fig)
         frames.append(Image.open(io.BytesIO(buf.getvalue())).convert("P", palette=Image.Palette.ADAPTIVE))
-    tmp = out.with_name(f".{out.name}.tmp")
-    frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:], duration=700, loop=0)
-    tmp.replace(out)
+    with atomic_path(out) as tmp:
+        frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:], duration=700, loop=0)
     return out
 
 

@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from collections.abc import Iterable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from aod_lerobot.atomic import atomic_path
 from aod_lerobot.avdb.scene import ACTIONS, MOVES, Scene
 from aod_lerobot.errors import AODInputError
 
@@ -77,17 +76,9 @@ def read_trajectories(path: str | Path) -> Iterator[Trajectory]:
 
 def write_trajectories(path: str | Path, trajectories: Iterable[Trajectory]) -> int:
     """Write atomically (temporary file renamed into place); returns the number written."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     n = 0
-    try:
-        with os.fdopen(fd, "w") as fh:
-            for t in trajectories:
-                fh.write(json.dumps(asdict(t)) + "\n")
-                n += 1
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp, tmp.open("w") as fh:
+        for t in trajectories:
+            fh.write(json.dumps(asdict(t)) + "\n")
+            n += 1
     return n

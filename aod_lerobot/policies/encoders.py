@@ -382,3 +382,24 @@ def select_from_logits(logits: Tensor, selection: str) -> Tensor:
 def mlp(n_in: int, hidden: int, n_out: int) -> nn.Sequential:
     """Two hidden ReLU layers: the heads of the policies."""
     return nn.Sequential(nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, n_out))
+
+
+def outcome_head(n_in: int, hidden: int, n_moves: int) -> nn.Sequential:
+    """Per move, the logit that it keeps the target in view (`observation.move_outcomes`): `aod_bc`'s second
+    head, which `gail_aod` takes over from the BC it starts as."""
+    return nn.Sequential(nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, n_moves))
+
+
+# Below any logit a head gives, as the feasible-action mask's fill: a vetoed move is never the argmax, and
+# its probability under a categorical is 0 without the infinities that break log-probabilities.
+VETOED = -1e9
+
+
+def veto_losing_moves(scores: Tensor, keep_logits: Tensor, threshold: float) -> Tensor:
+    """`scores` (..., n_actions) with each move whose keep-the-target probability (`keep_logits`, one per
+    move: the first actions are the moves) is below `threshold` set to `VETOED`, unless that holds for
+    every move: then no move is better than another and the policy's own ranking stands."""
+    lose = torch.sigmoid(keep_logits) < threshold
+    lose &= ~lose.all(-1, keepdim=True)
+    n = lose.shape[-1]
+    return torch.cat([scores[..., :n].masked_fill(lose, VETOED), scores[..., n:]], dim=-1)

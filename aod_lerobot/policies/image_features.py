@@ -15,13 +15,13 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
-import tempfile
 import zipfile
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from aod_lerobot.atomic import atomic_path
 from aod_lerobot.avdb.scene import Scene
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.policies.encoders import ImageEncoder, build_encoder, fingerprint
@@ -96,13 +96,7 @@ def scan_features(
         pixels = np.stack([scene.rgb_resized(n, resolution) for n in scene.image_names])
     feats = encode_pixels(encoder, pixels)
     if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".npz", dir=path.parent)
-        os.close(fd)
-        try:
+        with atomic_path(path, keep_suffix=True) as tmp:
             np.savez(tmp, features=feats, fingerprint=np.array(key), resolution=np.array(f"{resolution[0]}x{resolution[1]}"),
                      images=np.array(_images_digest(scene)))  # fmt: skip
-            os.replace(tmp, path)
-        finally:
-            Path(tmp).unlink(missing_ok=True)
     return feats

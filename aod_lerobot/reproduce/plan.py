@@ -24,13 +24,14 @@ import fnmatch
 import hashlib
 import json
 import os
-import tempfile
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from tqdm.auto import tqdm
+
+from aod_lerobot.atomic import write_json
 
 
 @dataclass
@@ -131,12 +132,7 @@ class Plan:
             return None  # a torn file from another tool: the step runs again
 
     def _write(self, name: str, record: dict) -> None:
-        path = self.marker(name)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        with os.fdopen(fd, "w") as fh:
-            json.dump(record, fh, indent=1, default=str)
-        os.replace(tmp, path)
+        write_json(self.marker(name), record, indent=1, default=str)
 
 
 def _timed(fn: Callable[[], dict]) -> tuple[dict, float]:

@@ -10,6 +10,7 @@ import statistics
 import time
 from pathlib import Path
 
+from aod_lerobot.atomic import write_text
 from aod_lerobot.reproduce import paper
 from aod_lerobot.reproduce.plan import Plan
 from aod_lerobot.reproduce.profile import DEFAULT_N, Profile
@@ -167,11 +168,7 @@ def write_report(
         _episodes(res, work, figures),
         _times(plan),
     ]
-    path = out / "REPORT.md"
-    tmp = path.with_suffix(".md.tmp")
-    tmp.write_text("\n".join(parts))
-    tmp.replace(path)
-    return path
+    return write_text(out / "REPORT.md", "\n".join(parts))
 
 
 def provenance(plan: Plan, seeds: list[int]) -> list[str]:

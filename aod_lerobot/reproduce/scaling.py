@@ -14,6 +14,7 @@ import statistics
 import time
 from pathlib import Path
 
+from aod_lerobot.atomic import write_text
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.reproduce.run import kept_seeds, load_plan_file
 from aod_lerobot.reproduce.steps import slug
@@ -64,10 +65,19 @@ def scaling_points(studies: list[Study], kept_root: Path) -> list[dict]:
                 continue
             mean = {p: statistics.mean(v[p] for v in per_seed.values()) for p in PARTS}
             std = {p: statistics.stdev(v[p] for v in per_seed.values()) if len(per_seed) > 1 else None for p in PARTS}
-            points.append({"study": s.profile, "train_homes": s.train_homes, "row": row.row, "budget": row_budget(s, row), "episodes": s.dataset_episodes,
+            points.append({"study": s.profile, "train_homes": s.train_homes, "row": row.row, "series": row.series or row.row,
+                           "budget": row_budget(s, row), "episodes": s.dataset_episodes,
                            "seeds": {str(k): v for k, v in per_seed.items()}, "mean": mean, "std": std,
                            "gap": statistics.mean(v["train"] - v["ue"] for v in per_seed.values())})  # fmt: skip
     return points
+
+
+def drawn_series(points: list[dict]) -> list[str]:
+    """The figure's lines, in first-seen order: each series with points at two or more numbers of homes
+    (a lone point says nothing about scaling); every series if none has."""
+    series = list(dict.fromkeys(p["series"] for p in points))
+    spread = [s for s in series if len({p["train_homes"] for p in points if p["series"] == s}) > 1]
+    return spread or series
 
 
 def _cell(point: dict, part: str) -> str:
@@ -86,12 +96,12 @@ def write_scaling_report(keep: Path, names: list[str | Path], *, kept_root: Path
         raise AODInputError(f"{kept_root}: no kept evaluation of {', '.join(s.profile for s in studies)}: run `aod reproduce --profile` on them first")
     figures = keep / "figures"
     figures.mkdir(parents=True, exist_ok=True)
-    rows = list(dict.fromkeys(p["row"] for p in points))
+    lines = drawn_series(points)
 
     def draw(plt):  # noqa: ANN001, ANN202
-        fig, axes = plt.subplots(1, len(rows), figsize=(4.6 * len(rows), 3.8), squeeze=False, sharey=True)
-        for ax, row in zip(axes[0], rows, strict=True):
-            mine = [p for p in points if p["row"] == row]
+        fig, axes = plt.subplots(1, len(lines), figsize=(4.6 * len(lines), 3.8), squeeze=False, sharey=True)
+        for ax, line in zip(axes[0], lines, strict=True):
+            mine = [p for p in points if p["series"] == line]
             x = [p["train_homes"] for p in mine]
             for part, style, colour in (("train", "--", "C0"), ("ke", "-", "C1"), ("ue", "-", "C2")):
                 y = [p["mean"][part] for p in mine]
@@ -105,17 +115,18 @@ def write_scaling_report(keep: Path, names: list[str | Path], *, kept_root: Path
             ax.set_xscale("log", base=2)
             ax.set_xticks([s.train_homes for s in studies], [str(s.train_homes) for s in studies])
             ax.set_xlabel("train homes")
-            ax.set_title(row, fontsize=9)
+            ax.set_title(line, fontsize=9)
             ax.set_ylim(0.4, 1.0)
             ax.grid(alpha=0.3)
         axes[0][0].set_ylabel("SR (every task of the test scans)")
         axes[0][0].legend(fontsize=7, loc="lower right")
         return fig, axes
 
-    table = ["| train homes | row | seeds | train-scan SR | KE SR | UE SR | gap (train − UE) | training | episodes |",
-             "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    table = ["| train homes | row | figure line | seeds | train-scan SR | KE SR | UE SR | gap (train − UE) | training | episodes |",
+             "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for p in points:
-        table.append(f"| {p['train_homes']} | {p['row']} | {len(p['seeds'])} | {_cell(p, 'train')} | {_cell(p, 'ke')} | {_cell(p, 'ue')} | "
+        line = p["series"] if p["series"] in lines else "-"
+        table.append(f"| {p['train_homes']} | {p['row']} | {line} | {len(p['seeds'])} | {_cell(p, 'train')} | {_cell(p, 'ke')} | {_cell(p, 'ue')} | "
                      f"{p['gap']:.3f} | {p['budget']} | {f'{p["episodes"]:,}' if p['episodes'] else 'all'} |")  # fmt: skip
     listed = ", ".join(f"`{s.profile}` ({s.train_homes} homes)" for s in studies)
     missing = [f"`{s.profile}`" for s in studies if s.profile not in {p["study"] for p in points}]
@@ -125,15 +136,10 @@ def write_scaling_report(keep: Path, names: list[str | Path], *, kept_root: Path
             f"- studies: {listed}; their records under `{relative(kept_root, keep)}/<study>/steps/`; "
             "every point on the same test scans and task sequences (task seed = training seed); cells are mean ± std over the seeds kept",
             *([f"- no seed kept yet: {', '.join(missing)}"] if missing else []),
+            "- figure: one panel per line (a row's `series`, else its name) that two or more studies have; a row of one study alone "
+            "is in the table only (`-`)",
             f"- dotted: issue 26's goal for BC in unseen homes (KE ≥ {GOAL['ke']:.2f}, UE ≥ {GOAL['ue']:.2f})\n",
             "\n".join(table), "", save_plot(figures / "scaling.png", draw)]  # fmt: skip
-    _write(keep / "scaling.json", json.dumps({"split": studies[0].split, "points": points}, indent=1) + "\n")
+    write_text(keep / "scaling.json", json.dumps({"split": studies[0].split, "points": points}, indent=1) + "\n")
     path = keep / "SCALING.md"
-    _write(path, "\n".join(text) + "\n")
-    return path
-
-
-def _write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    return write_text(path, "\n".join(text) + "\n")

@@ -13,6 +13,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager, redirect_stderr, redirect_stdout
 from pathlib import Path
 
+from aod_lerobot.atomic import write_json
 from aod_lerobot.avdb.synth.generate import load_split, make_split
 from aod_lerobot.demo import lerobot_train_command
 from aod_lerobot.errors import AODInputError
@@ -138,9 +139,7 @@ def _resume_or_start(run: Path, argv: list[str]) -> int | None:
     if marker.is_file() and json.loads(marker.read_text()) == argv and state.is_file() and (run / CHECKPOINT / "train_config.json").is_file():
         return int(json.loads(state.read_text())["step"])
     _fresh(run)
-    tmp = marker.with_suffix(".tmp")
-    tmp.write_text(json.dumps(argv))
-    tmp.replace(marker)
+    write_json(marker, argv)
     return None
 
 

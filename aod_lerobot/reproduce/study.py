@@ -32,6 +32,7 @@ from dataclasses import dataclass, field, fields
 from functools import partial
 from pathlib import Path
 
+from aod_lerobot.atomic import write_text
 from aod_lerobot.cmg.memory import CMG_MODES
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.policies.gail_aod.configuration_gail_aod import start_as_bc_flags
@@ -84,6 +85,9 @@ class StudyRow:
     carried: bool = False  # KE scans start from the memory of their home's scan 1
     # eval: fields of the saved policy's config set for this evaluation (e.g. {"move_outcome_veto": 0.5})
     policy_config: dict = field(default_factory=dict)
+    # The line of a scaling figure (`aod reproduce --scaling`) this row is a point of; rows of several studies
+    # that share it are one recipe at several numbers of homes, whatever each study calls it. Default: its name.
+    series: str | None = None
 
     @property
     def parts(self) -> tuple[str, ...]:
@@ -216,6 +220,8 @@ def _check_row(where: str, row: StudyRow, before: dict[str, StudyRow]) -> None:
         raise AODInputError(f"{where}: field 'policy_config' must map config field names to numbers, booleans or strings, got {row.policy_config!r}")
     if row.policy_config and row.train != "eval":
         raise AODInputError(f"{where}: field 'policy_config' is for an eval row (train: eval): it changes a saved policy at evaluation")
+    if row.series is not None and not (isinstance(row.series, str) and row.series.strip()):
+        raise AODInputError(f"{where}: field 'series' must be a non-empty name (the scaling figure's line), got {row.series!r}")
     if not row.map_plans and row.mode != "lifelong":
         raise AODInputError(f"{where}: field 'map_plans' is the lifelong memory's (mode: lifelong)")
 
@@ -426,8 +432,4 @@ def write_study_report(keep: Path, s: Study, plan: Plan, seeds: list[int], *, co
             *(["Behind the memory (against the policy each row wraps, on the same task sequences):\n", memo, ""] if memo else []),
             "Validation SR along training (the `aod train` rows; mean over seeds):\n",
             save_plot(figures / "validation_sr.png", draw)]  # fmt: skip
-    path = keep / "REPORT.md"
-    tmp = path.with_suffix(".md.tmp")
-    tmp.write_text("\n".join(text) + "\n")
-    tmp.replace(path)
-    return path
+    return write_text(keep / "REPORT.md", "\n".join(text) + "\n")

@@ -8,6 +8,8 @@ import json
 import math
 from pathlib import Path
 
+from aod_lerobot.atomic import write_text
+
 METRICS_FILE = "metrics.jsonl"
 
 
@@ -26,9 +28,7 @@ class MetricsLog:
             self.path.unlink()
         elif resume and from_step is not None and self.path.exists():
             kept = [line for line in self.path.read_text().splitlines() if line.strip() and _step_of(line) <= from_step]
-            tmp = self.path.with_name(f".{METRICS_FILE}.tmp")
-            tmp.write_text("".join(f"{line}\n" for line in kept))
-            tmp.replace(self.path)
+            write_text(self.path, "".join(f"{line}\n" for line in kept))
             train = [r for r in map(json.loads, kept) if r.get("kind") == "train" and isinstance(r.get("seconds"), (int, float))]
             self.seconds_before = float(train[-1]["seconds"]) if train else 0.0
 

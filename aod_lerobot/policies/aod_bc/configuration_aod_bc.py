@@ -133,6 +133,8 @@ class AODBCConfig(PreTrainedConfig):
             raise ConfigFieldError("--policy.mirror reflects the view, and the scan-frame pose (--policy.use_pose=true) has no reflection")
         if 0 < self.target_crop < 4:
             raise ConfigFieldError(f"--policy.target_crop must be 0 (off) or at least 4 pixels, got {self.target_crop}")
+        if self.move_outcome_veto and not self.move_outcome_loss:
+            raise ConfigFieldError("--policy.move_outcome_veto is the outcome head's: it needs --policy.move_outcome_loss > 0 (the head trained)")
         GFEConfig(self.gfe_n_step, self.gfe_time_unit, self.gfe_tau)  # fails early on a bad setting
 
     def gfe_config(self) -> GFEConfig:

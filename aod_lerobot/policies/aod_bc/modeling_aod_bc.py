@@ -16,7 +16,7 @@ from aod_lerobot.errors import AODInputError
 from aod_lerobot.policies.aod_bc.configuration_aod_bc import AODBCConfig
 from aod_lerobot.policies.augmentation import mirror, random_shift
 from aod_lerobot.policies.checks import check_dataset
-from aod_lerobot.policies.encoders import TargetCrop, TargetIdentity, box_mask, build_policy_encoder, target_ids
+from aod_lerobot.policies.encoders import TargetCrop, TargetIdentity, box_mask, build_policy_encoder, outcome_head, target_ids, veto_losing_moves
 from aod_lerobot.policies.saved import LoadsFromOwnFolder
 
 OBS_IMAGE = "observation.image"
@@ -103,9 +103,7 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
             nn.Linear(config.hidden_dim, config.n_actions),
         )  # fmt: skip
         # Trained beside the head on the same features; it decides only with `move_outcome_veto` (`_vetoed`).
-        self.outcome_head = (
-            nn.Sequential(nn.Linear(fused, config.hidden_dim), nn.ReLU(), nn.Linear(config.hidden_dim, len(MOVES))) if config.move_outcome_loss else None
-        )
+        self.outcome_head = outcome_head(fused, config.hidden_dim, len(MOVES)) if config.move_outcome_loss else None
         self.reset()
 
     def get_optim_params(self) -> dict:
@@ -262,12 +260,11 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
     def _vetoed(self, scores: Tensor, fused: Tensor) -> Tensor:
         """With `move_outcome_veto`, the moves the outcome head expects to lose the target pushed below every
         other action, unless it expects that of every move."""
-        if self.outcome_head is None or not self.config.move_outcome_veto:
+        if not self.config.move_outcome_veto:
             return scores
-        lose = torch.sigmoid(self.outcome_head(fused)) < self.config.move_outcome_veto
-        lose &= ~lose.all(-1, keepdim=True)
-        moves = scores[:, : lose.shape[-1]].masked_fill(lose, torch.finfo(scores.dtype).min)
-        return torch.cat([moves, scores[:, lose.shape[-1] :]], dim=-1)
+        if self.outcome_head is None:  # set on a loaded policy (a study's policy_config): say so, never ignore it
+            raise AODInputError("aod_bc: move_outcome_veto needs the outcome head, which only a policy trained with move_outcome_loss > 0 has")
+        return veto_losing_moves(scores, self.outcome_head(fused), self.config.move_outcome_veto)
 
     def choose(self, scores: Tensor, batch: dict[str, Tensor]) -> Tensor:
         """`select_action`'s rule over `action_scores`: the greedy action."""

@@ -12,7 +12,7 @@ from aod_lerobot.avdb.scene import ACTIONS
 from aod_lerobot.cmg.features import GFEConfig
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.policies.encoders import check_encoder_name
-from aod_lerobot.ranges import COUNT, DECAY, NON_NEGATIVE, NON_NEGATIVE_INT, POSITIVE, check_config, ranged
+from aod_lerobot.ranges import COUNT, DECAY, NON_NEGATIVE, NON_NEGATIVE_INT, POSITIVE, UNIT, check_config, ranged
 
 ACTION_SELECTIONS = ("argmax", "sample")
 DISCRIMINATOR_INPUTS = ("state", "state+image", "transition")
@@ -63,6 +63,12 @@ class GAILAODConfig(PreTrainedConfig):
       its encoder, its state embedding (its normaliser folded in) and its head become the frame path of
       the actor; N1's and N2's columns start at zero, so the new policy's logits are the BC's until
       training moves them (needs `actor_reads_frame`). Read only when the policy is built fresh.
+    - `move_outcome_head` (None: whether that BC has one) and `move_outcome_veto` (0): a BC trained with
+      `move_outcome_loss` hands over its outcome head too, on the frame's stream, frozen (nothing in the
+      adversarial phase labels it). With `move_outcome_veto=P` the actor head sets the logit of every move
+      that head gives less than P of keeping the target in view to the mask's -1e9, unless that holds for
+      every move: in the rollouts of `aod train gail` as at evaluation, so the phase trains the policy it
+      evaluates. It can be set on a saved generator at evaluation too (a study `eval` row's `policy_config`).
 
     Optimisation of the adversarial phase (`aod train gail`) uses Adam at `optimizer_lr` (3e-4, the
     paper's) for generator and discriminator; the rest of its hyper-parameters live in the training
@@ -97,6 +103,10 @@ class GAILAODConfig(PreTrainedConfig):
     mask_infeasible_actions: bool = False
     actor_reads_frame: bool = False
     init_from_bc: str | None = None
+    # The BC's move-outcome head, taken over on the frame's stream. None until __post_init__: whether the BC
+    # that `init_from_bc` names has one (trained with move_outcome_loss > 0); False without a BC.
+    move_outcome_head: bool | None = None
+    move_outcome_veto: float = ranged(0.0, UNIT)
     gfe_n_step: int = ranged(3, NON_NEGATIVE_INT)
     gfe_time_unit: str = "task"
     gfe_tau: float = ranged(50.0, DECAY)
@@ -129,7 +139,14 @@ class GAILAODConfig(PreTrainedConfig):
                 raise AODInputError(f"gail_aod: --policy.init_from_bc={self.init_from_bc} takes its encoder from that folder, but "
                                     f"--policy.pretrained_backbone_weights={self.pretrained_backbone_weights} names another")  # fmt: skip
         if self.use_distance is None:
-            self.use_distance = _bc_reads_distance(self.init_from_bc) if self.init_from_bc else True
+            self.use_distance = bool(_bc_setting(self.init_from_bc, "use_distance", True)) if self.init_from_bc else True
+        if self.move_outcome_head is None:
+            self.move_outcome_head = bool(_bc_setting(self.init_from_bc, "move_outcome_loss", 0.0)) if self.init_from_bc else False
+        if self.move_outcome_head and not self.init_from_bc:
+            raise AODInputError("gail_aod: --policy.move_outcome_head is the head of the BC the generator starts as: it needs --policy.init_from_bc")
+        if self.move_outcome_veto and not self.move_outcome_head:
+            raise AODInputError("gail_aod: --policy.move_outcome_veto needs the move-outcome head, which a generator takes over from a BC "
+                                "trained with move_outcome_loss > 0 (--policy.init_from_bc)")  # fmt: skip
 
     def get_optimizer_preset(self) -> AdamConfig:
         return AdamConfig(lr=self.optimizer_lr, weight_decay=self.optimizer_weight_decay)
@@ -173,17 +190,18 @@ class GAILAODConfig(PreTrainedConfig):
         return GFEConfig(self.gfe_n_step, self.gfe_time_unit, self.gfe_tau)
 
 
-def _bc_reads_distance(folder: str | Path) -> bool:
-    """Whether the saved `aod_bc` at `folder` reads the target's distance (its config.json's
-    `use_distance`). A folder not there yet (a plan built before its BC trains) reads as the default;
-    `start_as_bc` checks the two agree once the BC exists."""
+def _bc_setting(folder: str | Path, key: str, absent: object) -> object:
+    """The saved `aod_bc` config field `key` at `folder` (`use_distance`, `move_outcome_loss`): a generator
+    started as that BC reads its inputs and keeps its heads. A folder not there yet (a plan built before its
+    BC trains) gives `absent`; `start_as_bc` checks the two agree once the BC exists. A field the file
+    lacks (a BC saved before it existed) reads as that older BC behaved: False / 0."""
     import json
 
     path = Path(folder) / "config.json"
     if not path.is_file():
-        return True
+        return absent
     try:
-        return bool(json.loads(path.read_text()).get("use_distance", False))
+        return json.loads(path.read_text()).get(key, False)
     except (OSError, ValueError) as e:
         raise AODInputError(f"gail_aod: --policy.init_from_bc={folder}: cannot read {path}: {e}") from e
 

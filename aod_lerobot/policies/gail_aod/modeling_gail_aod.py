@@ -23,11 +23,12 @@ import torch.nn.functional as F  # noqa: N812
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor, nn
 
+from aod_lerobot.avdb.scene import MOVES
 from aod_lerobot.avdb.state import BOX, DISTANCE, FEASIBLE, state_inputs
 from aod_lerobot.cmg.features import GFE_DIM
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.policies.checks import check_dataset
-from aod_lerobot.policies.encoders import ObservationFusion, build_policy_encoder, mlp, select_from_logits, target_ids
+from aod_lerobot.policies.encoders import VETOED, ObservationFusion, build_policy_encoder, mlp, outcome_head, select_from_logits, target_ids, veto_losing_moves
 from aod_lerobot.policies.gail_aod.configuration_gail_aod import OBS_CMG, OBS_IMAGE, OBS_IMAGE_FEATURES, OBS_STATE, GAILAODConfig
 from aod_lerobot.policies.saved import LoadsFromOwnFolder
 
@@ -61,20 +62,44 @@ class Fusion(nn.Module):
         return self(n1, *([frame] if self.reads_frame else []), *([cmg] if self.norm is not None else []))
 
 
-class ActorHead(nn.Module):
-    """Logits over the 7 actions; optionally moves the feasible-action mask forbids are never chosen."""
+class MoveOutcomes(nn.Module):
+    """A BC's move-outcome head (`aod_bc`'s `move_outcome_loss`) on the frame columns of N, which are that
+    BC's own features: per move, the logit that it keeps the target in view. Frozen: nothing after the BC
+    labels it."""
 
-    def __init__(self, n_in: int, hidden: int, n_actions: int, mask_infeasible: bool) -> None:
+    def __init__(self, start: int, frame_dim: int, hidden: int, n_moves: int, config: GAILAODConfig) -> None:
+        super().__init__()
+        self.net = outcome_head(frame_dim, hidden, n_moves).requires_grad_(False)
+        self.start, self.stop = start, start + frame_dim
+        self.config = config  # the threshold is read at each call: set on a loaded policy, it applies at once
+
+    def forward(self, features: Tensor) -> Tensor:
+        return self.net(features[..., self.start : self.stop])
+
+    def veto(self, features: Tensor, logits: Tensor) -> Tensor:
+        p = self.config.move_outcome_veto
+        return veto_losing_moves(logits, self(features), p) if p else logits
+
+
+class ActorHead(nn.Module):
+    """Logits over the 7 actions; optionally moves the feasible-action mask forbids are never chosen, and
+    (with `outcomes` and `move_outcome_veto`) moves expected to lose the target neither."""
+
+    def __init__(self, n_in: int, hidden: int, n_actions: int, mask_infeasible: bool, outcomes: MoveOutcomes | None = None) -> None:
         super().__init__()
         self.net = mlp(n_in, hidden, n_actions)
         self.mask_infeasible = mask_infeasible
+        self.outcomes = outcomes
 
-    def forward(self, features: Tensor, state: Tensor) -> Tensor:
+    def forward(self, features: Tensor, state: Tensor, veto: bool = True) -> Tensor:
+        """`veto=False`: the scores the behaviour-cloning loss trains, before the decision rule."""
         logits = self.net(features)
         if self.mask_infeasible:
             blocked = state[..., FEASIBLE] < 0.5
             blocked = torch.cat([blocked, torch.zeros_like(blocked[..., :1])], dim=-1)  # done is always possible
-            logits = logits.masked_fill(blocked, -1e9)
+            logits = logits.masked_fill(blocked, VETOED)
+        if veto and self.outcomes is not None:
+            logits = self.outcomes.veto(features, logits)
         return logits
 
 
@@ -123,7 +148,8 @@ class GAILAODPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
         self.fusion = Fusion(cmg_dim, config.actor_reads_frame)
         frame_dim = img_dim + config.state_embed_dim + identity_dim
         n = config.lstm_hidden_size + (frame_dim if config.actor_reads_frame else 0) + cmg_dim
-        self.actor = ActorHead(n, config.head_hidden_dim, config.n_actions, config.mask_infeasible_actions)
+        outcomes = MoveOutcomes(config.lstm_hidden_size, frame_dim, config.head_hidden_dim, len(MOVES), config) if config.move_outcome_head else None
+        self.actor = ActorHead(n, config.head_hidden_dim, config.n_actions, config.mask_infeasible_actions, outcomes)
         self.critic = CriticHead(n, config.head_hidden_dim)
         self.register_buffer("transition_index", torch.tensor(TRANSITION_STATE, dtype=torch.long), persistent=False)
         if config.discriminator_input == "transition":
@@ -175,7 +201,7 @@ class GAILAODPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
         x = self.step_input(shifted(feats), shifted(state), ids)
         n1, _ = self.lstm(x)
         cmg = shifted(batch[OBS_CMG]) if self.config.uses_cmg else None
-        logits = self.actor(self.fusion.inputs(n1, x, cmg), shifted(state))
+        logits = self.actor(self.fusion.inputs(n1, x, cmg), shifted(state), veto=False)
         target = shifted(batch[ACTION].long().reshape(b, w, -1))[..., 0]
         ce = F.cross_entropy(logits[real], target[real], reduction="none")
         loss = ce.mean() if reduction == "mean" else ce
@@ -220,6 +246,8 @@ class GAILAODPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
         cmg = batch.get(OBS_CMG) if self.config.uses_cmg else None
         if self.config.uses_cmg and cmg is None:
             raise AODInputError(f"{self.name} takes the CMG feature ({OBS_CMG}): run it wrapped in the CMG (aod eval --cmg)")
+        if self.config.move_outcome_veto and self.actor.outcomes is None:  # set on a loaded policy: say so, never ignore it
+            raise AODInputError(f"{self.name}: move_outcome_veto needs the move-outcome head, which only a generator started as a BC with one has")
         return self.actor(self.fusion.inputs(n1[:, 0], x, cmg), state)
 
     def discriminator_observation(
@@ -268,7 +296,7 @@ def start_as_bc(policy: GAILAODPolicy, folder: str | Path) -> None:
     bc = AODBCPolicy.from_pretrained(folder)
     c, bcc = policy.config, bc.config
     wanted = {"history": (bcc.history, 0), "use_image": (bcc.use_image, True), "CMG input": (bc.cmg_mlp is not None, False),
-              "target_crop": (getattr(bcc, "target_crop", 0), 0),
+              "target_crop": (getattr(bcc, "target_crop", 0), 0), "move outcome head": (bc.outcome_head is not None, bool(c.move_outcome_head)),
               "use_pose": (bcc.use_pose, c.use_pose), "use_distance": (bcc.use_distance, c.use_distance), "use_identity": (bcc.use_identity, c.use_identity),
               "state_feature_dim": (bcc.state_feature_dim, c.state_embed_dim), "hidden_dim": (bcc.hidden_dim, c.head_hidden_dim),
               "image_feature_dim": (bcc.image_feature_dim, c.image_feature_dim), "encoder": (bcc.encoder, c.encoder)}  # fmt: skip
@@ -300,6 +328,8 @@ def start_as_bc(policy: GAILAODPolicy, folder: str | Path) -> None:
     first.bias.copy_(bc.head[0].bias)
     for mine, theirs in ((policy.actor.net[2], bc.head[3]), (policy.actor.net[4], bc.head[5])):
         mine.load_state_dict(theirs.state_dict())
+    if bc.outcome_head is not None:  # it read the BC's features, which are N's frame columns
+        policy.actor.outcomes.net.load_state_dict(bc.outcome_head.state_dict())
 
 
 def onehot(action: Tensor, n: int) -> Tensor:
