@@ -220,6 +220,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
                                 "run's): this task sequence would start from it. Pass --memory-continue if meant, or an empty --memory-dir")  # fmt: skip
     if args.cmg_mode != "paper" and not args.cmg:
         raise AODInputError(f"--cmg-mode {args.cmg_mode} is a mode of the memory's decisions: pass --cmg too")
+    if args.cmg_task_loops and args.cmg_mode != "lifelong":
+        raise AODInputError("--cmg-task-loops is the lifelong memory's: pass --cmg --cmg-mode lifelong too")
     agent = make_agent(args.policy, seed=args.seed)
     resolution = getattr(agent, "resolution", (160, 90))  # a learned policy sees what it was trained on
     if args.batched:
@@ -240,6 +242,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         config = CMGConfig(args.cmg_odometry, args.odometry_noise, args.view_tol, _gfe(args, getattr(agent, "gfe_config", None)), args.seed,
                            args.cmg_mode)  # fmt: skip
         agent = CMGAgent(agent, u_th=args.u_th, config=config, memory_dir=args.memory_dir, use_memory=args.cmg)
+        agent.task_loops = args.cmg_task_loops
     carried = None
     if args.memory_from:
         from aod_lerobot.eval.known_env import carry_memories
@@ -405,6 +408,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--cmg-mode", choices=CMG_MODES, default="paper",
                     help="paper: Algorithm 1 as published (memory of successes); lifelong: also remembers failures (their actions are vetoed "
                          "on a later visit) and where each target was seen, and plans on the robot's own map first")  # fmt: skip
+    ev.add_argument("--cmg-task-loops", action="store_true",
+                    help="lifelong mode: also veto a move this task already made from the same node and view, breaking a loop in "
+                         "the task where it first closes (off by default)")  # fmt: skip
     ev.add_argument("--u-th", type=UNIT.arg(), default=0.5, help="IoU threshold of eq. (7)")
     ev.add_argument("--cmg-odometry", choices=ODOMETRY_MODELS, default="measured",
                     help="measured: each move's pose change as odometry reports it (ours, default); eq6: the paper's idealised model")  # fmt: skip

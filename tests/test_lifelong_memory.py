@@ -85,6 +85,29 @@ def test_a_veto_fires_on_a_planted_failure_and_changes_the_action() -> None:
     assert _at(g, node, BOX, Scored())._decide(_obs(BOX), None) == (FORWARD, "policy")
 
 
+def test_an_in_task_loop_veto_stops_a_move_repeated_from_the_same_view() -> None:
+    """`task_loops`: a move this task already made from this node, with the box as it is now, is vetoed
+    (the policy's next best acts); not in another view, not for `done`, not unless asked, not as published."""
+    g = ContextualizedMemoryGraph(0.3, math.pi / 6)
+    node = g.locate((0, 0, 0), np.zeros(4))
+    other = g.locate((0.3, 0, 0), np.zeros(4))
+
+    def agent(steps: list, loops: bool = True, mode: str = "lifelong", box: tuple = BOX) -> CMGAgent:
+        a = _at(g, node, box, Scored(), mode=mode)
+        a.memory.steps = list(steps)
+        a.task_loops = loops
+        return a
+
+    been = [(node, BOX, FORWARD), (other, BOX, LEFT)]
+    assert agent(been)._decide(_obs(BOX), None) == (ROT_CW, "veto")  # forward from here closed a loop: the next best
+    assert agent(been, loops=False)._decide(_obs(BOX), None) == (FORWARD, "policy")
+    assert agent(been, mode="paper")._decide(_obs(BOX), None) == (FORWARD, "policy")
+    moved = (0.0, 0.0, 0.2, 0.2)
+    assert agent(been, box=moved)._decide(_obs(moved), None) == (FORWARD, "policy")  # another view: another decision
+    assert agent([(other, BOX, FORWARD)])._decide(_obs(BOX), None) == (FORWARD, "policy")  # made elsewhere
+    assert agent([(node, BOX, FORWARD), (node, BOX, ROT_CW)])._decide(_obs(BOX), None)[0] not in (FORWARD, ROT_CW)
+
+
 def test_the_failure_is_attributed_to_the_step_that_caused_it() -> None:
     steps = [(0, BOX, FORWARD), (1, BOX, ROT_CW), (2, BOX, ROT_CCW), (1, BOX, FORWARD)]
     for kind in ("done_too_far", "target_lost", "collision", "done_without_target"):
@@ -195,6 +218,12 @@ def test_lifelong_memory_learns_the_home_behind_a_flawed_policy(synth_root: Path
     assert share["map"] > 0 and share["veto"] > 0 and sum(share.values()) == pytest.approx(1.0)
     assert life["tasks_with_veto"] == sum("veto" in r.branches for r in results) > 0
     assert agent.cmg.failures and agent.cmg.seen
+    # The in-task loop veto: the loops this policy goes round (max_steps) are broken in the task where they close.
+    looping = CMGAgent(FlawedExpert(), mode="lifelong")
+    looping.task_loops = True
+    loops, _ = run_long_term(looping, scan, tasks_per_scene=300, seed=0, progress=False)
+    assert life["failures"].get("max_steps", 0) >= 10 and loops["failures"].get("max_steps", 0) == 0
+    assert loops["sr"] > life["sr"]
     # The views where a move lost the target are on the map, out of view (the observation the task ended on).
     lost = [r for r in results if r.failure == "target_lost"]
     assert lost and any(box is None for at in agent.cmg.seen.values() for box in at.values())
@@ -247,6 +276,8 @@ def test_cli_lifelong_mode_and_learning_curve(synth_root: Path, tmp_path: Path) 
     assert summary["policy"] == "forward+cmg-lifelong" and "sr_last_quarter" in summary and (out / "learning_curve.png").is_file()
     saved = ContextualizedMemoryGraph.load(tmp_path / "m" / "Home_001_1.cmg.json")
     assert saved.failures and saved.seen  # every task of forward fails: each one left its failure behind
+    assert main(["eval", "--policy", "forward", "--cmg", "--cmg-task-loops", *scans, "--out", str(tmp_path / "y")]) == 2  # lifelong only
+    assert main(["eval", "--policy", "forward", "--cmg", "--cmg-mode", "lifelong", "--cmg-task-loops", *scans, "--out", str(tmp_path / "y")]) == 0
 
 
 def test_a_carried_lifelong_memory_of_another_home_is_refused(synth_root: Path, tmp_path: Path) -> None:

@@ -375,6 +375,15 @@ def test_an_eval_rows_policy_config_changes_the_saved_policy_for_its_evaluation_
     plan = build_study_plan(tmp_path / "out", load_plan_file(path), [0])
     assert plan.steps["seed0/eval/BC__dropout_0.3/ue"].settings["policy_config"] == {"dropout": 0.3}
     assert "policy_config" not in plan.steps["seed0/eval/BC/ue"].settings
+    loops = {"row": "BC + loops", "train": "eval", "start": "BC", "memory": True, "mode": "lifelong", "task_loops": True}
+    path.write_text(json.dumps({**data, "rows": [data["rows"][0], loops]}))
+    looped = build_study_plan(tmp_path / "out", load_plan_file(path), [0])
+    assert looped.steps["seed0/eval/BC___loops/ue"].settings["task_loops"] is True and "task_loops" not in looped.steps["seed0/eval/BC/ue"].settings
+    for change, message in (({**loops, "mode": "paper"}, "field 'task_loops' is the lifelong memory's"),
+                            ({**loops, "memory": False, "mode": "paper"}, "field 'task_loops' is for an eval row behind the memory")):  # fmt: skip
+        path.write_text(json.dumps({**data, "rows": [data["rows"][0], change]}))
+        with pytest.raises(AODInputError, match="pc.json: row 'BC . loops': " + message):
+            load_plan_file(path)
     path.write_text(json.dumps({**data, "rows": [data["rows"][0], {**veto, "series": "a line"}]}))
     named = build_study_plan(tmp_path / "out", load_plan_file(path), [0])
     assert {n: named.key(n) for n in named.steps} == {n: plan.key(n) for n in plan.steps}  # a figure's grouping, in no key

@@ -31,7 +31,11 @@ adds what the robot learns from every task (`LongTermMemory` writes it):
    it is a move the map knows into a view where the target was last seen out of view: the
    policy's next-best possible action that did not fail, by its scores (`act_scored`); a policy
    without scores gets the first possible action that did not fail. With every action vetoed, the
-   policy's own.
+   policy's own. With `task_loops` (off by default), also the moves this task already made from this
+   node with the box as it is now: a policy that reads only the current frame, back at a view it left,
+   makes the same move again and goes round the same loop until the step limit, which the failure
+   memory vetoes only after that task has failed; this breaks the loop in the task where it first
+   closes, from the task's own odometry.
 """
 
 from __future__ import annotations
@@ -58,6 +62,7 @@ class MemoryDecisions:
         self.u_th = u_th
         self.use_memory = use_memory
         self.map_plans = True  # False: the lifelong memory's vetoes without its map plans (an ablation)
+        self.task_loops = False  # True: also veto a move this task already made from this node and view
         self.start_plans()
 
     @property
@@ -108,6 +113,8 @@ class MemoryDecisions:
             self.expected = cmg.edges.get((node, a), node)
             return a, self.plan_kind
         vetoed = (cmg.vetoed(node, target, box, self.u_th) | {a for a in range(len(ACTIONS)) if (node, a) in cmg.blocked}) if self.lifelong else set()
+        if self.lifelong and self.task_loops:
+            vetoed |= {a for n, b, a in self.memory.steps if n == node and a != DONE and boxes_agree(b, box, self.u_th)}
         mem = cmg.remembered(node, target)
         if agrees and possible(mem.action) and (node, mem.action) not in cmg.blocked and mem.action not in vetoed:
             return mem.action, "memory"

@@ -235,6 +235,7 @@ def evaluate(out: Path, p: PlanSettings, spec: str, part: str, row: dict, seed: 
     configure_policy(agent, row.get("policy_config", {}), spec)
     if row["memory"]:
         agent.map_plans = row.get("map_plans", True)  # False: the lifelong memory's vetoes alone (an ablation)
+        agent.task_loops = row.get("task_loops", False)
     scans = scans_of(out, p, part)
     carried = None
     if row["carried"]:

@@ -15,7 +15,8 @@ one split's optimal expert data, each trained per seed and evaluated on every ta
   `from_step` to its last (`policies.averaging`: stochastic weight averaging of the checkpoints lerobot-train
   saved every 1,000 steps), a saved policy evaluated like the others;
 - `eval`: no training: the row `start` names evaluated again, e.g. behind the CMG (`memory`, `mode`, `u_th`;
-  `map_plans: false` keeps the lifelong memory's vetoes without its map plans; `carried: true` starts each KE
+  `map_plans: false` keeps the lifelong memory's vetoes without its map plans, `task_loops: true` adds its in-task
+  loop vetoes (`cmg.algorithm`); `carried: true` starts each KE
   scan from the memory the policy built over every task of its home's scan 1, and evaluates KE alone).
 Rows behind memory get a second table: Δ SR against the policy alone task sequence by task sequence, SR
 over the first and last quarter of each sequence, the memory's share of decisions, the worst scan and the
@@ -82,6 +83,7 @@ class StudyRow:
     mode: str = "paper"
     u_th: float = DEFAULT_U_TH
     map_plans: bool = True  # lifelong memory: plan on the robot's own map (False: its vetoes alone)
+    task_loops: bool = False  # lifelong memory: also veto a move the task already made from this node and view
     carried: bool = False  # KE scans start from the memory of their home's scan 1
     # eval: fields of the saved policy's config set for this evaluation (e.g. {"move_outcome_veto": 0.5})
     policy_config: dict = field(default_factory=dict)
@@ -211,7 +213,7 @@ def _check_row(where: str, row: StudyRow, before: dict[str, StudyRow]) -> None:
         raise AODInputError(f"{where}: field 'mode' must be one of {', '.join(CMG_MODES)}, got {row.mode!r}")
     if not UNIT.contains(row.u_th):
         raise AODInputError(f"{where}: field 'u_th' must be {UNIT.describe()}, got {row.u_th!r}")
-    for name, default in (("memory", False), ("map_plans", True), ("carried", False)):
+    for name, default in (("memory", False), ("map_plans", True), ("carried", False), ("task_loops", False)):
         if not isinstance(getattr(row, name), bool):
             raise AODInputError(f"{where}: field {name!r} must be true or false, got {getattr(row, name)!r}")
         if getattr(row, name) != default and not (row.train == "eval" and (name == "memory" or row.memory)):
@@ -222,8 +224,9 @@ def _check_row(where: str, row: StudyRow, before: dict[str, StudyRow]) -> None:
         raise AODInputError(f"{where}: field 'policy_config' is for an eval row (train: eval): it changes a saved policy at evaluation")
     if row.series is not None and not (isinstance(row.series, str) and row.series.strip()):
         raise AODInputError(f"{where}: field 'series' must be a non-empty name (the scaling figure's line), got {row.series!r}")
-    if not row.map_plans and row.mode != "lifelong":
-        raise AODInputError(f"{where}: field 'map_plans' is the lifelong memory's (mode: lifelong)")
+    for name, default in (("map_plans", True), ("task_loops", False)):
+        if getattr(row, name) != default and row.mode != "lifelong":
+            raise AODInputError(f"{where}: field {name!r} is the lifelong memory's (mode: lifelong)")
 
 
 def build_study_plan(out: Path, s: Study, seeds: list[int], *, keep: Path | None = None, stamp: dict | None = None) -> Plan:
@@ -285,6 +288,8 @@ def build_study_plan(out: Path, s: Study, seeds: list[int], *, keep: Path | None
             how = {"memory": row.memory, "u_th": row.u_th, "carried": row.carried, "mode": row.mode, "map_plans": row.map_plans}
             if row.policy_config:  # only where set: the other rows' keys stay as they were
                 how["policy_config"] = dict(row.policy_config)
+            if row.task_loops:
+                how["task_loops"] = True
             for part in row.parts:
                 tasks = s.train_tasks_per_scene if part == "train" else s.tasks_per_scene
                 plan.add(f"seed{seed}/eval/{slug(row.row)}/{part}", {"tasks": tasks, **how, "seed": seed, **adt_settings(s, row.memory)},
