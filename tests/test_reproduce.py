@@ -206,6 +206,63 @@ def test_plan_keeps_records_apart_from_files_and_rebuilds_only_what_a_new_step_r
     assert kept_seeds(tmp_path / "keep") == [0, 1]
 
 
+def test_a_training_rebuilt_into_other_weights_reruns_the_kept_steps_that_read_the_old_ones(tmp_path: Path) -> None:
+    """A finished step rebuilt on another machine for a new step's sake: when its products' digest equals its
+    record's, its readers' records stand; when it differs, or a training's record has none (one kept before
+    digests), every kept step downstream of it runs again in this run, with any file it needs; a step of
+    seeded data rebuilt without a digest to compare is trusted."""
+    calls: list[str] = []
+    weights = {"value": b"w1"}
+
+    def plan_of(out: Path, new_reader: bool = False) -> Plan:
+        out.mkdir(exist_ok=True)
+        plan = Plan(out, tmp_path / "keep")
+
+        def fn(name: str, product: Path | None, data: bytes = b"") -> Callable[[], dict]:
+            def run() -> dict:
+                calls.append(name)
+                if product is not None:
+                    product.write_bytes(data or weights["value"])
+                return {}
+
+            return run
+
+        plan.add("data", {}, [], fn("data", out / "data", b"d"), [out / "data"])
+        plan.add("train", {}, ["data"], fn("train", out / "w"), [out / "w"], reproducible=False)
+        plan.add("feats", {}, ["train"], fn("feats", out / "f", b"f"), [out / "f"])
+        plan.add("eval", {}, ["feats"], fn("eval", None))
+        plan.add("eval_data", {}, ["data"], fn("eval_data", None))
+        if new_reader:
+            plan.add("eval2", {}, ["train"], fn("eval2", None))
+        return plan
+
+    plan_of(tmp_path / "a").run(progress=False)
+    assert json.loads((tmp_path / "keep" / "steps" / "train.json").read_text())["products_sha256"]
+    calls.clear()
+    same = plan_of(tmp_path / "b", new_reader=True)  # another machine: the training makes the same weights
+    same.run(progress=False)
+    assert calls == ["data", "train", "eval2"] and same.diverged == [] and "eval" in same.reused
+    calls.clear()
+    weights["value"] = b"w2"  # a third machine: the training does not reproduce
+    other = plan_of(tmp_path / "c", new_reader=True)
+    other.run(progress=False, rerun=["eval2"])
+    assert calls == ["data", "train", "feats", "eval", "eval2"] and other.diverged == ["train"]
+    assert other.reused == ["eval_data"]  # what read only the seeded data stands
+    calls.clear()
+    record = tmp_path / "keep" / "steps" / "train.json"
+    record.write_text(json.dumps({k: v for k, v in json.loads(record.read_text()).items() if k != "products_sha256"}))
+    legacy = plan_of(tmp_path / "d", new_reader=True)  # a record kept before digests: a training cannot be trusted
+    legacy.run(progress=False, rerun=["eval2"])
+    assert calls == ["data", "train", "feats", "eval", "eval2"] and legacy.diverged == ["train"]
+    for name in ("data", "train"):
+        path = tmp_path / "keep" / "steps" / f"{name}.json"
+        path.write_text(json.dumps({k: v for k, v in json.loads(path.read_text()).items() if k != "products_sha256"}))
+    calls.clear()
+    seeded = plan_of(tmp_path / "e")  # only the data is rebuilt (for eval_data, forced): seeded code is trusted
+    seeded.run(progress=False, rerun=["eval_data"])
+    assert calls == ["data", "eval_data"] and seeded.diverged == []
+
+
 @pytest.mark.slow
 def test_tiny_study_every_kind_of_row_kept_and_extended(tmp_path: Path) -> None:
     """A study plan (`configs/reproduce/tiny_study.json`): bc, gail from a bc row, dagger and an eval row with

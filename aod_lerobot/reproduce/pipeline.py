@@ -40,7 +40,9 @@ def build_plan(out: Path, p: Profile, seeds: list[int], *, keep: Path | None = N
     """The plan of these seeds: files under `out`, step records under `keep` (default `out`)."""
     plan = Plan(out, keep, stamp or {})
     plan_data(plan, out, p, p.strategies)
-    plan.add("classifier", {"steps": p.classifier_steps}, ["scenes"], partial(train_classifier, out, p), [out / "classifier" / "metrics.json"])
+    plan.add(
+        "classifier", {"steps": p.classifier_steps}, ["scenes"], partial(train_classifier, out, p), [out / "classifier" / "metrics.json"], reproducible=False
+    )
     for seed in seeds:
         _plan_seed(plan, out, p, seed)
     return plan
@@ -66,9 +68,10 @@ def _plan_seed(plan: Plan, out: Path, p: Profile, seed: int) -> None:
     images = image_dataset_root(out)
     plan.add(f"seed{seed}/bc", lerobot, ["dataset/images"],
              partial(lerobot_train, "aod_bc", images, d / "bc", p.bc_steps, p.batch_size, seed, ["--policy.use_cmg_feature=false", *PAPER_INPUTS]),
-             [d / "bc" / WEIGHTS])  # fmt: skip
+             [d / "bc" / WEIGHTS], reproducible=False)  # fmt: skip
     plan.add(f"seed{seed}/bcg", lerobot, ["dataset/images"],
-             partial(lerobot_train, "aod_bc", images, d / "bcg", p.bc_steps, p.batch_size, seed, [*PAPER_INPUTS]), [d / "bcg" / WEIGHTS])  # fmt: skip
+             partial(lerobot_train, "aod_bc", images, d / "bcg", p.bc_steps, p.batch_size, seed, [*PAPER_INPUTS]), [d / "bcg" / WEIGHTS],
+             reproducible=False)  # fmt: skip
     bc = d / "bc" / CHECKPOINT
     cache = f"--feature_cache_dir={out / 'feature_cache'}"
     train_run = {"val_tasks": p.val_tasks_per_scene, "seed": seed}
@@ -87,26 +90,28 @@ def _plan_seed(plan: Plan, out: Path, p: Profile, seed: int) -> None:
         else:
             warm, warm_settings = ["--policy.type=gail_aod", *policy, *data, f"--gail.warm_start_steps={p.gail_warm_steps}"], {"steps": p.gail_warm_steps}
         plan.add(f"seed{seed}/gail_warm/{variant}", {**warm_settings, "lstm": p.gail_lstm, "gfe": use_gfe, **train_run}, [feats],
-                 partial(aod_train, out, p, "gail", warm, d / "gail_warm" / variant, 0, seed), [d / "gail_warm" / variant / WEIGHTS])  # fmt: skip
+                 partial(aod_train, out, p, "gail", warm, d / "gail_warm" / variant, 0, seed), [d / "gail_warm" / variant / WEIGHTS],
+                 reproducible=False)  # fmt: skip
         frames = p.gail_frames if variant == "optimal" else p.variant_frames
         adv = [f"--policy.path={d / 'gail_warm' / variant / CHECKPOINT}", *data]
         plan.add(f"seed{seed}/gail/{variant}", {"frames": frames, **train_run}, [f"seed{seed}/gail_warm/{variant}"],
-                 partial(aod_train, out, p, "gail", adv, d / "gail" / variant, None, seed, frames=frames), [d / "gail" / variant / WEIGHTS])  # fmt: skip
+                 partial(aod_train, out, p, "gail", adv, d / "gail" / variant, None, seed, frames=frames), [d / "gail" / variant / WEIGHTS],
+                 reproducible=False)  # fmt: skip
     # DAgger with the exact expert: BC + DAgger, and GAIL-AOD from a DAgger warm start.
     feats = d / "lerobot" / "features_optimal_n3"
     dagger = {"iterations": p.dagger_iterations, "updates": p.dagger_updates, **train_run}
     updates = f"--dagger.updates_per_iteration={p.dagger_updates}"
     plan.add(f"seed{seed}/dagger/bc", dagger, [f"seed{seed}/bc"],
              partial(aod_train, out, p, "dagger", [f"--policy.path={bc}", cache, updates], d / "dagger" / "bc", p.dagger_iterations, seed),
-             [d / "dagger" / "bc" / WEIGHTS])  # fmt: skip
+             [d / "dagger" / "bc" / WEIGHTS], reproducible=False)  # fmt: skip
     flags = [f"--policy.path={d / 'gail_warm' / 'optimal' / CHECKPOINT}", "--dataset.repo_id=local/features", f"--dataset.root={feats}", cache, updates]
     plan.add(f"seed{seed}/dagger/gail_warm", dagger, [f"seed{seed}/gail_warm/optimal"],
              partial(aod_train, out, p, "dagger", flags, d / "dagger" / "gail_warm", p.dagger_iterations, seed),
-             [d / "dagger" / "gail_warm" / WEIGHTS])  # fmt: skip
+             [d / "dagger" / "gail_warm" / WEIGHTS], reproducible=False)  # fmt: skip
     flags = [f"--policy.path={d / 'dagger' / 'gail_warm' / CHECKPOINT}", "--dataset.repo_id=local/features", f"--dataset.root={feats}", cache]
     plan.add(f"seed{seed}/gail/dagger", {"frames": p.gail_frames, **train_run}, [f"seed{seed}/dagger/gail_warm"],
              partial(aod_train, out, p, "gail", flags, d / "gail" / "dagger", None, seed, frames=p.gail_frames),
-             [d / "gail" / "dagger" / WEIGHTS])  # fmt: skip
+             [d / "gail" / "dagger" / WEIGHTS], reproducible=False)  # fmt: skip
     for method, (algo, *flags) in DRL.items():
         flags = [*flags, "--policy.push_to_hub=false", "--policy.device=cpu", f"--reward.classifier_path={out / 'classifier'}",
                  f"--policy.pretrained_backbone_weights={out / 'classifier'}", cache]  # fmt: skip
@@ -114,7 +119,7 @@ def _plan_seed(plan: Plan, out: Path, p: Profile, seed: int) -> None:
             flags.append(f"--reward.kind={DRL_REWARD[method]}")
         plan.add(f"seed{seed}/drl/{method}", {"frames": p.drl_frames, **res, **train_run}, ["scenes", "classifier"],
                  partial(aod_train, out, p, algo, flags, d / "drl" / method, None, seed, frames=p.drl_frames),
-                 [d / "drl" / method / WEIGHTS])  # fmt: skip
+                 [d / "drl" / method / WEIGHTS], reproducible=False)  # fmt: skip
     trainings = [name.split("/", 1)[1] for name in plan.steps if name.startswith(f"seed{seed}/") and "/eval/" not in name]
     for label, row in evaluations(p, seed).items():
         policy = row["policy"]

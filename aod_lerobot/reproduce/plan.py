@@ -9,7 +9,11 @@ Records are small and meant to be committed (`KEEP` is `docs/reproduction/<profi
 `aod reproduce`); what a step writes for the steps after it (scans, datasets, checkpoints: its
 `products`) stays in the work folder `OUT` and is not. So a clone with the records of seed 0 and
 nothing else runs `--seeds 1` as: every seed-1 step, and every finished step whose products seed 1
-reads but this machine lacks (the scans, the expert data) again, to rebuild them. A code change
+reads but this machine lacks (the scans, the expert data) again, to rebuild them. A rebuilt step is
+checked against its record: its products' digest (`products_sha256`) must be the record's, else (or
+for a training kept before digests: trainings are not bit-reproducible from one run to the next, data
+made by seeded code is) every kept step downstream of it read other products, and runs again in the
+same run (`Plan.diverged` names the steps that did not reproduce). A code change
 that changes results is not in any key: `rerun` (glob patterns of step names: those steps and every
 step that reads them) or deleting a record is how a user says so.
 
@@ -41,6 +45,9 @@ class Step:
     deps: list[str]
     fn: Callable[[], dict]
     products: tuple[Path, ...] = ()  # what the steps after it read from OUT
+    # Whether running it again on the same inputs makes the same products (data made by seeded code: yes;
+    # a training: no, its updates are not bit-reproducible from one run to the next).
+    reproducible: bool = True
 
 
 @dataclass
@@ -54,15 +61,24 @@ class Plan:
     seconds: dict[str, float] = field(default_factory=dict)
     reused: list[str] = field(default_factory=list)
     rebuilt: list[str] = field(default_factory=list)  # finished elsewhere, run again for their products
+    diverged: list[str] = field(default_factory=list)  # rebuilt into other products than its record's: its readers ran again
 
-    def add(self, name: str, settings: dict, deps: list[str], fn: Callable[[], dict], products: Iterable[Path] = ()) -> str:
+    def add(self, name: str, settings: dict, deps: list[str], fn: Callable[[], dict], products: Iterable[Path] = (), *, reproducible: bool = True) -> str:
         unknown = [d for d in deps if d not in self.steps]
         if unknown:
             raise ValueError(f"step {name!r} reads {unknown}, which are not planned before it")
         if name in self.steps:
             raise ValueError(f"step {name!r} planned twice")
-        self.steps[name] = Step(name, settings, deps, fn, tuple(products))
+        self.steps[name] = Step(name, settings, deps, fn, tuple(products), reproducible)
         return name
+
+    def readers(self, name: str) -> list[str]:
+        """Every step that reads `name`'s products, directly or through other steps, in plan order."""
+        found = {name}
+        for n, step in self.steps.items():  # deps are planned before their readers: one forward pass
+            if any(d in found for d in step.deps):
+                found.add(n)
+        return [n for n in self.steps if n in found and n != name]
 
     def key(self, name: str) -> str:
         step = self.steps[name]
@@ -92,7 +108,10 @@ class Plan:
     def to_run(self, rerun: Iterable[str] = ()) -> list[str]:
         """The steps this machine must run: those without a current record, and every finished step
         whose products are missing here while a step that must run reads them (transitively)."""
-        need = set(self.load(rerun))
+        return self._with_products(set(self.load(rerun)))
+
+    def _with_products(self, need: set[str]) -> list[str]:
+        """`need` and every finished step whose products a step of it reads and this machine lacks, in plan order."""
         for name in reversed(list(self.steps)):  # deps are planned before their readers: one backward pass closes the set
             if name not in need:
                 continue
@@ -108,21 +127,44 @@ class Plan:
         bar = tqdm(total=len(self.steps), initial=len(self.reused), desc="reproduce", unit="step", disable=not progress)
         bar.set_postfix(reused=len(self.reused))
         if executor is None:
-            for name in names:
+            queue, done = list(names), set()
+            while queue:
+                name = queue.pop(0)
                 bar.set_description(name)
-                self.finish(name, *_timed(self.steps[name].fn))
+                more = self.finish(name, *_timed(self.steps[name].fn))
+                done.add(name)
                 bar.update(1)
+                if more:  # counted as reused so far: back to be done
+                    bar.n -= len(more)
+                    queue = [n for n in self.steps if n not in done and (n in queue or n in more)]
         else:
             executor.run(self, names, lambda name: (bar.set_description(name), bar.update(1)))
         bar.close()
         return self.results
 
-    def finish(self, name: str, result: dict, seconds: float) -> None:
+    def finish(self, name: str, result: dict, seconds: float) -> list[str]:
+        """Record a finished step. When it was rebuilt for its products and they are not its record's
+        (their digests differ, or a training's record has none to compare), every kept record that read
+        the old ones is stale: returns those readers (and any step whose products they need and this
+        machine lacks) for this run to run too, else []."""
         step = self.steps[name]
+        old = self.records.get(name) if name in self.rebuilt else None
+        digest = products_digest(step.products)
         self.results[name], self.seconds[name] = result, seconds
         self.records[name] = {"key": self.key(name), "settings": step.settings, "deps": step.deps, "result": result, "seconds": seconds,
-                              "finished": time.strftime("%Y-%m-%d %H:%M:%S"), **self.stamp}  # fmt: skip
+                              "finished": time.strftime("%Y-%m-%d %H:%M:%S"), **self.stamp,
+                              **({"products_sha256": digest} if digest else {})}  # fmt: skip
         self._write(name, self.records[name])
+        if old is None:
+            return []
+        was = old.get("products_sha256")
+        if (was == digest) if (was and digest) else step.reproducible:
+            return []
+        self.diverged.append(name)
+        stale = [n for n in self.readers(name) if n in self.reused]
+        more = [n for n in self._with_products(set(stale)) if n in self.reused]
+        self.reused = [n for n in self.reused if n not in more]
+        return more
 
     def _read(self, name: str) -> dict | None:
         path = self.marker(name)
@@ -133,6 +175,19 @@ class Plan:
 
     def _write(self, name: str, record: dict) -> None:
         write_json(self.marker(name), record, indent=1, default=str)
+
+
+def products_digest(products: tuple[Path, ...]) -> str | None:
+    """sha256 over the bytes of a step's product files, in order: whether a step run again made the same
+    products. None where a product is a folder (a scan: made by seeded code, never hashed) or missing."""
+    if not products or not all(p.is_file() for p in products):
+        return None
+    h = hashlib.sha256()
+    for p in products:
+        with p.open("rb") as fh:
+            for block in iter(lambda fh=fh: fh.read(1 << 20), b""):
+                h.update(block)
+    return h.hexdigest()[:16]
 
 
 def _timed(fn: Callable[[], dict]) -> tuple[dict, float]:
@@ -172,8 +227,10 @@ class RayExecutor:
             ready, _ = self.ray.wait(list(pending), num_returns=1)
             name = pending.pop(ready[0])
             result, seconds = self.ray.get(ready[0])  # a failed step raises here, naming its log as in-process
-            plan.finish(name, result, seconds)
+            more = plan.finish(name, result, seconds)
             todo.discard(name)
+            waiting.extend(more)
+            todo.update(more)
             on_done(name)
 
     def shutdown(self) -> None:

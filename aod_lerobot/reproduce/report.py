@@ -146,7 +146,7 @@ def write_report(
         f"- seeds: {len(seeds)} ({', '.join(map(str, seeds))}; every training repeated per seed; cells are mean ± std over seeds, one number for one seed)",
         *provenance(plan, seeds),
         f"- steps: {len(plan.steps)}; this run ran {len(ran.steps) - len(ran.reused)} of its {len(ran.steps)} ({len(ran.rebuilt)} finished before, "
-        f"rebuilt for their files); compute of all steps {total / 60:.1f} min, this run {wall_s / 60:.1f} min",
+        f"rebuilt for their files{diverged_note(ran)}); compute of all steps {total / 60:.1f} min, this run {wall_s / 60:.1f} min",
         f"- profile file: `{relative(p.source, out)}`; tasks per test scan: {p.tasks_per_scene} (and every task for {', '.join(p.all_tasks_rows)}); "
         "ADT is milliseconds on this CPU (the paper's: seconds on an RTX 3090); rows without memory are evaluated on the batched env, their ADT "
         "in the long-term harness on a sample of each scan's tasks",
@@ -169,6 +169,14 @@ def write_report(
         _times(plan),
     ]
     return write_text(out / "REPORT.md", "\n".join(parts))
+
+
+def diverged_note(ran: Plan) -> str:
+    """What a report says of the rebuilt steps that did not reproduce their records (`Plan.diverged`)."""
+    if not ran.diverged:
+        return ""
+    return (f"; {', '.join(ran.diverged)} did not reproduce {'its' if len(ran.diverged) == 1 else 'their'} kept products, so every kept step "
+            "downstream ran again")  # fmt: skip
 
 
 def provenance(plan: Plan, seeds: list[int]) -> list[str]:

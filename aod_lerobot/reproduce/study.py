@@ -244,7 +244,14 @@ def build_study_plan(out: Path, s: Study, seeds: list[int], *, keep: Path | None
                  [image_outcomes / "meta" / "info.json"])  # fmt: skip
     cache = f"--feature_cache_dir={out / 'feature_cache'}"
     if any(row.names_classifier for row in s.rows):
-        plan.add("classifier", {"steps": s.classifier_steps}, ["scenes"], partial(train_classifier, out, s), [out / "classifier" / "metrics.json"])
+        plan.add(
+            "classifier",
+            {"steps": s.classifier_steps},
+            ["scenes"],
+            partial(train_classifier, out, s),
+            [out / "classifier" / "metrics.json"],
+            reproducible=False,
+        )
     for seed in seeds:
         d = out / f"seed{seed}"
         for row in s.rows:
@@ -259,7 +266,7 @@ def build_study_plan(out: Path, s: Study, seeds: list[int], *, keep: Path | None
                 flags = ["--policy.use_cmg_feature=false", *PAPER_INPUTS, *(f.replace(CLASSIFIER, str(out / "classifier")) for f in row.flags)]
                 train = partial(lerobot_train, "aod_bc", data, run, row.steps, row.batch_size, seed, flags)
                 deps = [step, "classifier"] if row.names_classifier else [step]
-                plan.add(name, {**settings, "batch": row.batch_size}, deps, train, [run / WEIGHTS])
+                plan.add(name, {**settings, "batch": row.batch_size}, deps, train, [run / WEIGHTS], reproducible=False)
             elif row.train == "average":
                 dest = _checkpoint(s, d, row.row)
                 plan.add(name, {**settings, "from_step": row.from_step, "every": RESUME_EVERY}, [f"seed{seed}/{slug(row.start)}"],
@@ -278,11 +285,12 @@ def build_study_plan(out: Path, s: Study, seeds: list[int], *, keep: Path | None
                          partial(aod_train, out, s, "gail", start, run / "start", 0, seed), [run / "start" / WEIGHTS])  # fmt: skip
                 phase = [f"--policy.path={run / 'start' / CHECKPOINT}", *data, *(f for f in row.flags if not f.startswith("--policy."))]
                 plan.add(name, {**settings, "val_tasks": s.val_tasks_per_scene}, [f"{name}/start"],
-                         partial(aod_train, out, s, "gail", phase, run / "phase", None, seed, frames=row.frames), [run / "phase" / WEIGHTS])  # fmt: skip
+                         partial(aod_train, out, s, "gail", phase, run / "phase", None, seed, frames=row.frames), [run / "phase" / WEIGHTS],
+                         reproducible=False)  # fmt: skip
             elif row.train == "dagger":
                 flags = [f"--policy.path={_checkpoint(s, d, row.start)}", cache, *row.flags]
                 plan.add(name, {**settings, "val_tasks": s.val_tasks_per_scene}, [f"seed{seed}/{slug(row.start)}"],
-                         partial(aod_train, out, s, "dagger", flags, run, row.steps, seed), [run / WEIGHTS])  # fmt: skip
+                         partial(aod_train, out, s, "dagger", flags, run, row.steps, seed), [run / WEIGHTS], reproducible=False)  # fmt: skip
             spec = _checkpoint(s, d, row.start if row.train == "eval" else row.row)
             trained = f"seed{seed}/{slug(row.start if row.train == 'eval' else row.row)}"
             how = {"memory": row.memory, "u_th": row.u_th, "carried": row.carried, "mode": row.mode, "map_plans": row.map_plans}
@@ -405,7 +413,7 @@ def write_study_report(keep: Path, s: Study, plan: Plan, seeds: list[int], *, co
     """`keep/REPORT.md`: the study's table, its provenance per seed and the validation curves of its `aod train` rows."""
     import time
 
-    from aod_lerobot.reproduce.report import commit, machine, provenance, relative, save_plot
+    from aod_lerobot.reproduce.report import commit, diverged_note, machine, provenance, relative, save_plot
 
     ran = ran or plan
     figures = keep / "figures"
@@ -432,7 +440,7 @@ def write_study_report(keep: Path, s: Study, plan: Plan, seeds: list[int], *, co
             f"{f' (its first {s.train_homes} train scans)' if s.train_homes else ''}; tasks per test scan: {s.tasks_per_scene}, per train scan: "
             f"{s.train_tasks_per_scene} (task seed = training seed: every row of a seed on the same sequences)",
             f"- seeds: {len(seeds)} ({', '.join(map(str, seeds))})", *provenance(plan, seeds),
-            f"- steps: {len(plan.steps)}; this run ran {len(ran.steps) - len(ran.reused)} of its {len(ran.steps)}\n",
+            f"- steps: {len(plan.steps)}; this run ran {len(ran.steps) - len(ran.reused)} of its {len(ran.steps)}{diverged_note(ran)}\n",
             study_table(s, plan, seeds), "",
             *(["Behind the memory (against the policy each row wraps, on the same task sequences):\n", memo, ""] if memo else []),
             "Validation SR along training (the `aod train` rows; mean over seeds):\n",
