@@ -103,7 +103,21 @@ def machine() -> str:
 
     gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
     cpu = platform.processor() or platform.machine()
-    return f"{platform.node()}: {cpu}, {os.cpu_count()} CPU cores, {gpu}; Python {platform.python_version()}, torch {torch.__version__}"
+    return f"{platform.node()}: {cpu}{cpu_model()}, {os.cpu_count()} CPU cores, {gpu}; Python {platform.python_version()}, torch {torch.__version__}"
+
+
+def cpu_model() -> str:
+    """The CPU's model and widest vector unit (" (AMD EPYC, AVX2)"), "" where unknown: trainings on CPUs of
+    other kernels do not make the same weights, so a record says which it ran on."""
+    try:
+        info = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return ""
+    model = next((line.split(":", 1)[1].strip() for line in info.splitlines() if line.startswith("model name")), "")
+    flags = next((line.split(":", 1)[1].split() for line in info.splitlines() if line.startswith("flags")), [])
+    vector = "AVX-512" if "avx512f" in flags else "AVX2" if "avx2" in flags else ""
+    parts = [p for p in (model, vector) if p]
+    return f" ({', '.join(parts)})" if parts else ""
 
 
 def commit() -> str:
