@@ -424,6 +424,7 @@ def test_an_eval_rows_policy_config_changes_the_saved_policy_for_its_evaluation_
     policy (through the CMG wrapper too), range-checked, and refused on a field the config lacks or a row that trains."""
     from aod_lerobot.eval.agents import make_eval_agent
     from aod_lerobot.reproduce.steps import configure_policy
+    from aod_lerobot.reproduce.study import policy_alone
 
     data = json.loads(Path(load_plan_file("tiny_study").source).read_text())
     veto = {"row": "BC, dropout 0.3", "train": "eval", "start": "BC", "policy_config": {"dropout": 0.3}}
@@ -433,6 +434,11 @@ def test_an_eval_rows_policy_config_changes_the_saved_policy_for_its_evaluation_
     assert plan.steps["seed0/eval/BC__dropout_0.3/ue"].settings["policy_config"] == {"dropout": 0.3}
     assert "policy_config" not in plan.steps["seed0/eval/BC/ue"].settings
     loops = {"row": "BC + loops", "train": "eval", "start": "BC", "memory": True, "mode": "lifelong", "task_loops": True}
+    behind = {**loops, "row": "BC, dropout 0.3, + loops", "policy_config": {"dropout": 0.3}}
+    path.write_text(json.dumps({**data, "rows": [data["rows"][0], veto, loops, behind]}))
+    study = load_plan_file(path)
+    # The memory's gain is against the same policy alone: the row with the same config changes, where there is one.
+    assert policy_alone(study, study.row(behind["row"])) == veto["row"] and policy_alone(study, study.row(loops["row"])) == "BC"
     path.write_text(json.dumps({**data, "rows": [data["rows"][0], loops]}))
     looped = build_study_plan(tmp_path / "out", load_plan_file(path), [0])
     assert looped.steps["seed0/eval/BC___loops/ue"].settings["task_loops"] is True and "task_loops" not in looped.steps["seed0/eval/BC/ue"].settings

@@ -364,8 +364,18 @@ def _sr(plan: Plan, row: str, part: str, seed: int) -> float | None:
     return r["sr"] if r else None
 
 
+def policy_alone(s: Study, row: StudyRow) -> str:
+    """The row that is `row`'s policy without the memory: its `start`, or, where `row` also changes the saved
+    policy (`policy_config`, e.g. the outcome veto), the eval row of the same policy and changes without memory."""
+    if row.policy_config:
+        for r in s.rows:
+            if r.train == "eval" and not r.memory and r.start == row.start and r.policy_config == row.policy_config:
+                return r.row
+    return row.start
+
+
 def memory_table(s: Study, plan: Plan, seeds: list[int]) -> str:
-    """The rows behind the memory against the policy they wrap (their `start` row, same seed, same task
+    """The rows behind the memory against the policy they wrap (`policy_alone`: same seed, same task
     sequences): Δ SR, SR over the first and the last quarter of each scan's sequence (pooled over the row's
     test scans), memory's share of decisions, the worst scan's Δ, and how many tasks in which a veto fired
     ended otherwise than the policy alone's (→ success / → failure). "" when no row is behind the memory."""
@@ -377,17 +387,18 @@ def memory_table(s: Study, plan: Plan, seeds: list[int]) -> str:
     lines = ["| row | behind | seeds | KE SR | UE SR | Δ SR vs the policy alone (KE, UE) | SR first quarter | SR last quarter | memory share | "
              "worst scan Δ | veto changed (→ success / → failure) |", "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for row in rows:
+        alone_row = policy_alone(s, row)
         parts = [p for p in row.parts if p != "train"]
-        have = [x for x in seeds if all(_eval(plan, row.row, p, x) and _eval(plan, row.start, p, x) for p in parts)]
+        have = [x for x in seeds if all(_eval(plan, row.row, p, x) and _eval(plan, alone_row, p, x) for p in parts)]
         if not have:
-            lines.append(f"| {row.row} | {row.start} | 0 |" + " - |" * 8)
+            lines.append(f"| {row.row} | {alone_row} | 0 |" + " - |" * 8)
             continue
-        delta = {p: [_sr(plan, row.row, p, x) - _sr(plan, row.start, p, x) for x in have] for p in parts}
+        delta = {p: [_sr(plan, row.row, p, x) - _sr(plan, alone_row, p, x) for x in have] for p in parts}
         first, last, worst, up, down = [], [], [], 0, 0
         for x in have:
             f, la = [], []
             for p in parts:
-                got, alone = _eval(plan, row.row, p, x).get("sequence"), _eval(plan, row.start, p, x).get("sequence")
+                got, alone = _eval(plan, row.row, p, x).get("sequence"), _eval(plan, alone_row, p, x).get("sequence")
                 for scan, seq in (got or {}).items():
                     n = len(seq["success"])
                     f += [int(c) for i, c in enumerate(seq["success"]) if i < n / 4]
@@ -402,7 +413,7 @@ def memory_table(s: Study, plan: Plan, seeds: list[int]) -> str:
                 first.append(statistics.mean(f))
                 last.append(statistics.mean(la))
         share = [statistics.mean(_eval(plan, row.row, p, x)["memory_share"] for p in parts) for x in have]
-        cells = [row.row, row.start, str(len(have)), *(mean_std([_sr(plan, row.row, p, x) for x in have]) if p in parts else "-" for p in ("ke", "ue")),
+        cells = [row.row, alone_row, str(len(have)), *(mean_std([_sr(plan, row.row, p, x) for x in have]) if p in parts else "-" for p in ("ke", "ue")),
                  ", ".join(mean_std(delta[p], sign=True) for p in parts), mean_std(first) if first else "-", mean_std(last) if last else "-",
                  mean_std(share), f"{min(worst):+.3f}" if worst else "-", f"{up} / {down}" if row.mode == "lifelong" else "-"]  # fmt: skip
         lines.append("| " + " | ".join(cells) + " |")
