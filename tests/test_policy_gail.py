@@ -28,6 +28,19 @@ def _policy(root: Path, **kw: object):  # noqa: ANN202
     return make_policy(cfg, ds_meta=_meta(root))
 
 
+def _frames(root: Path, n: int):  # noqa: ANN202
+    """The first `n` frames of the test dataset, and the lerobot batch of their images (CHW in [0, 1]) and states."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    frames = LeRobotDataset("local/gail_test", root=root).hf_dataset.with_format("torch")[:n]
+    batch = {"observation.image": frames["observation.image"].float(), "observation.state": frames["observation.state"].float()}
+    if batch["observation.image"].shape[-1] == 3:
+        batch["observation.image"] = batch["observation.image"].permute(0, 3, 1, 2)
+    if batch["observation.image"].max() > 1.5:
+        batch["observation.image"] = batch["observation.image"] / 255.0
+    return frames, batch
+
+
 def _rollout(policy, synth_root: Path, steps: int):  # noqa: ANN001, ANN202
     """A torchrl rollout of the generator (sampled actions) on home 1 scan 1; returns it and the actor."""
     from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -355,7 +368,6 @@ def test_a_generator_started_as_a_bc_with_an_outcome_head_keeps_it_and_vetoes_as
     asked of a generator without the head is refused, at the door and on a loaded policy."""
     import shutil
 
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.policies.factory import make_policy
 
     from aod_lerobot.avdb.scene import MOVES
@@ -380,12 +392,7 @@ def test_a_generator_started_as_a_bc_with_an_outcome_head_keeps_it_and_vetoes_as
     assert policy.config.move_outcome_head is True and policy.actor.outcomes is not None
     assert not any(p.requires_grad for p in policy.actor.outcomes.parameters())
     assert all(p.requires_grad for p in policy.actor.net.parameters())
-    frames = LeRobotDataset("local/gail_test", root=gail_dataset).hf_dataset.with_format("torch")[:40]
-    batch = {"observation.image": frames["observation.image"].float(), "observation.state": frames["observation.state"].float()}
-    if batch["observation.image"].shape[-1] == 3:
-        batch["observation.image"] = batch["observation.image"].permute(0, 3, 1, 2)
-    if batch["observation.image"].max() > 1.5:
-        batch["observation.image"] = batch["observation.image"] / 255.0
+    frames, batch = _frames(gail_dataset, 40)
     forward = MOVES.index("forward")
     with torch.no_grad():
         policy.reset()
@@ -430,7 +437,6 @@ def test_init_from_bc_starts_as_that_bc_and_trains_through_torchrl(gail_dataset:
     """The generator built with `init_from_bc` computes the BC's logits (its normaliser folded into the
     state embedding, the LSTM's columns at zero), keeps them through save/load, and the torchrl
     rollout's logits (the frame's stream through `generator_trunk`) are the lerobot step's."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.policies.factory import make_policy
 
     from aod_lerobot.errors import AODInputError
@@ -449,12 +455,7 @@ def test_init_from_bc_starts_as_that_bc_and_trains_through_torchrl(gail_dataset:
     assert GAILAODConfig().use_distance is True and GAILAODConfig(use_distance=False).use_distance is False
     with pytest.raises(AODInputError, match="use_distance True .gail_aod needs False."):
         make_policy(GAILAODConfig(device="cpu", lstm_hidden_size=32, use_distance=False, **kw), ds_meta=_meta(gail_dataset))
-    frames = LeRobotDataset("local/gail_test", root=gail_dataset).hf_dataset.with_format("torch")[:40]
-    batch = {"observation.image": frames["observation.image"].float(), "observation.state": frames["observation.state"].float()}
-    if batch["observation.image"].shape[-1] == 3:
-        batch["observation.image"] = batch["observation.image"].permute(0, 3, 1, 2)
-    if batch["observation.image"].max() > 1.5:
-        batch["observation.image"] = batch["observation.image"] / 255.0
+    frames, batch = _frames(gail_dataset, 40)
     with torch.no_grad():
         want = bc.policy.logits(bc.pre(dict(batch)))
         policy.reset()
