@@ -108,6 +108,19 @@ def test_an_in_task_loop_veto_stops_a_move_repeated_from_the_same_view() -> None
     assert agent([(node, BOX, FORWARD), (node, BOX, ROT_CW)])._decide(_obs(BOX), None)[0] not in (FORWARD, ROT_CW)
 
 
+def test_in_task_loop_vetoes_break_the_loops_on_an_8_heading_home(synth_root8: Path) -> None:
+    """The other geometry (45-degree headings, diagonal moves, plain walls): the flawed expert's loops behind the
+    lifelong memory are gone with `task_loops`, and SR rises (BENCHMARKS.md, "In-task loop vetoes")."""
+    scan = [synth_root8 / "Home_003_1"]
+    out = {}
+    for loops in (False, True):
+        agent = CMGAgent(FlawedExpert(), mode="lifelong")
+        agent.task_loops = loops
+        out[loops], _ = run_long_term(agent, scan, tasks_per_scene=300, seed=0, progress=False)
+    assert out[False]["failures"].get("max_steps", 0) >= 10 and out[True]["failures"].get("max_steps", 0) == 0
+    assert out[True]["sr"] >= out[False]["sr"] + 0.03
+
+
 def test_the_failure_is_attributed_to_the_step_that_caused_it() -> None:
     steps = [(0, BOX, FORWARD), (1, BOX, ROT_CW), (2, BOX, ROT_CCW), (1, BOX, FORWARD)]
     for kind in ("done_too_far", "target_lost", "collision", "done_without_target"):
