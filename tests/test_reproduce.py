@@ -254,6 +254,12 @@ def test_a_training_rebuilt_into_other_weights_reruns_the_kept_steps_that_read_t
     legacy = plan_of(tmp_path / "d", new_reader=True)  # a record kept before digests: a training cannot be trusted
     legacy.run(progress=False, rerun=["eval2"])
     assert calls == ["data", "train", "feats", "eval", "eval2"] and legacy.diverged == ["train"]
+    calls.clear()
+    record.write_text(json.dumps({k: v for k, v in json.loads(record.read_text()).items() if k != "products_sha256"}))
+    trusted = plan_of(tmp_path / "d2", new_reader=True)  # the user's call: keep what read the old weights
+    trusted.trust_rebuilt = True
+    trusted.run(progress=False, rerun=["eval2"])
+    assert calls == ["data", "train", "eval2"] and trusted.diverged == ["train"] and "eval" in trusted.reused
     for name in ("data", "train"):
         path = tmp_path / "keep" / "steps" / f"{name}.json"
         path.write_text(json.dumps({k: v for k, v in json.loads(path.read_text()).items() if k != "products_sha256"}))

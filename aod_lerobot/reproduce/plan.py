@@ -62,6 +62,7 @@ class Plan:
     reused: list[str] = field(default_factory=list)
     rebuilt: list[str] = field(default_factory=list)  # finished elsewhere, run again for their products
     diverged: list[str] = field(default_factory=list)  # rebuilt into other products than its record's: its readers ran again
+    trust_rebuilt: bool = False  # True: such readers keep their records (the user's call, `aod reproduce --trust-rebuilt`)
 
     def add(self, name: str, settings: dict, deps: list[str], fn: Callable[[], dict], products: Iterable[Path] = (), *, reproducible: bool = True) -> str:
         unknown = [d for d in deps if d not in self.steps]
@@ -161,6 +162,8 @@ class Plan:
         if (was == digest) if (was and digest) else step.reproducible:
             return []
         self.diverged.append(name)
+        if self.trust_rebuilt:
+            return []
         stale = [n for n in self.readers(name) if n in self.reused]
         more = [n for n in self._with_products(set(stale)) if n in self.reused]
         self.reused = [n for n in self.reused if n not in more]

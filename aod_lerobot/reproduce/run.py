@@ -33,13 +33,14 @@ def plan_builder(p: Profile | Study) -> Callable[..., Plan]:
 
 def run_reproduce(
     out: Path, p: Profile | Study, seeds: Iterable[int] | None = None, *, keep: Path | None = None, rerun: Iterable[str] = (), ray: str | None = None,
-    ray_cpus: int | None = None, progress: bool = True, command: str = "",
+    ray_cpus: int | None = None, progress: bool = True, command: str = "", trust_rebuilt: bool = False,
 ) -> Path:  # fmt: skip
     """Run (or resume) the plan of `seeds` (default: the profile's 0..seeds-1) with its files under
     `out` and its records under `keep` (default `out`), then write `keep/REPORT.md` over every seed
     whose records `keep` holds with the current settings; returns the report's path. `rerun`: glob
     patterns of step names to run again whatever their records say; `ray`: run the steps as Ray tasks
-    on that cluster ("local": one of `ray_cpus` workers here)."""
+    on that cluster ("local": one of `ray_cpus` workers here); `trust_rebuilt`: keep the records that read a
+    rebuilt step even where it did not reproduce its products (`Plan.finish`)."""
     keep = keep or out
     out.mkdir(parents=True, exist_ok=True)
     keep.mkdir(parents=True, exist_ok=True)
@@ -49,6 +50,7 @@ def run_reproduce(
     executor = RayExecutor(ray, ray_cpus) if ray else None
     t0 = time.perf_counter()
     try:
+        plan.trust_rebuilt = trust_rebuilt
         plan.run(progress=progress, rerun=rerun, executor=executor)
     finally:
         if executor is not None:
