@@ -41,7 +41,7 @@ def _run_parity(scans: list[Path], *, kind: str, max_steps: int, keep_in_view: b
 
     torch.manual_seed(0)
     classifier = InstanceClassifier(crop=16, width=8)
-    reward = RewardConfig(kind=kind)
+    reward = RewardConfig(kind=kind, discount=0.9)  # the potential form: gamma Phi(o') - Phi(o) on both backends
     feats = _features(scans)
     tables = load_tables(scans, resolution=RES, keep_in_view=keep_in_view, view_features=feats, cmg_views=True, oracle=True,
                          classifier=classifier if kind == "classification" else None)  # fmt: skip

@@ -12,6 +12,7 @@ import torch
 from aod_lerobot.avdb import ACTIONS
 from aod_lerobot.avdb.state import STATE_DIM
 from aod_lerobot.envs.rewards import BoxReward, ClassificationReward, RewardConfig
+from aod_lerobot.errors import AODInputError
 
 FORWARD, DONE = ACTIONS.index("forward"), ACTIONS.index("done")
 
@@ -43,7 +44,7 @@ class Scripted(gym.Env):
 
 def test_box_reward_signs() -> None:
     small, large, off = (0.45, 0.45, 0.55, 0.55), (0.4, 0.4, 0.6, 0.6), (0.0, 0.45, 0.1, 0.55)
-    cfg = RewardConfig()
+    cfg = RewardConfig(discount=1.0)  # the plain difference: an unchanged box earns exactly nothing
     env = BoxReward(Scripted([(small, {}), (large, {}), (off, {}), (off, {"failure": "collision"})]), cfg)
     env.reset()
     assert env.step(FORWARD)[1] > 0  # the box grows
@@ -58,6 +59,51 @@ def test_box_reward_signs() -> None:
     assert env.step(FORWARD)[1] < -cfg.lost_penalty + 1e-9
 
 
+@pytest.mark.parametrize("kind", ["box", "classification"])
+def test_dense_reward_is_potential_based_shaping(kind: str) -> None:
+    """With the learner's discount, the dense terms of a trajectory sum (discounted) to
+    gamma^T Phi(o_T) - Phi(o_0): hovering by the target for ever earns nothing. The plain difference
+    pays (1 - gamma) Phi for every step spent there instead, which outgrows the success bonus."""
+    boxes = [(0.45, 0.45, 0.55, 0.55), (0.4, 0.4, 0.6, 0.6), (0.3, 0.3, 0.7, 0.7), (0.25, 0.3, 0.65, 0.7)] + [(0.3, 0.3, 0.7, 0.7)] * 40
+    gamma = 0.95
+
+    def rollout(discount: float) -> tuple[float, object]:
+        cfg = RewardConfig(kind=kind, discount=discount)
+        script = Scripted([(b, {}) for b in boxes])
+        env = BoxReward(script, cfg) if kind == "box" else ClassificationReward(script, cfg, None)
+        if kind == "classification":  # the measure: the box's width, standing in for the classifier's confidence
+            env.measure = lambda obs: float(obs["agent_pos"][2] - obs["agent_pos"][0])
+        env.reset()
+        ret = sum(gamma**t * env.step(FORWARD)[1] for t in range(len(boxes) - 1))
+        return ret, env
+
+    shaped, env = rollout(gamma)
+    phi = lambda b: env.potential(env.measure({"agent_pos": np.array([*b, *[0.0] * (STATE_DIM - 4)], np.float32)}))  # noqa: E731
+    T = len(boxes) - 1
+    assert shaped == pytest.approx(gamma**T * phi(boxes[-1]) - phi(boxes[0]), abs=1e-5)
+    plain, _ = rollout(1.0)
+    # the difference's bonus for each step at the final box: (1 - gamma) Phi per step, discounted
+    hover = sum(gamma**t * (1 - gamma) * phi(boxes[-1]) for t in range(3, T))
+    assert plain - shaped > 0.8 * hover > 0
+
+
+def test_a_run_discounts_the_dense_reward_by_its_learners_gamma() -> None:
+    from aod_lerobot.rl.configs import DQNTrainConfig, ReinforceTrainConfig
+    from aod_lerobot.rl.rewards import run_reward
+
+    cfg = DQNTrainConfig()
+    cfg.dqn.gamma = 0.9
+    assert run_reward(cfg, "box", cfg.dqn.gamma).cfg.discount == 0.9 and cfg.reward.discount == 0.9
+    cfg = ReinforceTrainConfig()
+    cfg.reward.discount = 1.0  # --reward.discount=1: the papers' plain difference, kept
+    cfg.reward.kind = "box"
+    assert run_reward(cfg, "box", cfg.reinforce.gamma).cfg.discount == 1.0
+    bare = BoxReward(Scripted([((0.4, 0.4, 0.6, 0.6), {})] * 2), RewardConfig())  # no run to set it
+    bare.reset()
+    with pytest.raises(AODInputError, match="discount is unset"):
+        bare.step(FORWARD)
+
+
 def test_classification_reward_follows_the_classifier(detour_scan: Path) -> None:
     from aod_lerobot.envs import AODEnv
 
@@ -69,11 +115,11 @@ def test_classification_reward_follows_the_classifier(detour_scan: Path) -> None
             t[0, 12], t[12, 12] = 0.9, 0.3
             return t
 
-    cfg = RewardConfig(kind="classification")
+    cfg = RewardConfig(kind="classification", discount=0.95)
     env = ClassificationReward(AODEnv(detour_scan), cfg, Confident())
     env.reset(options={"start": "000910000010101.jpg", "target": "hunts_sauce"})
-    _, r, *_ = env.step(ACTIONS.index("left"))  # S -> B: the confidence drops by 0.6
-    assert r == pytest.approx(-0.6 * cfg.confidence_weight)
+    _, r, *_ = env.step(ACTIONS.index("left"))  # S -> B: the confidence falls from 0.9 to 0.3
+    assert r == pytest.approx((0.95 * 0.3 - 0.9) * cfg.confidence_weight)
 
 
 def test_classifier_beats_chance(synth_root: Path, tmp_path: Path) -> None:
@@ -233,7 +279,7 @@ def test_a_c_variant_trains_its_classifier_first(synth_root: Path, tmp_path: Pat
     real = cls_mod.ClassifierTrainConfig
     cls_mod.ClassifierTrainConfig = lambda **kw: real(**{**kw, "steps": 5})  # keep the test short
     try:
-        reward = run_reward(cfg, "classification")
+        reward = run_reward(cfg, "classification", cfg.dqn.gamma)
     finally:
         cls_mod.ClassifierTrainConfig = real
     assert (tmp_path / "run" / "classifier" / "config.json").is_file() and cfg.reward.classifier_path == str(tmp_path / "run" / "classifier")
@@ -245,7 +291,10 @@ def test_dqn_learns_to_beat_random_on_a_small_scan(synth_root: Path, tmp_path: P
     """A real, small run on the batched env: D3QN on the box reward, 200k frames, then the long-term
     harness on the same scan's tasks against Random's SR on the very same task sequence. Batches of 64 give
     four times the updates of the default 256 at the same sampled transitions per frame: 0.55-0.70 SR against
-    Random's 0.02-0.05 here (two task seeds, two training seeds), where 256 needed 500k frames."""
+    Random's 0.02-0.05 here (two task seeds, two training seeds), where 256 needed 500k frames. On the plain
+    difference (`--reward.discount=1`): this checks the loop, and at 200k frames the plain difference's bonus
+    for standing by the target is what it learns first; the default, potential-based form is better at the
+    reproduction's 2M frames (BENCHMARKS.md) and reaches 0.25 here."""
     from aod_lerobot.eval import make_agent, run_long_term
     from aod_lerobot.eval.agents import LeRobotAgent
 
@@ -254,7 +303,7 @@ def test_dqn_learns_to_beat_random_on_a_small_scan(synth_root: Path, tmp_path: P
     _run(["train", "dqn", "--policy.variant=d3qn", "--policy.encoder=cnn", "--policy.freeze_backbone=true", "--policy.image_feature_dim=16",
           "--policy.push_to_hub=false", f'--env.scene_dirs=["{scan}"]', "--env.observation_width=64", "--env.observation_height=36",
           "--collector.num_envs=64", "--collector.total_frames=200000", "--dqn.init_random_frames=4000", "--dqn.annealing_frames=60000",
-          "--dqn.target_update_frames=5000", "--dqn.batch_size=64", "--env_eval_freq=0", f"--output_dir={out}"])  # fmt: skip
+          "--dqn.target_update_frames=5000", "--dqn.batch_size=64", "--reward.discount=1.0", "--env_eval_freq=0", f"--output_dir={out}"])  # fmt: skip
     trained = LeRobotAgent(out / "checkpoints" / "last" / "pretrained_model")
     dqn, _ = run_long_term(trained, [scan], tasks_per_scene=60, seed=3, resolution=trained.resolution, progress=False)
     rnd, _ = run_long_term(make_agent("random", seed=3), [scan], tasks_per_scene=60, seed=3, resolution=trained.resolution, progress=False)

@@ -290,6 +290,8 @@ def test_tiny_study_every_kind_of_row_kept_and_extended(tmp_path: Path) -> None:
     assert carried["memory_from"]["Home_001_2"]["from"] == "Home_001_1"
     vetoes = json.loads((keep / "steps" / "seed0" / "eval" / "BC___vetoes_alone" / "ke.json").read_text())["result"]
     assert vetoes["branch_share"]["map"] == 0.0 and len(vetoes["sequence"]["Home_001_2"]["success"]) == 6
+    drl = json.loads((keep / "steps" / "seed0" / "D3QN-C.json").read_text())["result"]
+    assert drl["frames"] >= 8192 and drl["val_sr"] and (out / "seed0" / "D3QN-C" / "checkpoints" / "last" / "pretrained_model").is_dir()
     gail = json.loads((keep / "steps" / "seed0" / "GAIL-AOD_from_BC.json").read_text())["result"]
     assert gail["frames"] >= 4096 and (out / "seed0" / "GAIL-AOD_from_BC" / "phase" / "checkpoints" / "last" / "pretrained_model").is_dir()
     lifelong = json.loads((keep / "steps" / "seed0" / "eval" / "BC___lifelong_memory" / "ke.json").read_text())["result"]
@@ -311,7 +313,20 @@ def test_study_errors_name_the_file_the_row_and_the_field(tmp_path: Path) -> Non
     rows = data["rows"]
     for change, message in (
         ({"rows": [*rows, {"row": "x", "train": "gail", "start": "nowhere", "frames": 10}]}, r"row 'x': field 'start' must name a bc or average row above it"),
-        ({"rows": [*rows, {"row": "x", "train": "dqn"}]}, r"row 'x': field 'train' must be one of bc, gail, dagger, average, eval"),
+        ({"rows": [*rows, {"row": "x", "train": "dqn"}]}, r"row 'x': field 'train' must be one of bc, gail, dagger, average, drl, eval"),
+        (
+            {"rows": [*rows, {"row": "x", "train": "drl", "frames": 10, "flags": ["--policy.variant=dqn"]}]},
+            r"row 'x': field 'flags' of a drl row must name --policy.type=aod_dqn or aod_reinforce",
+        ),
+        (
+            {"rows": [*rows, {"row": "x", "train": "drl", "start": "BC", "frames": 10, "flags": ["--policy.type=aod_dqn"]}]},
+            r"row 'x': field 'start' is not for a drl row",
+        ),
+        ({"rows": [*rows, {"row": "x", "train": "drl", "flags": ["--policy.type=aod_dqn"]}]}, r"row 'x': field 'frames' must be an integer >= 1, got None"),
+        (
+            {"classifier_steps": None},
+            r"row 'D3QN-C' is a drl row \(its encoder and reward read the instance classifier\): the study needs field 'classifier_steps'",
+        ),
         ({"rows": [*rows, {"row": "x", "train": "bc"}]}, r"row 'x': field 'steps' must be an integer >= 1, got None"),
         ({"rows": [*rows, {"row": "x", "train": "bc", "steps": 2, "lr": 1}]}, r"row 'x': unknown field\(s\) \['lr'\]"),
         ({"rows": [*rows, {"row": "B C", "train": "bc", "steps": 2}, {"row": "B+C", "train": "bc", "steps": 2}]}, r"row .B\+C.: planned twice"),
@@ -324,6 +339,31 @@ def test_study_errors_name_the_file_the_row_and_the_field(tmp_path: Path) -> Non
         bad.write_text(json.dumps({**data, **change}))
         with pytest.raises(AODInputError, match="bad.json: " + message):
             load_plan_file(bad)
+
+
+def test_a_drl_study_row_trains_the_reproductions_baseline_on_the_studys_classifier(tmp_path: Path) -> None:
+    """A `drl` row is `aod train dqn` / `reinforce` (by its --policy.type) from scratch for its frames, on the
+    study's instance classifier as the reproduction's deep-RL rows are (the same `drl_flags`), its key naming
+    the dense reward's form; an eval row can start from it."""
+    from aod_lerobot.reproduce.steps import drl_flags
+
+    out = tmp_path / "out"
+    plan = build_study_plan(out, load_plan_file("tiny_study"), [0])
+    cache = f"--feature_cache_dir={out / 'feature_cache'}"
+    for name, algo, frames in (("seed0/D3QN-C", "dqn", 8192), ("seed0/REINFORCE__the_plain_difference", "reinforce", 4096)):
+        step = plan.steps[name]
+        assert step.deps == ["scenes", "classifier"] and not step.reproducible
+        assert step.fn.args[2] == algo and step.fn.keywords == {"frames": frames}
+        assert step.fn.args[3][-5:] == drl_flags(out / "classifier", cache) and step.settings["dense_reward"] == "potential"
+    plain = plan.steps["seed0/REINFORCE__the_plain_difference"].fn.args[3][:3]
+    assert plain == ["--policy.type=aod_reinforce", "--reward.kind=classification", "--reward.discount=1.0"]
+    assert plan.steps["seed0/eval/D3QN-C/ke"].deps == ["seed0/D3QN-C"]
+    assert plan.steps["classifier"].deps == ["scenes"]
+    data = json.loads(Path(load_plan_file("tiny_study").source).read_text())
+    data["rows"].append({"row": "D3QN-C + lifelong memory", "train": "eval", "start": "D3QN-C", "memory": True, "mode": "lifelong"})
+    (tmp_path / "more.json").write_text(json.dumps(data))
+    more = build_study_plan(out, load_plan_file(tmp_path / "more.json"), [0])
+    assert more.steps["seed0/eval/D3QN-C___lifelong_memory/ke"].fn.args[2] == str(out / "seed0" / "D3QN-C" / "checkpoints" / "last" / "pretrained_model")
 
 
 def test_a_scaling_study_trains_on_the_first_n_homes_and_shares_the_test_scans(tmp_path: Path) -> None:
@@ -529,6 +569,7 @@ def test_a_study_row_on_the_classifier_trunk_waits_for_the_studys_classifier(tmp
     the row depends on it and names its folder; a study that names it without `classifier_steps`, or in a row
     that is not bc, is refused."""
     data = json.loads(Path(load_plan_file("tiny_study").source).read_text())
+    data.pop("classifier_steps")  # the tiny study's own, for its drl rows
     trunk = ["--policy.encoder=classifier", "--policy.pretrained_backbone_weights={classifier}", "--policy.freeze_backbone=true"]
     data["rows"] = [data["rows"][0], {"row": "BC on the classifier", "train": "bc", "steps": 5, "flags": trunk}]
     path = tmp_path / "trunk.json"

@@ -1,19 +1,31 @@
 """The rewards of the deep-RL baselines of Table III: gymnasium wrappers over `AODEnv`, and the same
 rewards on the tensors of the batched env (`TensorReward`, equal transition by transition).
 
-Both add the same terminal terms to a dense term:
+Both add the same terminal terms to a dense term, the change of a potential Phi of the observation:
 
     r_t = dense_t + success_bonus        if the step is a correct `done`
                   - wrong_done_penalty   if it is a `done` that fails (too far, target not in view)
                   - collision_penalty    if the move collides
                   - lost_penalty         if the target leaves the view
 
+    dense_t = discount * Phi(o_{t+1}) - Phi(o_t)
+
 - **Box reward** (Liu et al. [9]; DQN, D3QN): with `s = sqrt(box area / image area)` (the box's size,
   which grows as the robot approaches) and `c = |box centre - image centre| / (image width / 2)`,
-  `dense_t = size_weight * (s_{t+1} - s_t) + centre_weight * (c_t - c_{t+1})`.
+  `Phi = size_weight * s - centre_weight * c`.
 - **Classification reward** ([6], [10]; the "-C" variants and REINFORCE): with `p` an instance
   classifier's confidence that the target is in view (its probability of the target's class on the crop
-  of the target's box; 0 when there is no box), `dense_t = confidence_weight * (p_{t+1} - p_t)`.
+  of the target's box; 0 when there is no box), `Phi = confidence_weight * p`.
+
+`discount` 1 is the plain difference as [9], [6] write it. Under a learner that discounts by gamma < 1
+that form is not policy-invariant: `Phi(o') - Phi(o) = [gamma Phi(o') - Phi(o)] + (1 - gamma) Phi(o')`,
+a bonus of `(1 - gamma) Phi` for every step spent where Phi is high, worth `Phi` over an endless
+episode: for the classification reward ~1 wherever the target is in view, for the box reward 1.5-2.5 by
+the target, as much as the success bonus or more. The learner's best move is then to keep the target in
+view and never say `done` (the deep-RL rows' `max_steps` failures: BENCHMARKS.md, "The deep-RL rows'
+dense reward"). `discount = gamma`, the learner's own, is potential-based shaping (Ng, Harada & Russell,
+1999): every trajectory's shaped return is its sparse return plus `gamma^T Phi(o_T) - Phi(o_0)`, so
+hovering earns nothing and the best policy is the sparse reward's.
 """
 
 from __future__ import annotations
@@ -29,12 +41,15 @@ import torch
 from aod_lerobot.avdb.scene import DONE
 from aod_lerobot.avdb.state import BOX
 from aod_lerobot.errors import AODInputError
-from aod_lerobot.ranges import NON_NEGATIVE, ranged
+from aod_lerobot.ranges import NON_NEGATIVE, UNIT, optional, ranged
 
 
 @dataclass
 class RewardConfig:
     kind: str = "box"  # box | classification
+    # The dense term's discount (see the module's docstring): None, the learner's gamma (set by the run,
+    # `rl/rewards.run_reward`); 1.0, the plain difference of [9], [6].
+    discount: float | None = ranged(None, optional(UNIT))
     size_weight: float = ranged(5.0, NON_NEGATIVE)
     centre_weight: float = ranged(1.0, NON_NEGATIVE)
     confidence_weight: float = ranged(1.0, NON_NEGATIVE)
@@ -51,6 +66,12 @@ def box_size_and_offset(agent_pos: np.ndarray) -> tuple[float, float]:
     if x2 <= x1 or y2 <= y1:
         return 0.0, 1.0
     return math.sqrt((x2 - x1) * (y2 - y1)), abs((x1 + x2) / 2 - 0.5) / 0.5
+
+
+def discount_of(cfg: RewardConfig) -> float:
+    if cfg.discount is None:
+        raise AODInputError("reward: discount is unset; a run sets it to its learner's gamma (rl.rewards.run_reward), or give --reward.discount")
+    return cfg.discount
 
 
 class _TerminalTerms(gym.Wrapper):
@@ -83,8 +104,11 @@ class _TerminalTerms(gym.Wrapper):
     def measure(self, obs: dict) -> object:
         raise NotImplementedError
 
-    def dense(self, before: object, after: object) -> float:
+    def potential(self, m: object) -> float:
         raise NotImplementedError
+
+    def dense(self, before: object, after: object) -> float:
+        return discount_of(self.cfg) * self.potential(after) - self.potential(before)
 
 
 class BoxReward(_TerminalTerms):
@@ -93,8 +117,8 @@ class BoxReward(_TerminalTerms):
     def measure(self, obs: dict) -> tuple[float, float]:
         return box_size_and_offset(obs["agent_pos"])
 
-    def dense(self, before: tuple[float, float], after: tuple[float, float]) -> float:
-        return self.cfg.size_weight * (after[0] - before[0]) + self.cfg.centre_weight * (before[1] - after[1])
+    def potential(self, m: tuple[float, float]) -> float:
+        return self.cfg.size_weight * m[0] - self.cfg.centre_weight * m[1]
 
 
 class ClassificationReward(_TerminalTerms):
@@ -112,8 +136,8 @@ class ClassificationReward(_TerminalTerms):
             self._tables[scene.name] = self.classifier.confidence_table(scene)
         return float(self._tables[scene.name][base.current_image, base.target_id])
 
-    def dense(self, before: float, after: float) -> float:
-        return self.cfg.confidence_weight * (after - before)
+    def potential(self, m: float) -> float:
+        return self.cfg.confidence_weight * m
 
 
 class TensorReward:
@@ -145,14 +169,15 @@ class TensorReward:
     def reset(self, envs: torch.Tensor) -> None:
         self._before[envs] = self.measure[self.env.pair(env=envs)]
 
+    def potential(self, m: torch.Tensor) -> torch.Tensor:
+        c = self.cfg
+        return c.size_weight * m[:, 0] - c.centre_weight * m[:, 1] if c.kind == "box" else c.confidence_weight * m[:, 0]
+
     def step(self, action: torch.Tensor, success: torch.Tensor, collision: torch.Tensor, lost: torch.Tensor, pair_after: torch.Tensor) -> torch.Tensor:
         c = self.cfg
         after = self.measure[pair_after]
         before, self._before = self._before, after
-        if c.kind == "box":
-            reward = c.size_weight * (after[:, 0] - before[:, 0]) + c.centre_weight * (before[:, 1] - after[:, 1])
-        else:
-            reward = c.confidence_weight * (after[:, 0] - before[:, 0])
+        reward = discount_of(c) * self.potential(after) - self.potential(before)
         is_done = action == DONE
         terminal = torch.where(is_done, torch.where(success, c.success_bonus, -c.wrong_done_penalty), 0.0)
         terminal = torch.where(~is_done & collision, -c.collision_penalty, terminal)

@@ -23,6 +23,7 @@ from aod_lerobot.reproduce.steps import (
     WEIGHTS,
     aod_train,
     decision_cost_of,
+    drl_flags,
     evaluate,
     expert_data,
     feature_dataset,
@@ -113,11 +114,12 @@ def _plan_seed(plan: Plan, out: Path, p: Profile, seed: int) -> None:
              partial(aod_train, out, p, "gail", flags, d / "gail" / "dagger", None, seed, frames=p.gail_frames),
              [d / "gail" / "dagger" / WEIGHTS], reproducible=False)  # fmt: skip
     for method, (algo, *flags) in DRL.items():
-        flags = [*flags, "--policy.push_to_hub=false", "--policy.device=cpu", f"--reward.classifier_path={out / 'classifier'}",
-                 f"--policy.pretrained_backbone_weights={out / 'classifier'}", cache]  # fmt: skip
+        flags = [*flags, *drl_flags(out / "classifier", cache)]
         if algo == "reinforce":
             flags.append(f"--reward.kind={DRL_REWARD[method]}")
-        plan.add(f"seed{seed}/drl/{method}", {"frames": p.drl_frames, **res, **train_run}, ["scenes", "classifier"],
+        # The dense reward's form is in the key: records kept under the plain difference (before the
+        # potential-based form, envs.rewards) are of another reward and run again.
+        plan.add(f"seed{seed}/drl/{method}", {"frames": p.drl_frames, "dense_reward": "potential", **res, **train_run}, ["scenes", "classifier"],
                  partial(aod_train, out, p, algo, flags, d / "drl" / method, None, seed, frames=p.drl_frames),
                  [d / "drl" / method / WEIGHTS], reproducible=False)  # fmt: skip
     trainings = [name.split("/", 1)[1] for name in plan.steps if name.startswith(f"seed{seed}/") and "/eval/" not in name]

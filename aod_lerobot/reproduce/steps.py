@@ -210,6 +210,13 @@ def _rollout_failures(train: list[dict]) -> dict:
     return {k.removeprefix("fail_"): sum(r.get(k, 0) for r in tail) for k in keys}
 
 
+def drl_flags(classifier: Path, cache: str) -> list[str]:
+    """What every deep-RL baseline's `aod train` is given besides its own flags: the instance classifier as
+    its frozen encoder and as the "-C" rewards' confidence, on the CPU, not pushed."""
+    return ["--policy.push_to_hub=false", "--policy.device=cpu", f"--reward.classifier_path={classifier}",
+            f"--policy.pretrained_backbone_weights={classifier}", cache]  # fmt: skip
+
+
 def train_classifier(out: Path, p: PlanSettings) -> dict:
     from aod_lerobot.rl.train import main as train_main
 

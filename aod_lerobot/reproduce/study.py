@@ -11,6 +11,10 @@ one split's optimal expert data, each trained per seed and evaluated on every ta
   BC encoder's features; the generator reads that BC's inputs), then `frames` env frames of `aod train
   gail`; `--policy.*` flags build the generator, the others steer the adversarial phase;
 - `dagger`: `steps` iterations of `aod train dagger` from the `bc` row `start` names;
+- `drl`: a deep-RL baseline of Table III from scratch, `frames` env frames of `aod train dqn` or `aod train
+  reinforce` (its flags name `--policy.type=aod_dqn` or `aod_reinforce`, and e.g. `--policy.variant=d3qn`,
+  `--reward.discount=1`), on the study's instance classifier (trained once, `classifier_steps`: the frozen
+  encoder and the "-C" rewards' confidence) exactly as the reproduction's rows;
 - `average`: no training: the weights of the `bc` row `start` names, averaged over its checkpoints from step
   `from_step` to its last (`policies.averaging`: stochastic weight averaging of the checkpoints lerobot-train
   saved every 1,000 steps), a saved policy evaluated like the others;
@@ -48,6 +52,7 @@ from aod_lerobot.reproduce.steps import (
     WEIGHTS,
     aod_train,
     average_weights,
+    drl_flags,
     evaluate,
     feature_dataset,
     image_dataset,
@@ -57,7 +62,9 @@ from aod_lerobot.reproduce.steps import (
     train_classifier,
 )
 
-TRAINERS = ("bc", "gail", "dagger", "average", "eval")
+TRAINERS = ("bc", "gail", "dagger", "average", "drl", "eval")
+# A drl row's `aod train` command, by its --policy.type.
+DRL_ALGOS = {"aod_dqn": "dqn", "aod_reinforce": "reinforce"}
 # A bc row with this flag trains on the image dataset exported with the exact expert's optimal actions.
 SET_LOSS = "--policy.optimal_set_loss=true"
 # A bc row with this flag (any weight) trains on the image dataset exported with each move's outcome.
@@ -75,7 +82,7 @@ class StudyRow:
     train: str  # one of TRAINERS
     start: str | None = None  # the row a gail / dagger / eval row starts from
     steps: int | None = None  # bc: lerobot-train steps; dagger: iterations
-    frames: int | None = None  # gail: env frames of the adversarial phase
+    frames: int | None = None  # gail: env frames of the adversarial phase; drl: env frames of the whole training
     from_step: int | None = None  # average: the first checkpoint averaged (a multiple of the checkpoints' spacing)
     batch_size: int = 64
     flags: tuple[str, ...] = ()
@@ -102,8 +109,14 @@ class StudyRow:
 
     @property
     def names_classifier(self) -> bool:
-        """Whether its flags name the study's instance classifier (`{classifier}`)."""
-        return any(CLASSIFIER in f for f in self.flags)
+        """Whether it reads the study's instance classifier: its flags name it (`{classifier}`), or a drl row."""
+        return self.train == "drl" or any(CLASSIFIER in f for f in self.flags)
+
+    @property
+    def drl_algo(self) -> str | None:
+        """A drl row's `aod train` command, from the last --policy.type of its flags."""
+        types = [f.split("=", 1)[1] for f in self.flags if f.startswith("--policy.type=")]
+        return DRL_ALGOS.get(types[-1]) if types else None
 
 
 @dataclass(frozen=True)
@@ -168,8 +181,9 @@ def load_study(path: Path) -> Study:
         row = StudyRow(**{**raw, "flags": tuple(raw.get("flags", ()))})
         _check_row(where, row, {r.row: r for r in rows})
         rows.append(row)
-    if data.get("classifier_steps") is None and (named := [r.row for r in rows if r.names_classifier]):
-        raise AODInputError(f"{path}: row {named[0]!r} names {CLASSIFIER} in its flags: the study needs field 'classifier_steps'")
+    if data.get("classifier_steps") is None and (named := [r for r in rows if r.names_classifier]):
+        why = "is a drl row (its encoder and reward read the instance classifier)" if named[0].train == "drl" else f"names {CLASSIFIER} in its flags"
+        raise AODInputError(f"{path}: row {named[0].row!r} {why}: the study needs field 'classifier_steps'")
     if data.get("reference") and data["reference"] not in {r.row for r in rows}:
         raise AODInputError(f"{path}: field 'reference' must name a row, got {data['reference']!r}")
     return Study(**{**data, "resolution": tuple(data["resolution"]), "rows": tuple(rows), "source": str(path)})
@@ -182,8 +196,14 @@ def _check_row(where: str, row: StudyRow, before: dict[str, StudyRow]) -> None:
         raise AODInputError(f"{where}: field 'train' must be one of {', '.join(TRAINERS)}, got {row.train!r}")
     if row.train != "bc":
         # DAgger from a GAIL-AOD would need its feature dataset's flags: the reproduction's `gail/dagger` row does that one.
-        kinds = {"gail": ("bc", "average"), "dagger": ("bc", "average"), "average": ("bc",), "eval": ("bc", "gail", "dagger", "average")}[row.train]
-        if row.start not in before or before[row.start].train not in kinds:
+        kinds = {"gail": ("bc", "average"), "dagger": ("bc", "average"), "average": ("bc",), "drl": (), "eval": ("bc", "gail", "dagger", "average", "drl")}
+        kinds = kinds[row.train]
+        if row.train == "drl":
+            if row.start is not None:
+                raise AODInputError(f"{where}: field 'start' is not for a drl row: it learns from scratch")
+            if row.drl_algo is None:
+                raise AODInputError(f"{where}: field 'flags' of a drl row must name --policy.type={' or '.join(DRL_ALGOS)}, got {list(row.flags)!r}")
+        elif row.start not in before or before[row.start].train not in kinds:
             raise AODInputError(f"{where}: field 'start' must name a {' or '.join(kinds)} row above it, got {row.start!r}")
     if row.train == "average":
         last = before[row.start].steps
@@ -193,7 +213,7 @@ def _check_row(where: str, row: StudyRow, before: dict[str, StudyRow]) -> None:
                                 f"the {last} steps of row {row.start!r}, got {f!r}")  # fmt: skip
     elif row.from_step is not None:
         raise AODInputError(f"{where}: field 'from_step' is for an average row (train: average)")
-    need = {"bc": "steps", "gail": "frames", "dagger": "steps"}.get(row.train)
+    need = {"bc": "steps", "gail": "frames", "dagger": "steps", "drl": "frames"}.get(row.train)
     if need and not (isinstance(getattr(row, need), int) and getattr(row, need) >= 1):
         raise AODInputError(f"{where}: field {need!r} must be an integer >= 1, got {getattr(row, need)!r}")
     if not all(isinstance(f, str) and f.startswith("--") for f in row.flags):
@@ -206,8 +226,8 @@ def _check_row(where: str, row: StudyRow, before: dict[str, StudyRow]) -> None:
                 raise AODInputError(f"{where}: field 'flags' has {f!r}: the weight must be a number") from None
     if row.move_outcomes and (row.train != "bc" or SET_LOSS in row.flags):
         raise AODInputError(f"{where}: {OUTCOME_LOSS}W in field 'flags' is for a bc row without {SET_LOSS} (one labelled dataset per row)")
-    if row.names_classifier and row.train != "bc":
-        # Only a bc row's flags have {classifier} replaced: elsewhere the literal would reach the trainer as a path.
+    if any(CLASSIFIER in f for f in row.flags) and row.train != "bc":
+        # Only a bc row's flags have {classifier} replaced (a drl row is given it whole): elsewhere the literal would reach the trainer as a path.
         raise AODInputError(f"{where}: {CLASSIFIER} in field 'flags' is for a bc row (train: bc), got train {row.train!r}")
     if row.mode not in CMG_MODES:
         raise AODInputError(f"{where}: field 'mode' must be one of {', '.join(CMG_MODES)}, got {row.mode!r}")
@@ -287,6 +307,12 @@ def build_study_plan(out: Path, s: Study, seeds: list[int], *, keep: Path | None
                 plan.add(name, {**settings, "val_tasks": s.val_tasks_per_scene}, [f"{name}/start"],
                          partial(aod_train, out, s, "gail", phase, run / "phase", None, seed, frames=row.frames), [run / "phase" / WEIGHTS],
                          reproducible=False)  # fmt: skip
+            elif row.train == "drl":
+                flags = [*row.flags, *drl_flags(out / "classifier", cache)]
+                # The dense reward's form is in the key, as the reproduction's deep-RL rows (`pipeline`).
+                plan.add(name, {**settings, "val_tasks": s.val_tasks_per_scene, "dense_reward": "potential"}, ["scenes", "classifier"],
+                         partial(aod_train, out, s, row.drl_algo, flags, run, None, seed, frames=row.frames), [run / WEIGHTS],
+                         reproducible=False)  # fmt: skip
             elif row.train == "dagger":
                 flags = [f"--policy.path={_checkpoint(s, d, row.start)}", cache, *row.flags]
                 plan.add(name, {**settings, "val_tasks": s.val_tasks_per_scene}, [f"seed{seed}/{slug(row.start)}"],
@@ -350,7 +376,7 @@ def trained_row(s: Study, row: StudyRow) -> StudyRow:
 def row_budget(s: Study, row: StudyRow) -> str:
     """What bounds the training behind `row`: its steps or frames, and for an averaged policy which checkpoints."""
     trained = trained_row(s, row)
-    budget = f"{trained.frames:,} frames" if trained.train == "gail" else f"{trained.steps:,} steps"
+    budget = f"{trained.frames:,} frames" if trained.train in ("gail", "drl") else f"{trained.steps:,} steps"
     own = s.row(row.start) if row.train == "eval" else row
     return f"{budget}, averaged from {own.from_step:,}" if own.train == "average" else budget
 

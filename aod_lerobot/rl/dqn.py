@@ -48,7 +48,7 @@ def replay_buffer(d: DQNConfig) -> TensorDictReplayBuffer:
 
 def train_dqn(cfg: DQNTrainConfig) -> Path:
     hint = "--policy.type=aod_dqn --policy.variant=..."
-    reward = lambda p: run_reward(cfg, p.config.reward)  # noqa: E731
+    reward = lambda p: run_reward(cfg, p.config.reward, cfg.dqn.gamma)  # noqa: E731
     policy, preprocessor, postprocessor, run, env_fn, env, from_features, features = setup_online(cfg, "dqn", "aod_dqn", hint, reward)
     qnet = q_value_actor(policy, env.action_spec_unbatched, from_features)
     d = cfg.dqn

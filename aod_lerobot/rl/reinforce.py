@@ -22,7 +22,7 @@ from aod_lerobot.rl.rewards import run_reward
 
 
 def train_reinforce(cfg: ReinforceTrainConfig) -> Path:
-    hint, reward = "--policy.type=aod_reinforce", lambda _: run_reward(cfg, cfg.reward.kind)
+    hint, reward = "--policy.type=aod_reinforce", lambda _: run_reward(cfg, cfg.reward.kind, cfg.reinforce.gamma)
     policy, preprocessor, postprocessor, run, env_fn, env, from_features, features = setup_online(cfg, "reinforce", "aod_reinforce", hint, reward)
     actor, critic = policy_and_baseline(policy, env.action_spec, from_features)
     loss = ReinforceLoss(actor, critic)

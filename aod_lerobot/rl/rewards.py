@@ -27,9 +27,12 @@ def run_classifier(cfg: object) -> str:
     return str(path)
 
 
-def run_reward(cfg: object, kind: str) -> EnvReward:
-    """`kind` (box | classification) with `cfg.reward`'s coefficients and, for the classification
-    reward, the run's instance classifier (`run_classifier`)."""
+def run_reward(cfg: object, kind: str, gamma: float) -> EnvReward:
+    """`kind` (box | classification) with `cfg.reward`'s coefficients, its dense term discounted by the
+    learner's `gamma` unless `--reward.discount` says otherwise (potential-based shaping: see
+    `envs.rewards`), and, for the classification reward, the run's instance classifier (`run_classifier`)."""
+    if cfg.reward.discount is None:
+        cfg.reward = replace(cfg.reward, discount=gamma)  # recorded in the run's config: what it trained on
     classifier = None
     if kind == "classification":
         from aod_lerobot.envs.classifier import InstanceClassifier
