@@ -25,7 +25,10 @@ the target, as much as the success bonus or more. The learner's best move is the
 view and never say `done` (the deep-RL rows' `max_steps` failures: BENCHMARKS.md, "The deep-RL rows'
 dense reward"). `discount = gamma`, the learner's own, is potential-based shaping (Ng, Harada & Russell,
 1999): every trajectory's shaped return is its sparse return plus `gamma^T Phi(o_T) - Phi(o_0)`, so
-hovering earns nothing and the best policy is the sparse reward's.
+hovering earns nothing. The step that ends an episode keeps its observation's Phi, so the shaping still
+pays `gamma^T Phi(o_T)` for ending where Phi is high (the target large, or confidently seen). Setting Phi
+to 0 there would leave the sparse reward's best policy exactly, but it makes every ending cost Phi, a
+success included, and the learners then avoid ending (measured in BENCHMARKS.md: far worse).
 """
 
 from __future__ import annotations
