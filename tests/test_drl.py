@@ -94,10 +94,11 @@ def test_a_run_discounts_the_dense_reward_by_its_learners_gamma() -> None:
     cfg = DQNTrainConfig()
     cfg.dqn.gamma = 0.9
     assert run_reward(cfg, "box", cfg.dqn.gamma).cfg.discount == 0.9 and cfg.reward.discount == 0.9
-    cfg = ReinforceTrainConfig()
-    cfg.reward.discount = 1.0  # --reward.discount=1: the papers' plain difference, kept
+    cfg = ReinforceTrainConfig()  # REINFORCE keeps the plain difference by default (configs.ReinforceTrainConfig)
     cfg.reward.kind = "box"
-    assert run_reward(cfg, "box", cfg.reinforce.gamma).cfg.discount == 1.0
+    assert cfg.reward.discount == 1.0 and run_reward(cfg, "box", cfg.reinforce.gamma).cfg.discount == 1.0
+    cfg.reward.discount = None  # --reward.discount=null: the learner's gamma
+    assert run_reward(cfg, "box", cfg.reinforce.gamma).cfg.discount == cfg.reinforce.gamma
     bare = BoxReward(Scripted([((0.4, 0.4, 0.6, 0.6), {})] * 2), RewardConfig())  # no run to set it
     bare.reset()
     with pytest.raises(AODInputError, match="discount is unset"):

@@ -343,8 +343,8 @@ def test_study_errors_name_the_file_the_row_and_the_field(tmp_path: Path) -> Non
 
 def test_a_drl_study_row_trains_the_reproductions_baseline_on_the_studys_classifier(tmp_path: Path) -> None:
     """A `drl` row is `aod train dqn` / `reinforce` (by its --policy.type) from scratch for its frames, on the
-    study's instance classifier as the reproduction's deep-RL rows are (the same `drl_flags`), its key naming
-    the dense reward's form; an eval row can start from it."""
+    study's instance classifier as the reproduction's deep-RL rows are (the same `drl_flags`), a Q-learner's key
+    naming its dense reward's form; an eval row can start from it."""
     from aod_lerobot.reproduce.steps import drl_flags
 
     out = tmp_path / "out"
@@ -354,7 +354,8 @@ def test_a_drl_study_row_trains_the_reproductions_baseline_on_the_studys_classif
         step = plan.steps[name]
         assert step.deps == ["scenes", "classifier"] and not step.reproducible
         assert step.fn.args[2] == algo and step.fn.keywords == {"frames": frames}
-        assert step.fn.args[3][-5:] == drl_flags(out / "classifier", cache) and step.settings["dense_reward"] == "potential"
+        assert step.fn.args[3][-5:] == drl_flags(out / "classifier", cache)
+        assert step.settings.get("dense_reward") == ("potential" if algo == "dqn" else None)  # REINFORCE kept the plain form
     plain = plan.steps["seed0/REINFORCE__the_plain_difference"].fn.args[3][:3]
     assert plain == ["--policy.type=aod_reinforce", "--reward.kind=classification", "--reward.discount=1.0"]
     assert plan.steps["seed0/eval/D3QN-C/ke"].deps == ["seed0/D3QN-C"]

@@ -24,6 +24,7 @@ from aod_lerobot.reproduce.steps import (
     aod_train,
     decision_cost_of,
     drl_flags,
+    drl_key,
     evaluate,
     expert_data,
     feature_dataset,
@@ -117,9 +118,7 @@ def _plan_seed(plan: Plan, out: Path, p: Profile, seed: int) -> None:
         flags = [*flags, *drl_flags(out / "classifier", cache)]
         if algo == "reinforce":
             flags.append(f"--reward.kind={DRL_REWARD[method]}")
-        # The dense reward's form is in the key: records kept under the plain difference (before the
-        # potential-based form, envs.rewards) are of another reward and run again.
-        plan.add(f"seed{seed}/drl/{method}", {"frames": p.drl_frames, "dense_reward": "potential", **res, **train_run}, ["scenes", "classifier"],
+        plan.add(f"seed{seed}/drl/{method}", {"frames": p.drl_frames, **drl_key(algo), **res, **train_run}, ["scenes", "classifier"],
                  partial(aod_train, out, p, algo, flags, d / "drl" / method, None, seed, frames=p.drl_frames),
                  [d / "drl" / method / WEIGHTS], reproducible=False)  # fmt: skip
     trainings = [name.split("/", 1)[1] for name in plan.steps if name.startswith(f"seed{seed}/") and "/eval/" not in name]

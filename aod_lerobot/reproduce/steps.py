@@ -217,6 +217,12 @@ def drl_flags(classifier: Path, cache: str) -> list[str]:
             f"--policy.pretrained_backbone_weights={classifier}", cache]  # fmt: skip
 
 
+def drl_key(algo: str) -> dict:
+    """What a deep-RL step's key adds for its algorithm: the Q-learners' dense reward became potential-based
+    (`envs.rewards`), so their records kept on the plain difference run again; REINFORCE kept the plain one."""
+    return {"dense_reward": "potential"} if algo == "dqn" else {}
+
+
 def train_classifier(out: Path, p: PlanSettings) -> dict:
     from aod_lerobot.rl.train import main as train_main
 

@@ -53,6 +53,7 @@ from aod_lerobot.reproduce.steps import (
     aod_train,
     average_weights,
     drl_flags,
+    drl_key,
     evaluate,
     feature_dataset,
     image_dataset,
@@ -309,8 +310,7 @@ def build_study_plan(out: Path, s: Study, seeds: list[int], *, keep: Path | None
                          reproducible=False)  # fmt: skip
             elif row.train == "drl":
                 flags = [*row.flags, *drl_flags(out / "classifier", cache)]
-                # The dense reward's form is in the key, as the reproduction's deep-RL rows (`pipeline`).
-                plan.add(name, {**settings, "val_tasks": s.val_tasks_per_scene, "dense_reward": "potential"}, ["scenes", "classifier"],
+                plan.add(name, {**settings, "val_tasks": s.val_tasks_per_scene, **drl_key(row.drl_algo)}, ["scenes", "classifier"],
                          partial(aod_train, out, s, row.drl_algo, flags, run, None, seed, frames=row.frames), [run / WEIGHTS],
                          reproducible=False)  # fmt: skip
             elif row.train == "dagger":

@@ -337,7 +337,11 @@ class ReinforceTrainConfig(RLTrainConfig):
     """`aod train reinforce`: REINFORCE with a learned baseline (torchrl `ReinforceLoss`), classification reward."""
 
     reinforce: ReinforceConfig = field(default_factory=ReinforceConfig)
-    reward: RewardConfig = field(default_factory=lambda: RewardConfig(kind="classification"))
+    # The plain difference (discount 1), unlike the Q-learners' potential-based default: under the potential form
+    # REINFORCE's early collapse to saying `done` at once never recovered on one seed of two (SR 0), while the
+    # plain form's bonus for keeping the target in view lets it climb out on both (BENCHMARKS.md, "The deep-RL
+    # rows' dense reward").
+    reward: RewardConfig = field(default_factory=lambda: RewardConfig(kind="classification", discount=1.0))
 
 
 @dataclass
