@@ -195,16 +195,15 @@ def _check_row(where: str, row: StudyRow, before: dict[str, StudyRow]) -> None:
         raise AODInputError(f"{where}: planned twice (or the same as another row but for punctuation)")
     if row.train not in TRAINERS:
         raise AODInputError(f"{where}: field 'train' must be one of {', '.join(TRAINERS)}, got {row.train!r}")
-    if row.train != "bc":
+    if row.train == "drl":
+        if row.start is not None:
+            raise AODInputError(f"{where}: field 'start' is not for a drl row: it learns from scratch")
+        if row.drl_algo is None:
+            raise AODInputError(f"{where}: field 'flags' of a drl row must name --policy.type={' or '.join(DRL_ALGOS)}, got {list(row.flags)!r}")
+    elif row.train != "bc":
         # DAgger from a GAIL-AOD would need its feature dataset's flags: the reproduction's `gail/dagger` row does that one.
-        kinds = {"gail": ("bc", "average"), "dagger": ("bc", "average"), "average": ("bc",), "drl": (), "eval": ("bc", "gail", "dagger", "average", "drl")}
-        kinds = kinds[row.train]
-        if row.train == "drl":
-            if row.start is not None:
-                raise AODInputError(f"{where}: field 'start' is not for a drl row: it learns from scratch")
-            if row.drl_algo is None:
-                raise AODInputError(f"{where}: field 'flags' of a drl row must name --policy.type={' or '.join(DRL_ALGOS)}, got {list(row.flags)!r}")
-        elif row.start not in before or before[row.start].train not in kinds:
+        kinds = {"gail": ("bc", "average"), "dagger": ("bc", "average"), "average": ("bc",), "eval": ("bc", "gail", "dagger", "average", "drl")}[row.train]
+        if row.start not in before or before[row.start].train not in kinds:
             raise AODInputError(f"{where}: field 'start' must name a {' or '.join(kinds)} row above it, got {row.start!r}")
     if row.train == "average":
         last = before[row.start].steps
