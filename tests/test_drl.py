@@ -11,7 +11,7 @@ import torch
 
 from aod_lerobot.avdb import ACTIONS
 from aod_lerobot.avdb.state import STATE_DIM
-from aod_lerobot.envs.rewards import BoxReward, ClassificationReward, RewardConfig
+from aod_lerobot.envs.rewards import BoxReward, ClassificationReward, RewardConfig, TensorReward
 from aod_lerobot.errors import AODInputError
 
 FORWARD, DONE = ACTIONS.index("forward"), ACTIONS.index("done")
@@ -99,10 +99,10 @@ def test_a_run_discounts_the_dense_reward_by_its_learners_gamma() -> None:
     assert cfg.reward.discount == 1.0 and run_reward(cfg, "box", cfg.reinforce.gamma).cfg.discount == 1.0
     cfg.reward.discount = None  # --reward.discount=null: the learner's gamma
     assert run_reward(cfg, "box", cfg.reinforce.gamma).cfg.discount == cfg.reinforce.gamma
-    bare = BoxReward(Scripted([((0.4, 0.4, 0.6, 0.6), {})] * 2), RewardConfig())  # no run to set it
-    bare.reset()
+    with pytest.raises(AODInputError, match="discount is unset"):  # no run to set it: refused when built, before any step
+        BoxReward(Scripted([((0.4, 0.4, 0.6, 0.6), {})] * 2), RewardConfig())
     with pytest.raises(AODInputError, match="discount is unset"):
-        bare.step(FORWARD)
+        TensorReward(RewardConfig())
 
 
 def test_classification_reward_follows_the_classifier(detour_scan: Path) -> None:

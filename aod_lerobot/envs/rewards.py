@@ -83,7 +83,7 @@ class _TerminalTerms(gym.Wrapper):
 
     def __init__(self, env: gym.Env, cfg: RewardConfig) -> None:
         super().__init__(env)
-        self.cfg = cfg
+        self.cfg, self.discount = cfg, discount_of(cfg)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict, dict]:
         obs, info = self.env.reset(seed=seed, options=options)
@@ -112,7 +112,7 @@ class _TerminalTerms(gym.Wrapper):
         raise NotImplementedError
 
     def dense(self, before: object, after: object) -> float:
-        return discount_of(self.cfg) * self.potential(after) - self.potential(before)
+        return self.discount * self.potential(after) - self.potential(before)
 
 
 class BoxReward(_TerminalTerms):
@@ -152,7 +152,7 @@ class TensorReward:
     def __init__(self, cfg: RewardConfig) -> None:
         if cfg.kind not in ("box", "classification"):
             raise AODInputError(f"unknown reward kind {cfg.kind!r}; choose box or classification")
-        self.cfg = cfg
+        self.cfg, self.discount = cfg, discount_of(cfg)
 
     def bind(self, env: object) -> None:
         self.env = env
@@ -181,7 +181,7 @@ class TensorReward:
         c = self.cfg
         after = self.measure[pair_after]
         before, self._before = self._before, after
-        reward = discount_of(c) * self.potential(after) - self.potential(before)
+        reward = self.discount * self.potential(after) - self.potential(before)
         is_done = action == DONE
         terminal = torch.where(is_done, torch.where(success, c.success_bonus, -c.wrong_done_penalty), 0.0)
         terminal = torch.where(~is_done & collision, -c.collision_penalty, terminal)
