@@ -105,6 +105,45 @@ def test_a_run_discounts_the_dense_reward_by_its_learners_gamma() -> None:
         TensorReward(RewardConfig())
 
 
+@pytest.mark.parametrize("algorithm", ["gail", "dqn", "reinforce", "dagger", "classifier"])
+def test_a_flag_into_a_section_keeps_that_sections_other_defaults(algorithm: str) -> None:
+    """draccus builds a section that any flag names from its class's defaults, dropping what a default_factory set:
+    with `AVDBEnvConfig(split="train")` and `RewardConfig(kind="classification", discount=1.0)` as factories,
+    `aod train dqn --env.backend=gym` trained on ue_test and `aod train reinforce --reward.classifier_path=C` on the
+    box reward, potential-based. Every section of every `aod train` config, each given one of its own fields at
+    its default value, must parse to the section it is without the flag."""
+    import dataclasses
+
+    import draccus
+
+    import aod_lerobot.envs  # noqa: F401 - registers the avdb env type
+    import aod_lerobot.policies  # noqa: F401
+    from aod_lerobot.rl.classifier import ClassifierTrainConfig
+    from aod_lerobot.rl.configs import DAggerTrainConfig, DQNTrainConfig, GAILTrainConfig, ReinforceTrainConfig
+    from aod_lerobot.rl.train import DEFAULT_POLICY
+
+    cls = {"gail": GAILTrainConfig, "dqn": DQNTrainConfig, "reinforce": ReinforceTrainConfig, "dagger": DAggerTrainConfig,
+           "classifier": ClassifierTrainConfig}[algorithm]  # fmt: skip
+    base = [f"--policy.type={DEFAULT_POLICY[algorithm]}"] if algorithm in DEFAULT_POLICY else []
+    bare = draccus.parse(cls, args=base)
+    checked = []
+    for f in dataclasses.fields(cls):
+        section = getattr(bare, f.name)
+        if f.default_factory is dataclasses.MISSING or not dataclasses.is_dataclass(section):
+            continue
+        leaf = next((g for g in dataclasses.fields(section) if type(getattr(section, g.name)) in (str, int, float, bool)), None)
+        if leaf is None:
+            continue
+        value = getattr(section, leaf.name)
+        flagged = draccus.parse(cls, args=[*base, f"--{f.name}.{leaf.name}={str(value).lower() if isinstance(value, bool) else value}"])
+        assert getattr(flagged, f.name) == section, f"--{f.name}.{leaf.name} reset the other fields of {f.name}"
+        checked.append(f.name)
+    assert "env" in checked and (algorithm not in ("dqn", "reinforce") or "reward" in checked)
+    assert bare.env.split == "train"
+    if algorithm == "reinforce":
+        assert (bare.reward.kind, bare.reward.discount) == ("classification", 1.0)
+
+
 def test_classification_reward_follows_the_classifier(detour_scan: Path) -> None:
     from aod_lerobot.envs import AODEnv
 
@@ -125,8 +164,8 @@ def test_classification_reward_follows_the_classifier(detour_scan: Path) -> None
 
 def test_classifier_beats_chance(synth_root: Path, tmp_path: Path) -> None:
     from aod_lerobot.envs.classifier import InstanceClassifier
+    from aod_lerobot.envs.configuration_avdb import AVDBEnvConfig
     from aod_lerobot.rl.classifier import ClassifierTrainConfig, train_classifier
-    from aod_lerobot.rl.configs import AVDBEnvConfig
 
     out = tmp_path / "classifier"
     cfg = ClassifierTrainConfig(env=AVDBEnvConfig(scene_dirs=[str(synth_root / "Home_001_1")]), output_dir=out, steps=250, batch_size=64, test_splits=[])

@@ -100,3 +100,17 @@ class AVDBEnvConfig(EnvConfig):
 
     def cmg_kwargs(self) -> dict:
         return {"gfe_n_step": self.gfe_n_step, "gfe_time_unit": self.gfe_time_unit, "gfe_tau": self.gfe_tau, "cmg_mode": self.cmg_mode, "u_th": self.cmg_u_th}
+
+
+@dataclass
+class AVDBTrainEnvConfig(AVDBEnvConfig):
+    """The env section of `aod train` and `aod train classifier`: the split's train scans unless told otherwise.
+    A subclass with its own default, not `AVDBEnvConfig(split="train")` as the field's default_factory: draccus
+    builds a section that any flag names from the class's defaults, so with that factory `--env.backend=gym`
+    alone trained on `ue_test`."""
+
+    split: str = "train"
+
+    @property
+    def type(self) -> str:  # unregistered (lerobot-eval lists one avdb type); it is the avdb env all the same
+        return "avdb"

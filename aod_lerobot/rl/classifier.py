@@ -23,13 +23,13 @@ from tqdm.auto import tqdm
 from aod_lerobot.avdb.names import scan_seed
 from aod_lerobot.avdb.scene import Scene, find_scans, load_scene
 from aod_lerobot.envs.classifier import BACKGROUND, InstanceClassifier, box_crop
-from aod_lerobot.envs.configuration_avdb import AVDBEnvConfig
+from aod_lerobot.envs.configuration_avdb import AVDBTrainEnvConfig
 from aod_lerobot.errors import AODInputError
 
 
 @dataclass
 class ClassifierTrainConfig:
-    env: AVDBEnvConfig = field(default_factory=lambda: AVDBEnvConfig(split="train"))  # the scans it learns from
+    env: AVDBTrainEnvConfig = field(default_factory=AVDBTrainEnvConfig)  # the scans it learns from
     test_splits: list[str] = field(default_factory=lambda: ["ke_test", "ue_test"])  # parts of env.split_file it is scored on
     output_dir: Path | None = None
     steps: int = 800

@@ -15,7 +15,7 @@ from pathlib import Path
 from lerobot.configs.default import DatasetConfig
 from lerobot.configs.train import TrainPipelineConfig
 
-from aod_lerobot.envs.configuration_avdb import AVDBEnvConfig
+from aod_lerobot.envs.configuration_avdb import AVDBTrainEnvConfig
 from aod_lerobot.envs.rewards import RewardConfig
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.ranges import COUNT, NON_NEGATIVE, NON_NEGATIVE_INT, POSITIVE, SEED, UNIT, check_ranges, optional, ranged
@@ -144,7 +144,7 @@ class RLTrainConfig(TrainPipelineConfig):
     """What every `aod train <algo>` run shares; the algorithms add their own sections."""
 
     dataset: DatasetConfig | None = None
-    env: AVDBEnvConfig = field(default_factory=lambda: AVDBEnvConfig(split="train"))
+    env: AVDBTrainEnvConfig = field(default_factory=AVDBTrainEnvConfig)
     collector: CollectorConfig = field(default_factory=CollectorConfig)
     steps: int = ranged(200, NON_NEGATIVE_INT)  # at least min_steps, checked in validate
     log_freq: int = ranged(1, COUNT)
@@ -333,15 +333,24 @@ class ReinforceConfig:
 
 
 @dataclass
+class ReinforceRewardConfig(RewardConfig):
+    """REINFORCE's reward: the classification reward of [10], and the plain difference (discount 1), unlike the
+    Q-learners' potential-based default: under the potential form REINFORCE's early collapse to saying `done` at
+    once never recovered on one seed of two (SR 0), while the plain form's bonus for keeping the target in view lets
+    it climb out on both (BENCHMARKS.md, "The deep-RL rows' dense reward"). Its own class, not a default_factory
+    of `RewardConfig(...)`: draccus builds a section that any flag names from the class's defaults, so with the
+    factory `--reward.classifier_path=C` alone trained on the box reward, potential-based."""
+
+    kind: str = "classification"
+    discount: float | None = ranged(1.0, optional(UNIT))
+
+
+@dataclass
 class ReinforceTrainConfig(RLTrainConfig):
     """`aod train reinforce`: REINFORCE with a learned baseline (torchrl `ReinforceLoss`), classification reward."""
 
     reinforce: ReinforceConfig = field(default_factory=ReinforceConfig)
-    # The plain difference (discount 1), unlike the Q-learners' potential-based default: under the potential form
-    # REINFORCE's early collapse to saying `done` at once never recovered on one seed of two (SR 0), while the
-    # plain form's bonus for keeping the target in view lets it climb out on both (BENCHMARKS.md, "The deep-RL
-    # rows' dense reward").
-    reward: RewardConfig = field(default_factory=lambda: RewardConfig(kind="classification", discount=1.0))
+    reward: ReinforceRewardConfig = field(default_factory=ReinforceRewardConfig)
 
 
 @dataclass
