@@ -274,7 +274,8 @@ def test_dqn_and_reinforce_end_to_end(synth_root: Path, tmp_path: Path) -> None:
         # The baseline's own encoder on pixels (the gym path), and the frozen classifier trunk (the batched env) below.
         "dqn": ["train", "dqn", "--policy.type=aod_dqn", "--policy.variant=dqn", "--dqn.init_random_frames=32", "--dqn.batch_size=16", "--policy.encoder=cnn",
                 "--policy.freeze_backbone=false", *common],
-        "reinforce": ["train", "reinforce", "--policy.type=aod_reinforce", f"--reward.classifier_path={tmp_path / 'cls'}", *common],
+        "reinforce": ["train", "reinforce", "--policy.type=aod_reinforce", f"--reward.classifier_path={tmp_path / 'cls'}", "--reinforce.entropy_coeff=0",
+                      *common],
         "reinforce_entropy": ["train", "reinforce", "--policy.type=aod_reinforce", f"--reward.classifier_path={tmp_path / 'cls'}",
                               "--reinforce.entropy_coeff=100", *common],
     }  # fmt: skip
@@ -289,7 +290,7 @@ def test_dqn_and_reinforce_end_to_end(synth_root: Path, tmp_path: Path) -> None:
         assert json.loads((out / "eval" / "results.json").read_text())["tasks"] == 2
     cfg = json.loads((tmp_path / "d3qn_c" / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text())
     assert cfg["type"] == "aod_dqn" and cfg["variant"] == "d3qn_c"
-    # The entropy bonus: the same first batch (same seed, same weights: the log's entropy from the batch's logits
+    # The entropy bonus (100 against none): the same first batch (same seed, same weights: the log's entropy from the batch's logits
     # equals the bonus's own forward), then a policy pushed towards uniform.
     ent = {name: [json.loads(x)["entropy"] for x in (tmp_path / name / "metrics.jsonl").read_text().splitlines() if '"train"' in x]
            for name in ("reinforce", "reinforce_entropy")}  # fmt: skip

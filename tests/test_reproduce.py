@@ -356,6 +356,7 @@ def test_a_drl_study_row_trains_the_reproductions_baseline_on_the_studys_classif
         assert step.fn.args[2] == algo and step.fn.keywords == {"frames": frames}
         assert step.fn.args[3][-5:] == drl_flags(out / "classifier", cache)
         assert step.settings.get("dense_reward") == ("potential" if algo == "dqn" else None)  # REINFORCE kept the plain form
+        assert step.settings.get("entropy_coeff") == (None if algo == "dqn" else 0.2)  # REINFORCE's bonus: its records before it run again
     plain = plan.steps["seed0/REINFORCE__the_plain_difference"].fn.args[3][:3]
     assert plain == ["--policy.type=aod_reinforce", "--reward.kind=classification", "--reward.discount=1.0"]
     assert plan.steps["seed0/eval/D3QN-C/ke"].deps == ["seed0/D3QN-C"]

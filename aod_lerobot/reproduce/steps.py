@@ -218,9 +218,12 @@ def drl_flags(classifier: Path, cache: str) -> list[str]:
 
 
 def drl_key(algo: str) -> dict:
-    """What a deep-RL step's key adds for its algorithm: the Q-learners' dense reward became potential-based
-    (`envs.rewards`), so their records kept on the plain difference run again; REINFORCE kept the plain one."""
-    return {"dense_reward": "potential"} if algo == "dqn" else {}
+    """What a deep-RL step's key adds for its algorithm, so that the records kept under an older default run
+    again: the Q-learners' dense reward became potential-based (`envs.rewards`; REINFORCE kept the plain one), and
+    REINFORCE gained an entropy bonus (`rl.configs.ReinforceConfig`)."""
+    from aod_lerobot.rl.configs import ReinforceConfig
+
+    return {"dense_reward": "potential"} if algo == "dqn" else {"entropy_coeff": ReinforceConfig().entropy_coeff}
 
 
 def train_classifier(out: Path, p: PlanSettings) -> dict:
