@@ -54,7 +54,7 @@ def test_batched_keeps_each_rows_recurrent_state(gail_dataset: Path, synth_root:
     assert len({r.path_length for r in results}) > 1  # rows left the batch at different steps
 
 
-def test_a_sampling_policy_repeats_its_evaluation_and_leaves_the_callers_rng(gail_dataset: Path, synth_root: Path) -> None:
+def test_a_sampling_policy_repeats_its_evaluation_and_leaves_the_callers_rng(gail_dataset: Path, synth_root: Path, synth_root8: Path) -> None:
     """`action_selection=sample` draws from torch's RNG: each evaluator seeds a fork of it per scan from the task
     seed, so the same evaluation gives the same tasks' outcomes twice, another task seed other draws, and the
     caller's stream (a training validating between updates) goes on as if no evaluation had run."""
@@ -70,19 +70,19 @@ def test_a_sampling_policy_repeats_its_evaluation_and_leaves_the_callers_rng(gai
     policy = make_policy(cfg, ds_meta=ds.meta)
     pre, post = make_pre_post_processors(cfg, dataset_stats=ds.meta.stats)
     agent = LeRobotAgent.from_policy(policy, pre, post)
-    scan = synth_root / "Home_002_1"
-    for run in (run_long_term, run_batched):
+    for scan, run in ((synth_root / "Home_002_1", run_long_term), (synth_root / "Home_002_1", run_batched), (synth_root8 / "Home_003_1", run_batched)):
         kw = {"tasks_per_scene": 30, "resolution": (80, 45), "progress": False}
         torch.manual_seed(7)
         expected = torch.rand(3)
         torch.manual_seed(7)
         first = [r.actions for r in run(agent, [scan], seed=1, **kw)[1]]
-        assert torch.equal(torch.rand(3), expected), run.__name__  # the caller's stream, untouched
+        where = (scan.parent.name, run.__name__)
+        assert torch.equal(torch.rand(3), expected), where  # the caller's stream, untouched
         again = [r.actions for r in run(agent, [scan], seed=1, **kw)[1]]
         other = [r.actions for r in run(agent, [scan], seed=2, **kw)[1]]
-        assert first == again, run.__name__
-        assert len({len(a) for a in first}) > 1  # drawn, not one action everywhere
-        assert [a for a in other] != first  # another task seed: other tasks and other draws
+        assert first == again, where
+        assert len({len(a) for a in first}) > 1, where  # drawn, not one action everywhere
+        assert other != first, where  # another task seed: other tasks and other draws
 
 
 def test_batched_done_rules(bc_dataset: Path, synth_root: Path) -> None:
