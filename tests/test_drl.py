@@ -144,6 +144,18 @@ def test_a_flag_into_a_section_keeps_that_sections_other_defaults(algorithm: str
         assert (bare.reward.kind, bare.reward.discount) == ("classification", 1.0)
 
 
+@pytest.mark.parametrize("algorithm", ["gail", "dqn", "reinforce", "dagger", "classifier"])
+def test_every_aod_train_prints_its_help(algorithm: str, capsys: pytest.CaptureFixture[str]) -> None:
+    """`aod train <algo> --help` prints every field with its comment as help; argparse formats that text with `%`,
+    so a comment with a bare `%` in it (a config comment's "58 % of the tasks") made --help a traceback."""
+    from aod_lerobot.rl.train import main
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(algorithm, ["--help"])
+    assert exit_info.value.code in (0, None)
+    assert "--env.split" in capsys.readouterr().out
+
+
 def test_classification_reward_follows_the_classifier(detour_scan: Path) -> None:
     from aod_lerobot.envs import AODEnv
 

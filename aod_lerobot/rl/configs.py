@@ -328,7 +328,7 @@ class ReinforceConfig:
     critic_coeff: float = ranged(1.0, NON_NEGATIVE)
     # Entropy bonus (Williams & Peng, 1991; A2C's entropy_coef). Without it the policy's entropy falls from 1.9
     # to ~0.1 within ~40 updates, onto the cheapest way of ending an episode: a `done` wherever it stands (0.32 KE
-    # SR, 58 % of the tasks `done_too_far`); make that failure dearer (--reward.wrong_done_penalty=2) and it
+    # SR, 58 per cent of the tasks `done_too_far`); make that failure dearer (--reward.wrong_done_penalty=2) and it
     # collides instead, raise the learning rate and it says `done` at once (SR 0). With the bonus it keeps
     # searching: 0.1 gives 0.40 KE, 0.2 gives 0.54 (3 seeds each, every one above the bonus-free run; BENCHMARKS.md,
     # "REINFORCE's collapse"). Its greedy policy is evaluated: the sampled one, at entropy ~1.5, is far worse.
