@@ -146,14 +146,17 @@ def test_a_flag_into_a_section_keeps_that_sections_other_defaults(algorithm: str
 
 @pytest.mark.parametrize("algorithm", ["gail", "dqn", "reinforce", "dagger", "classifier"])
 def test_every_aod_train_prints_its_help(algorithm: str, capsys: pytest.CaptureFixture[str]) -> None:
-    """`aod train <algo> --help` prints every field with its comment as help; argparse formats that text with `%`,
-    so a comment with a bare `%` in it (a config comment's "58 % of the tasks") made --help a traceback."""
-    from aod_lerobot.rl.train import main
+    """`aod train <algo> --help` prints every field with its comment as help, its policy's too (the same text as
+    `lerobot-train --policy.type=aod_bc --help`); argparse formats that text with `%`, so a comment with a bare `%`
+    in it ("58 % of the tasks", "29 % of the main job's frames") made --help a traceback."""
+    from aod_lerobot.rl.train import DEFAULT_POLICY, main
 
+    policy = [f"--policy.type={DEFAULT_POLICY[algorithm]}"] if algorithm in DEFAULT_POLICY else []
     with pytest.raises(SystemExit) as exit_info:
-        main(algorithm, ["--help"])
+        main(algorithm, [*policy, "--help"])
     assert exit_info.value.code in (0, None)
-    assert "--env.split" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "--env.split" in out and (not policy or "--policy.device" in out)
 
 
 def test_classification_reward_follows_the_classifier(detour_scan: Path) -> None:

@@ -75,7 +75,7 @@ class AODBCConfig(PreTrainedConfig):
     # encoded by its own small CNN beside the whole image: a target-centred view (0: off). Needs pixels.
     target_crop: int = ranged(0, NON_NEGATIVE_INT)
     target_crop_dim: int = ranged(64, COUNT)
-    # true: the label is the set of optimal actions, not the trajectory's one pick among ties (29 % of the main
+    # true: the label is the set of optimal actions, not the trajectory's one pick among ties (29 per cent of the main
     # job's frames have several): the policy need not learn which way the expert broke a tie
     optimal_set_loss: bool = False
     # > 0: a second head learns, from the same features, whether each move keeps the target in view
