@@ -29,7 +29,7 @@ hovering earns nothing. The step that ends an episode keeps its observation's Ph
 pays `gamma^T Phi(o_T)` for ending where Phi is high (the target large, or confidently seen). Setting Phi
 to 0 there would leave the sparse reward's best policy exactly, but it makes every ending cost Phi, a
 success included, and the learners then avoid ending (measured in BENCHMARKS.md: far worse).
-The Q-learners default to their gamma; REINFORCE to 1 (`rl.configs.ReinforceTrainConfig` says why).
+The Q-learners default to their gamma; REINFORCE to 1 (`rl.configs.ReinforceRewardConfig` says why).
 """
 
 from __future__ import annotations

@@ -29,7 +29,7 @@ from aod_lerobot.envs.aod_env import LoadedScan
 from aod_lerobot.envs.batched import scan_tables
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.eval.agents import ExpertAgent, LeRobotAgent
-from aod_lerobot.eval.harness import TaskResult, metrics, sampling_rng, sampling_seed, sequence_order
+from aod_lerobot.eval.harness import TaskResult, metrics, sampling_seeded, sequence_order
 from aod_lerobot.expert.strategies import ExpertPlanner
 
 
@@ -51,42 +51,40 @@ def run_batched(
     results: list[TaskResult] = []
     per_scan = {}
     bar = tqdm(total=None, desc=f"eval (batched) {agent.name}", unit="task", disable=not progress)
-    with sampling_rng() as rng:
-        for scan in scan_paths:
-            rng.manual_seed(sampling_seed(seed, Path(scan).name))
-            key = f"{Path(scan).resolve()}|{tuple(resolution)}|{goal_distance}"
-            loaded_scan = loaded.get(key) if loaded is not None else None
-            if loaded_scan is None:
-                loaded_scan = LoadedScan(Path(scan), tuple(resolution), goal_distance, True)
-                if loaded is not None:
-                    loaded[key] = loaded_scan
-            scene = loaded_scan.scene
-            order = sequence_order(len(loaded_scan.task_list), scene.name, tasks_per_scene, seed)
-            tasks = [loaded_scan.task_list[i] for i in order]
-            expert = isinstance(agent, ExpertAgent)
-            tables = scan_tables(scene, loaded_scan.tasks, pixels=None if expert else loaded_scan.pixels, oracle=expert)
-            if image_features is not None:
-                features = np.asarray(image_features[scene.name], dtype=np.float32)
-            else:
-                features = None if expert or not tasks else EncodedOnVisit.of(agent, loaded_scan.pixels, tasks[0].target)
-            planner = ExpertPlanner(loaded_scan.tasks)
-            row_of = {int(t): k for k, t in enumerate(tables.targets)}
-            scan_results = []
-            for start in range(0, len(tasks), batch_size):
-                chunk = tasks[start : start + batch_size]
-                image = np.array([scene.index[t.start] for t in chunk], dtype=np.int64)
-                target = np.array([row_of[t.target_id] for t in chunk], dtype=np.int64)
-                steps, dt = _run_chunk(agent, tables, features, image, target, [t.target for t in chunk], max_steps)
-                for j, task in enumerate(chunk):
-                    path, actions, failure = steps[j]
-                    success = failure == ""
-                    optimal = len(planner.optimal(scene.index[task.start], task.target_id))
-                    scan_results.append(TaskResult(task.scene, start + j, task.start, task.target, success, failure, len(actions), float(dt[j]),
-                                                   path, ["policy"] * len(actions), optimal, [-1] * len(actions), actions))  # fmt: skip
-                bar.update(len(chunk))
-                bar.set_postfix(sr=f"{np.mean([r.success for r in results + scan_results]):.2f}")
-            per_scan[scene.name] = _summary_of(scan_results)
-            results += scan_results
+    for scan in sampling_seeded(scan_paths, seed):
+        key = f"{Path(scan).resolve()}|{tuple(resolution)}|{goal_distance}"
+        loaded_scan = loaded.get(key) if loaded is not None else None
+        if loaded_scan is None:
+            loaded_scan = LoadedScan(Path(scan), tuple(resolution), goal_distance, True)
+            if loaded is not None:
+                loaded[key] = loaded_scan
+        scene = loaded_scan.scene
+        order = sequence_order(len(loaded_scan.task_list), scene.name, tasks_per_scene, seed)
+        tasks = [loaded_scan.task_list[i] for i in order]
+        expert = isinstance(agent, ExpertAgent)
+        tables = scan_tables(scene, loaded_scan.tasks, pixels=None if expert else loaded_scan.pixels, oracle=expert)
+        if image_features is not None:
+            features = np.asarray(image_features[scene.name], dtype=np.float32)
+        else:
+            features = None if expert or not tasks else EncodedOnVisit.of(agent, loaded_scan.pixels, tasks[0].target)
+        planner = ExpertPlanner(loaded_scan.tasks)
+        row_of = {int(t): k for k, t in enumerate(tables.targets)}
+        scan_results = []
+        for start in range(0, len(tasks), batch_size):
+            chunk = tasks[start : start + batch_size]
+            image = np.array([scene.index[t.start] for t in chunk], dtype=np.int64)
+            target = np.array([row_of[t.target_id] for t in chunk], dtype=np.int64)
+            steps, dt = _run_chunk(agent, tables, features, image, target, [t.target for t in chunk], max_steps)
+            for j, task in enumerate(chunk):
+                path, actions, failure = steps[j]
+                success = failure == ""
+                optimal = len(planner.optimal(scene.index[task.start], task.target_id))
+                scan_results.append(TaskResult(task.scene, start + j, task.start, task.target, success, failure, len(actions), float(dt[j]),
+                                               path, ["policy"] * len(actions), optimal, [-1] * len(actions), actions))  # fmt: skip
+            bar.update(len(chunk))
+            bar.set_postfix(sr=f"{np.mean([r.success for r in results + scan_results]):.2f}")
+        per_scan[scene.name] = _summary_of(scan_results)
+        results += scan_results
     bar.close()
     summary = {"policy": agent.name, **_summary_of(results), "per_scan": per_scan, "tasks_per_scene": tasks_per_scene, "seed": seed,
                "scans": {Path(p).name: str(p) for p in scan_paths}, "evaluation": "batched"}  # fmt: skip

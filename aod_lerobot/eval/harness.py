@@ -20,8 +20,7 @@ from __future__ import annotations
 import json
 import time
 from collections import Counter
-from collections.abc import Iterator
-from contextlib import contextmanager
+from collections.abc import Iterable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -157,19 +156,16 @@ def task_sequence(env: AODEnv, n: int | str, seed: int) -> list:
     return [tasks[i] for i in sequence_order(len(tasks), env.scene.name, n, seed)]
 
 
-@contextmanager
-def sampling_rng() -> Iterator[object]:
-    """torch's global RNG, forked, for an evaluation: a policy that samples its action (`action_selection=sample`)
-    draws from it. The evaluators seed it per scan (`sampling_seed`), so that an evaluation repeats, and the
-    caller's stream (a training that validates between its updates) is as it was afterwards."""
+def sampling_seeded(scan_paths: Iterable[Path | str], seed: int) -> Iterator[Path | str]:
+    """The scans of an evaluation, each with torch's RNG seeded for it from the task seed: a policy that samples its
+    action (`action_selection=sample`) draws from that RNG, so an evaluation repeats. The draws come from a fork of
+    the RNG, so the caller's stream (a training that validates between its updates) is as it was afterwards."""
     import torch
 
     with torch.random.fork_rng(devices=[]):
-        yield torch.random.default_generator
-
-
-def sampling_seed(seed: int, scan: str) -> int:
-    return scan_seed(f"{scan}|sampling|{seed}")
+        for scan in scan_paths:
+            torch.manual_seed(scan_seed(f"{Path(scan).name}|sampling|{seed}"))
+            yield scan
 
 
 def run_long_term(
@@ -185,47 +181,45 @@ def run_long_term(
     per_scan = {}
     bar = tqdm(total=None if tasks_per_scene == ALL_TASKS else tasks_per_scene * len(scan_paths), desc=f"eval {agent.name}", unit="task",
                disable=not progress)  # fmt: skip
-    with sampling_rng() as rng:
-        for scan in scan_paths:
-            rng.manual_seed(sampling_seed(seed, Path(scan).name))
-            key = f"{Path(scan).resolve()}|{resolution}|{max_steps}|{goal_distance}"
-            env = envs.get(key) if envs is not None else None
-            if env is None:
-                feats = None if image_features is None else {Path(scan).name: image_features[Path(scan).name]}
-                env = AODEnv([scan], resolution=resolution, max_steps=max_steps, goal_distance=goal_distance, image_features=feats)
-                if envs is not None:
-                    envs[key] = env
-            env.reset(seed=seed)  # loads the scan; the tasks below are set explicitly
-            agent.reset_scan(env)
-            planner = ExpertPlanner(env.scene_tasks)
-            scan_results = []
-            for k, task in enumerate(task_sequence(env, tasks_per_scene, seed)):
-                obs, info = env.reset(options={"scene": task.scene, "start": task.start, "target": task.target})
-                agent.reset_task(env)
-                path = [info["image"]]
-                branches, nodes, actions = [], [], []
-                dt = 0.0
-                while True:
-                    t0 = time.perf_counter()
-                    a = agent.act(obs, env)
-                    dt += time.perf_counter() - t0
-                    branches.append(getattr(agent, "last_branch", "policy"))
-                    nodes.append(getattr(agent, "node", -1))
-                    actions.append(ACTIONS[int(a)])
-                    obs, _, term, trunc, info = env.step(a)
-                    path.append(info["image"])
-                    if term or trunc:
-                        break
-                if hasattr(agent, "end_task"):
-                    agent.end_task(env, info, obs)  # memory is written here, after the task (with the observation it ended on)
-                optimal = len(planner.optimal(env.scene.index[task.start], env.target_id))  # states = moves + done
-                r = TaskResult(task.scene, k, task.start, task.target, bool(info["is_success"]), info["failure"], info["steps"], dt, path, branches, optimal,
-                               nodes, actions)  # fmt: skip
-                scan_results.append(r)
-                bar.update(1)
-                bar.set_postfix(sr=f"{np.mean([x.success for x in results + scan_results]):.2f}")
-            per_scan[env.scene.name] = metrics(scan_results)
-            results += scan_results
+    for scan in sampling_seeded(scan_paths, seed):
+        key = f"{Path(scan).resolve()}|{resolution}|{max_steps}|{goal_distance}"
+        env = envs.get(key) if envs is not None else None
+        if env is None:
+            feats = None if image_features is None else {Path(scan).name: image_features[Path(scan).name]}
+            env = AODEnv([scan], resolution=resolution, max_steps=max_steps, goal_distance=goal_distance, image_features=feats)
+            if envs is not None:
+                envs[key] = env
+        env.reset(seed=seed)  # loads the scan; the tasks below are set explicitly
+        agent.reset_scan(env)
+        planner = ExpertPlanner(env.scene_tasks)
+        scan_results = []
+        for k, task in enumerate(task_sequence(env, tasks_per_scene, seed)):
+            obs, info = env.reset(options={"scene": task.scene, "start": task.start, "target": task.target})
+            agent.reset_task(env)
+            path = [info["image"]]
+            branches, nodes, actions = [], [], []
+            dt = 0.0
+            while True:
+                t0 = time.perf_counter()
+                a = agent.act(obs, env)
+                dt += time.perf_counter() - t0
+                branches.append(getattr(agent, "last_branch", "policy"))
+                nodes.append(getattr(agent, "node", -1))
+                actions.append(ACTIONS[int(a)])
+                obs, _, term, trunc, info = env.step(a)
+                path.append(info["image"])
+                if term or trunc:
+                    break
+            if hasattr(agent, "end_task"):
+                agent.end_task(env, info, obs)  # memory is written here, after the task (with the observation it ended on)
+            optimal = len(planner.optimal(env.scene.index[task.start], env.target_id))  # states = moves + done
+            r = TaskResult(task.scene, k, task.start, task.target, bool(info["is_success"]), info["failure"], info["steps"], dt, path, branches, optimal, nodes,
+                           actions)  # fmt: skip
+            scan_results.append(r)
+            bar.update(1)
+            bar.set_postfix(sr=f"{np.mean([x.success for x in results + scan_results]):.2f}")
+        per_scan[env.scene.name] = metrics(scan_results)
+        results += scan_results
     bar.close()
     # "scans" says where `aod show episode` finds the scans of this run again.
     summary = {"policy": agent.name, **metrics(results), "per_scan": per_scan, "tasks_per_scene": tasks_per_scene, "seed": seed,
