@@ -11,16 +11,24 @@ from aod_lerobot.avdb.state import STATE_DIM
 from aod_lerobot.envs import ENV_ID, AODEnv
 from aod_lerobot.expert import ExpertPlanner
 
+# 12 headings of 30 degrees (ours) and 8 of 45 with plain walls (the paper's real scene): the env may
+# depend on neither heading count nor texture.
+SCANS = {"12x30": ("synth_root", ["Home_001_1", "Home_002_1"]), "8x45": ("synth_root8", ["Home_003_1"])}
 
-def test_check_env(synth_root: Path) -> None:
+
+@pytest.mark.parametrize("kind", SCANS)
+def test_check_env(kind: str, request: pytest.FixtureRequest) -> None:
     from gymnasium.utils.env_checker import check_env
 
-    env = gym.make(ENV_ID, scene_dirs=[synth_root / "Home_001_1"])
+    root, names = SCANS[kind]
+    env = gym.make(ENV_ID, scene_dirs=[request.getfixturevalue(root) / names[0]])
     check_env(env.unwrapped, skip_render_check=True)
 
 
-def test_expert_replay_succeeds_and_rules_hold(synth_root: Path) -> None:
-    env = AODEnv([synth_root / "Home_001_1", synth_root / "Home_002_1"])
+@pytest.mark.parametrize("kind", SCANS)
+def test_expert_replay_succeeds_and_rules_hold(kind: str, request: pytest.FixtureRequest) -> None:
+    root, names = SCANS[kind]
+    env = AODEnv([request.getfixturevalue(root) / n for n in names])
     for seed in range(15):
         obs, info = env.reset(seed=seed)
         assert obs["pixels"].shape == (90, 160, 3) and obs["agent_pos"].shape == (STATE_DIM,)
