@@ -559,6 +559,7 @@ STAGES = {"scenes": "scans and their statistics", "expert": "expert planning (4 
           "gail_warm": "GAIL-AOD warm starts (aod train gail: as the BC, or behaviour cloning for Table V)",
           "gail": "GAIL-AOD adversarial phases (aod train gail)",
           "classifier": "the -C rewards' classifier (aod train classifier)", "drl": "deep-RL baselines (aod train dqn / reinforce)",
+          "dagger": "BC + DAgger with the exact expert (aod train dagger)",
           "eval": "evaluations (batched env without memory, else the long-term harness)", "cost": "Table IV measurements"}  # fmt: skip
 
 
