@@ -712,3 +712,39 @@ def test_the_scaling_figure_reads_each_studys_kept_seeds(tmp_path: Path) -> None
     with pytest.raises(AODInputError, match="the same number of homes"):
         load_series([str(files[4]), str(files[4])])
     assert main(["reproduce", "--scaling", str(files[4]), "bc_levers"]) == 2  # the CLI's one-line refusal
+
+
+def test_the_papers_orderings_are_judged_on_every_task_where_both_rows_have_it() -> None:
+    from types import SimpleNamespace
+
+    from aod_lerobot.reproduce.report import Results, _claims
+
+    def ev(sr: float) -> dict:
+        return {"sr": sr}
+
+    # At 50 tasks per scan Ours ties GAIL-AOD; on every task it is above on both seeds. BC-G has no every-task runs.
+    r = {}
+    for s in (0, 1):
+        for part in ("ke", "ue"):
+            r[f"seed{s}/eval/GAIL-AOD/{part}"] = r[f"seed{s}/eval/Ours/{part}"] = ev(0.70)
+            r[f"seed{s}/eval/GAIL-AOD/{part}_all"], r[f"seed{s}/eval/Ours/{part}_all"] = ev(0.72 + 0.01 * s), ev(0.76 + 0.01 * s)
+            r[f"seed{s}/eval/BC/{part}"], r[f"seed{s}/eval/BC/{part}_all"] = ev(0.60), ev(0.65)
+            r[f"seed{s}/eval/BC-G/{part}"] = ev(0.62)
+    claims = {text: (holds, numbers) for text, holds, numbers in _claims(Results(SimpleNamespace(results=r), [0, 1]))}
+    holds, numbers = claims["Ours (+ CMG) > GAIL-AOD"]
+    assert holds and numbers.startswith("every task: Ours 0.765 ± 0.007 vs GAIL-AOD 0.725 ± 0.007") and numbers.endswith("outside the spread")
+    holds, numbers = claims["BC-G > BC"]  # BC-G lacks every task: both rows on the table of 50 tasks per scan
+    assert holds and numbers.startswith("BC-G 0.620 ± 0.000 vs BC 0.600 ± 0.000")
+
+
+def test_a_second_run_on_the_same_work_folder_stops_before_any_work(tmp_path: Path) -> None:
+    from aod_lerobot.reproduce.run import work_folder_lock
+
+    out = tmp_path / "work"
+    out.mkdir()
+    with work_folder_lock(out):  # a first run holds the folder
+        with pytest.raises(AODInputError, match=r"another `aod reproduce` \(pid \d+\) is using this work folder"):
+            run_reproduce(out, load_profile("tiny"), [0], keep=tmp_path / "keep", progress=False)
+        assert sorted(p.name for p in out.iterdir()) == [".reproduce.lock"]  # nothing rendered, nothing written
+    with work_folder_lock(out):  # released when the first run ends
+        pass

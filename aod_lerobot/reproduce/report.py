@@ -221,7 +221,8 @@ def _summary(res: Results, p: Profile) -> str:
     return ("## Summary\n\n"
             + _table(["method", "KE SR (paper)", "KE SPL", "KE APL (paper)", "UE SR (paper)", "UE SPL", "UE APL (paper)"], rows)
             + f"\n{p.tasks_per_scene} tasks per test scan, the same task sequences for every row. Which of the paper's claims hold on our numbers "
-            "(\"outside the spread\": the gap exceeds both rows' seed standard deviations; with one seed no claim is outside a spread):\n\n"
+            "(judged on every task of the test scans where both rows have it, else on the table above; \"outside the spread\": the gap "
+            "exceeds both rows' seed standard deviations; with one seed no claim is outside a spread):\n\n"
             + _table(["claim", "here", "numbers (avg SR over KE and UE, mean ± std over seeds)"], claims))  # fmt: skip
 
 
@@ -238,7 +239,11 @@ def _claims(res: Results) -> list[tuple[str, bool, str]]:
         (LIFELONG_BC, "BC", "BC + lifelong memory > BC (beyond the paper)"),
         (LIFELONG_OURS, "Ours", "GAIL-AOD + lifelong memory > Ours (beyond the paper)"),
     ):
-        holds, outside, numbers = res.above(a, b)
+        # Judged on every task where both rows have it on each of their seeds (the profile's all_tasks_rows): one
+        # standard error of a difference is then ~0.01 instead of ~0.07 at 100 tasks.
+        every = all(len(res.avg_per_seed(m, "sr", "_all")) == len(res.avg_per_seed(m, "sr")) > 0 for m in (a, b))
+        holds, outside, numbers = res.above(a, b, suffix="_all" if every else "")
+        numbers = ("every task: " if every else "") + numbers
         out.append((text, holds, numbers + ("; outside the spread" if outside else "; inside the spread" if holds else "")))
     return out
 
