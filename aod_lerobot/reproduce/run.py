@@ -3,11 +3,15 @@ over every seed kept."""
 
 from __future__ import annotations
 
+import fcntl
+import os
 import re
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
+from aod_lerobot.errors import AODInputError
 from aod_lerobot.reproduce.pipeline import build_plan
 from aod_lerobot.reproduce.plan import Plan, RayExecutor
 from aod_lerobot.reproduce.profile import Profile, is_study, load_profile, plan_file
@@ -31,6 +35,32 @@ def plan_builder(p: Profile | Study) -> Callable[..., Plan]:
     return build_study_plan if isinstance(p, Study) else build_plan
 
 
+@contextmanager
+def work_folder_lock(out: Path) -> Iterator[None]:
+    """One `aod reproduce` per work folder at a time: two would render, write and train into the same files (the
+    second of two started together crashed renaming a scan the first had just written). Raises at once where
+    another run holds it."""
+    path = out / ".reproduce.lock"
+    fh = path.open("a+")
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        fh.seek(0)
+        holder = fh.read().strip() or "another process"
+        fh.close()
+        msg = f"{out}: another `aod reproduce` ({holder}) is using this work folder (lock {path}); wait for it to end, or give this run another --out"
+        raise AODInputError(msg) from None
+    fh.seek(0)
+    fh.truncate()
+    fh.write(f"pid {os.getpid()}")
+    fh.flush()
+    try:
+        yield
+    finally:
+        fcntl.flock(fh, fcntl.LOCK_UN)
+        fh.close()
+
+
 def run_reproduce(
     out: Path, p: Profile | Study, seeds: Iterable[int] | None = None, *, keep: Path | None = None, rerun: Iterable[str] = (), ray: str | None = None,
     ray_cpus: int | None = None, progress: bool = True, command: str = "", trust_rebuilt: bool = False,
@@ -44,6 +74,14 @@ def run_reproduce(
     keep = keep or out
     out.mkdir(parents=True, exist_ok=True)
     keep.mkdir(parents=True, exist_ok=True)
+    with work_folder_lock(out):
+        return _run_reproduce(out, p, seeds, keep, rerun, ray, ray_cpus, progress, command, trust_rebuilt)
+
+
+def _run_reproduce(
+    out: Path, p: Profile | Study, seeds: Iterable[int] | None, keep: Path, rerun: Iterable[str], ray: str | None, ray_cpus: int | None, progress: bool,
+    command: str, trust_rebuilt: bool,
+) -> Path:  # fmt: skip
     seed_list = sorted(set(seeds)) if seeds is not None else list(range(p.seeds))
     build = plan_builder(p)
     plan = build(out, p, seed_list, keep=keep, stamp={"commit": commit(), "machine": machine()})
