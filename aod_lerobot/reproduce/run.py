@@ -75,27 +75,20 @@ def run_reproduce(
     out.mkdir(parents=True, exist_ok=True)
     keep.mkdir(parents=True, exist_ok=True)
     with work_folder_lock(out):
-        return _run_reproduce(out, p, seeds, keep, rerun, ray, ray_cpus, progress, command, trust_rebuilt)
-
-
-def _run_reproduce(
-    out: Path, p: Profile | Study, seeds: Iterable[int] | None, keep: Path, rerun: Iterable[str], ray: str | None, ray_cpus: int | None, progress: bool,
-    command: str, trust_rebuilt: bool,
-) -> Path:  # fmt: skip
-    seed_list = sorted(set(seeds)) if seeds is not None else list(range(p.seeds))
-    build = plan_builder(p)
-    plan = build(out, p, seed_list, keep=keep, stamp={"commit": commit(), "machine": machine()})
-    executor = RayExecutor(ray, ray_cpus) if ray else None
-    t0 = time.perf_counter()
-    try:
-        plan.trust_rebuilt = trust_rebuilt
-        plan.run(progress=progress, rerun=rerun, executor=executor)
-    finally:
-        if executor is not None:
-            executor.shutdown()
-    every = sorted(set(seed_list) | set(kept_seeds(keep)))
-    report = build(out, p, every, keep=keep)
-    report.load()  # the other seeds' current records; a record of other settings is left out (rerun that seed)
-    if isinstance(p, Study):
-        return write_study_report(keep, p, report, every, command=command, ran=plan)
-    return write_report(keep, p, report, every, command=command, wall_s=time.perf_counter() - t0, work=out, ran=plan)
+        seed_list = sorted(set(seeds)) if seeds is not None else list(range(p.seeds))
+        build = plan_builder(p)
+        plan = build(out, p, seed_list, keep=keep, stamp={"commit": commit(), "machine": machine()})
+        executor = RayExecutor(ray, ray_cpus) if ray else None
+        t0 = time.perf_counter()
+        try:
+            plan.trust_rebuilt = trust_rebuilt
+            plan.run(progress=progress, rerun=rerun, executor=executor)
+        finally:
+            if executor is not None:
+                executor.shutdown()
+        every = sorted(set(seed_list) | set(kept_seeds(keep)))
+        report = build(out, p, every, keep=keep)
+        report.load()  # the other seeds' current records; a record of other settings is left out (rerun that seed)
+        if isinstance(p, Study):
+            return write_study_report(keep, p, report, every, command=command, ran=plan)
+        return write_report(keep, p, report, every, command=command, wall_s=time.perf_counter() - t0, work=out, ran=plan)
