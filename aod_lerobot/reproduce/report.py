@@ -222,7 +222,7 @@ def _summary(res: Results, p: Profile) -> str:
             + _table(["method", "KE SR (paper)", "KE SPL", "KE APL (paper)", "UE SR (paper)", "UE SPL", "UE APL (paper)"], rows)
             + f"\n{p.tasks_per_scene} tasks per test scan, the same task sequences for every row. Which of the paper's claims hold on our numbers "
             "(judged on every task of the test scans where both rows have it, else on the table above; \"outside the spread\": the gap "
-            "exceeds both rows' seed standard deviations; with one seed no claim is outside a spread):\n\n"
+            "exceeds the sum of the two rows' seed standard deviations; with one seed no claim is outside a spread):\n\n"
             + _table(["claim", "here", "numbers (avg SR over KE and UE, mean ± std over seeds)"], claims))  # fmt: skip
 
 
