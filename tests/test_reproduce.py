@@ -282,7 +282,8 @@ def test_tiny_study_every_kind_of_row_kept_and_extended(tmp_path: Path) -> None:
         line = next(x for x in text.splitlines() if x.startswith(f"| {row.row} | "))
         assert line.split(" | ")[1] == "1", line  # one seed, every part evaluated
     # Behind the memory: a second table against the policy each row wraps; the carried row evaluates KE alone.
-    behind = {x.split(" | ")[0][2:]: x.split(" | ") for x in text.split("Behind the memory")[1].splitlines() if x.startswith("| BC + ")}
+    table = text.split("Behind the memory")[1].split("Per-decision")[0]
+    behind = {x.split(" | ")[0][2:]: x.split(" | ") for x in table.splitlines() if x.startswith("| BC + ")}
     assert set(behind) == {"BC + lifelong memory", "BC + vetoes alone", "BC + lifelong memory of scan 1"}
     assert behind["BC + lifelong memory of scan 1"][1:5] == ["BC", "1", behind["BC + lifelong memory of scan 1"][3], "-"]
     assert not (keep / "steps" / "seed0" / "eval" / "BC___lifelong_memory_of_scan_1" / "ue.json").exists()
@@ -297,6 +298,14 @@ def test_tiny_study_every_kind_of_row_kept_and_extended(tmp_path: Path) -> None:
     lifelong = json.loads((keep / "steps" / "seed0" / "eval" / "BC___lifelong_memory" / "ke.json").read_text())["result"]
     bc = json.loads((keep / "steps" / "seed0" / "eval" / "BC" / "ke.json").read_text())["result"]
     assert lifelong["evaluated"] == "harness" and bc["evaluated"] == "batched" and bc["tasks"] == lifelong["tasks"] == 6  # one KE scan
+    # The policy measures: each bc row's decisions against the exact expert, in the report beside where the failures lost the target.
+    measures = json.loads((keep / "steps" / "seed0" / "measures" / "BC.json").read_text())["result"]
+    assert set(measures["decisions"]) == {"train", "ke", "ue"} and set(measures["box_sensitivity"]) == {"train", "ue"}
+    assert 0 < measures["decisions"]["ke"]["move"]["states"] <= 5 and 0.0 <= measures["decisions"]["ke"]["move"]["accuracy"] <= 1.0
+    assert not (keep / "steps" / "seed0" / "measures" / "GAIL-AOD_from_BC.json").exists()  # measured: aod_bc rows alone
+    assert set(bc["geometry"]) == {"target_lost", "start_box", "optimal_length"} and sum(v["tasks"] for v in bc["geometry"]["start_box"].values()) == 6
+    accuracy = text.split("Per-decision accuracy against the exact expert")[1]
+    assert "| BC | 1 | " in accuracy and "| BC + depth + optimal set | 1 | " in accuracy and "| BC | ue | " in accuracy.split("P(forward)")[1]
 
     data = json.loads(Path(study.source).read_text())
     data["rows"].append({"row": "BC + CMG", "train": "eval", "start": "BC", "memory": True})

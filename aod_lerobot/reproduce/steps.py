@@ -243,6 +243,7 @@ def evaluate(out: Path, p: PlanSettings, spec: str, part: str, row: dict, seed: 
     """One row on one part's scans (`part`: train, ke or ue, a suffix `_all` allowed), `tasks` per scan."""
     from aod_lerobot.eval import run_long_term, write_results
     from aod_lerobot.eval.agents import make_eval_agent
+    from aod_lerobot.eval.analysis import failure_geometry
     from aod_lerobot.eval.batched import can_batch, run_batched
     from aod_lerobot.eval.known_env import carry_memories
     from aod_lerobot.reproduce.stats import first_divergences
@@ -271,11 +272,30 @@ def evaluate(out: Path, p: PlanSettings, spec: str, part: str, row: dict, seed: 
     if carried is not None:
         summary["memory_from"] = carried
     write_results(dest, summary, results)
+    # Where the failures happened (the move that lost the target, the box before it), while the per-task files exist.
+    geometry = {"geometry": failure_geometry(results, scans)} if part.removesuffix("_all") != "train" else {}
     keep = ("sr", "spl", "apl", "adt", "tasks", "successes", "failures", "path_length_bins", "memory_share", "branch_share", "evaluated",
             "sr_first_quarter", "sr_last_quarter", "tasks_with_veto")  # fmt: skip
     return {**{k: summary[k] for k in keep}, "tasks_file": str((dest / "tasks.jsonl").relative_to(out)), "optimal_apl": _optimal_apl(results),
             "divergence": first_divergences(results, scans), "sequence": outcome_sequences(results),
-            **({"memory_from": carried} if carried is not None else {})}  # fmt: skip
+            **geometry, **({"memory_from": carried} if carried is not None else {})}  # fmt: skip
+
+
+# The parts each policy measure is taken on: a move's accuracy in every part, the box sensitivity in the homes
+# trained on and the unseen ones (issue 26's comparison).
+MEASURE_PARTS = {"decisions": ("train", "ke", "ue"), "box_sensitivity": ("train", "ue")}
+
+
+def policy_measures(out: Path, p: PlanSettings, spec: str, seed: int, states: int) -> dict:
+    """How a saved `aod_bc` decides against the exact expert, at `states` states per scan of each part
+    (`eval.analysis`): the per-decision accuracy (task starts: a move among the optimal ones; goal states:
+    `done`) and P(forward) by the box's offset from the image centre beside the expert's share."""
+    from aod_lerobot.eval.agents import LeRobotAgent
+    from aod_lerobot.eval.analysis import action_probability_by_box, decision_accuracy
+
+    agent = LeRobotAgent(spec)
+    measure = {"decisions": decision_accuracy, "box_sensitivity": action_probability_by_box}
+    return {k: {part: measure[k](agent, scans_of(out, p, part), n_states=states, seed=seed) for part in parts} for k, parts in MEASURE_PARTS.items()}
 
 
 def configure_policy(agent: object, changes: dict, spec: str) -> None:

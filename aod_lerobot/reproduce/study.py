@@ -22,6 +22,9 @@ one split's optimal expert data, each trained per seed and evaluated on every ta
   `map_plans: false` keeps the lifelong memory's vetoes without its map plans, `task_loops: true` adds its in-task
   loop vetoes (`cmg.algorithm`); `carried: true` starts each KE
   scan from the memory the policy built over every task of its home's scan 1, and evaluates KE alone).
+With `measure_states`, each bc and average row's policy is also measured decision by decision against the
+exact expert (`steps.policy_measures`), and the report adds those tables and where the test failures lost the
+target (issue 26's analysis).
 Rows behind memory get a second table: Δ SR against the policy alone task sequence by task sequence, SR
 over the first and last quarter of each sequence, the memory's share of decisions, the worst scan and the
 outcomes a veto changed (issue 27's figures).
@@ -48,6 +51,7 @@ from aod_lerobot.reproduce.profile import ADT_TASKS, DEFAULT_N, adt_settings
 from aod_lerobot.reproduce.rows import DEFAULT_U_TH, PAPER_INPUTS
 from aod_lerobot.reproduce.steps import (
     CHECKPOINT,
+    MEASURE_PARTS,
     RESUME_EVERY,
     WEIGHTS,
     aod_train,
@@ -59,6 +63,7 @@ from aod_lerobot.reproduce.steps import (
     image_dataset,
     image_dataset_root,
     lerobot_train,
+    policy_measures,
     slug,
     train_classifier,
 )
@@ -139,6 +144,9 @@ class Study:
     train_homes: int | None = ranged(None, optional(COUNT))  # train on the split's first N train scans (a scaling point)
     classifier_steps: int | None = ranged(None, optional(COUNT))  # the instance classifier that `{classifier}` in a row's flags names
     adt_tasks_per_scene: int = ranged(ADT_TASKS, COUNT)  # ADT's harness sample for a row evaluated batched
+    # States per scan at which each bc and average row's decisions are measured against the exact expert
+    # (`steps.policy_measures`); None: not measured.
+    measure_states: int | None = ranged(None, optional(COUNT))
     rows: tuple[StudyRow, ...] = ()
     source: str = ""
 
@@ -154,7 +162,8 @@ def load_study(path: Path) -> Study:
     except json.JSONDecodeError as exc:
         raise AODInputError(f"{path}: not valid JSON ({exc})") from exc
     names = {f.name for f in fields(Study)} - {"source"}
-    unknown, missing = sorted(set(data) - names), sorted(names - set(data) - {"reference", "train_homes", "classifier_steps", "adt_tasks_per_scene"})
+    optional_fields = {"reference", "train_homes", "classifier_steps", "adt_tasks_per_scene", "measure_states"}
+    unknown, missing = sorted(set(data) - names), sorted(names - set(data) - optional_fields)
     if unknown or missing:
         raise AODInputError(f"{path}: " + "; ".join(x for x in (unknown and f"unknown field(s) {unknown}", missing and f"missing field(s) {missing}") if x))
     from aod_lerobot.avdb.synth.generate import load_split
@@ -323,11 +332,20 @@ def build_study_plan(out: Path, s: Study, seeds: list[int], *, keep: Path | None
                 how["policy_config"] = dict(row.policy_config)
             if row.task_loops:
                 how["task_loops"] = True
+            if s.measure_states and measured(row):
+                plan.add(f"seed{seed}/measures/{slug(row.row)}", {"states": s.measure_states, "seed": seed}, [trained],
+                         partial(policy_measures, out, s, str(spec), seed, s.measure_states))  # fmt: skip
             for part in row.parts:
                 tasks = s.train_tasks_per_scene if part == "train" else s.tasks_per_scene
                 plan.add(f"seed{seed}/eval/{slug(row.row)}/{part}", {"tasks": tasks, **how, "seed": seed, **adt_settings(s, row.memory)},
                          [trained], partial(evaluate, out, s, str(spec), part, how, seed, d / "eval" / slug(row.row) / part, tasks))  # fmt: skip
     return plan
+
+
+def measured(row: StudyRow) -> bool:
+    """Whether the policy measures are taken on `row`: an `aod_bc` of its own (bc, average) that decides from
+    one frame (a policy with `history` needs the task's past, which a state sampled alone does not have)."""
+    return row.train in ("bc", "average") and not any(f.startswith("--policy.history=") and f != "--policy.history=0" for f in row.flags)
 
 
 def _checkpoint(s: Study, d: Path, name: str) -> Path:
@@ -445,6 +463,50 @@ def memory_table(s: Study, plan: Plan, seeds: list[int]) -> str:
     return "\n".join(lines)
 
 
+def measures_tables(s: Study, plan: Plan, seeds: list[int]) -> str:
+    """The policy measures' tables (per-decision accuracy against the exact expert, P(forward) by the box's
+    offset) of the rows that have them, and where every row's test failures lost the target; "" when none."""
+    from aod_lerobot.reproduce.report import mean_std
+
+    out: list[str] = []
+    got = {r.row: [m for x in seeds if (m := plan.results.get(f"seed{x}/measures/{slug(r.row)}"))] for r in s.rows if measured(r)}
+    if any(got.values()):
+        dec = MEASURE_PARTS["decisions"]
+        lines = ["| row | seeds | " + " | ".join(f"{k}: {p}" for k in ("move", "done") for p in dec) + " |", "|---|---|" + "---|" * (2 * len(dec))]
+        for name, ms in got.items():
+            if ms:
+                cells = [mean_std([m["decisions"][p][k]["accuracy"] for m in ms]) for k in ("move", "done") for p in dec]
+                lines.append(f"| {name} | {len(ms)} | " + " | ".join(cells) + " |")
+        out += [f"Per-decision accuracy against the exact expert (`eval.analysis.decision_accuracy`: {s.measure_states} task starts per scan, "
+                "the policy's move among the optimal ones, and as many goal states, `done`):\n", "\n".join(lines), ""]  # fmt: skip
+        bins = sorted({b for ms in got.values() for m in ms for part in m["box_sensitivity"].values() for b in part})
+        lines = ["| row | homes | " + " | ".join(f"offset {b}" for b in bins) + " |", "|---|---|" + "---|" * len(bins)]
+        for name, ms in got.items():
+            for part in MEASURE_PARTS["box_sensitivity"] if ms else ():
+                cells = []
+                for b in bins:
+                    cell = [m["box_sensitivity"][part][b] for m in ms if b in m["box_sensitivity"][part]]
+                    n = sum(c["states"] for c in cell)
+                    pooled = [sum(c[k] * c["states"] for c in cell) / n for k in ("policy", "expert")] if n else None
+                    cells.append(f"{pooled[0]:.2f} / {pooled[1]:.2f}" if pooled else "-")
+                lines.append(f"| {name} | {part} | " + " | ".join(cells) + " |")
+        out += ["P(forward) by the box centre's offset from the image centre (`eval.analysis.action_probability_by_box`, the same states; seeds "
+                "pooled): the policy's mean probability / the share of those states where the exact expert has forward among its optimal moves:\n",
+                "\n".join(lines), ""]  # fmt: skip
+    lines = ["| row | part | target_lost | lost by forward | the box in the outer fifth before the move |", "|---|---|---|---|---|"]
+    for row in s.rows:
+        for part in (p for p in row.parts if p != "train"):
+            lost = [g["target_lost"] for x in seeds if (g := (_eval(plan, row.row, part, x) or {}).get("geometry"))]
+            n = sum(sum(x["by_action"].values()) for x in lost)
+            if n:
+                fwd, edge = sum(x["by_action"].get("forward", 0) for x in lost), sum(x["by_box_before"].get("edge", 0) for x in lost)
+                lines.append(f"| {row.row} | {part.upper()} | {n} | {fwd} ({fwd / n:.0%}) | {edge} ({edge / n:.0%}) |")
+    if len(lines) > 2:
+        out += ["The test failures that lost the target (`eval.analysis.failure_geometry`; seeds pooled, the seeds whose records have it):\n",
+                "\n".join(lines), ""]  # fmt: skip
+    return "\n".join(out)
+
+
 def write_study_report(keep: Path, s: Study, plan: Plan, seeds: list[int], *, command: str, ran: Plan | None = None) -> Path:
     """`keep/REPORT.md`: the study's table, its provenance per seed and the validation curves of its `aod train` rows."""
     import time
@@ -479,6 +541,7 @@ def write_study_report(keep: Path, s: Study, plan: Plan, seeds: list[int], *, co
             f"- steps: {len(plan.steps)}; this run ran {len(ran.steps) - len(ran.reused)} of its {len(ran.steps)}{diverged_note(ran)}\n",
             study_table(s, plan, seeds), "",
             *(["Behind the memory (against the policy each row wraps, on the same task sequences):\n", memo, ""] if memo else []),
+            *([measures] if (measures := measures_tables(s, plan, seeds)) else []),
             "Validation SR along training (the `aod train` rows; mean over seeds):\n",
             save_plot(figures / "validation_sr.png", draw)]  # fmt: skip
     return write_text(keep / "REPORT.md", "\n".join(text) + "\n")
