@@ -493,16 +493,16 @@ def measures_tables(s: Study, plan: Plan, seeds: list[int]) -> str:
         out += ["P(forward) by the box centre's offset from the image centre (`eval.analysis.action_probability_by_box`, the same states; seeds "
                 "pooled): the policy's mean probability / the share of those states where the exact expert has forward among its optimal moves:\n",
                 "\n".join(lines), ""]  # fmt: skip
-    lines = ["| row | part | target_lost | lost by forward | the box in the outer fifth before the move |", "|---|---|---|---|---|"]
+    lines = ["| row | part | seeds | target_lost | lost by forward | the box in the outer fifth before the move |", "|---|---|---|---|---|---|"]
     for row in s.rows:
         for part in (p for p in row.parts if p != "train"):
             lost = [g["target_lost"] for x in seeds if (g := (_eval(plan, row.row, part, x) or {}).get("geometry"))]
             n = sum(sum(x["by_action"].values()) for x in lost)
             if n:
                 fwd, edge = sum(x["by_action"].get("forward", 0) for x in lost), sum(x["by_box_before"].get("edge", 0) for x in lost)
-                lines.append(f"| {row.row} | {part.upper()} | {n} | {fwd} ({fwd / n:.0%}) | {edge} ({edge / n:.0%}) |")
+                lines.append(f"| {row.row} | {part.upper()} | {len(lost)} | {n} | {fwd} ({fwd / n:.0%}) | {edge} ({edge / n:.0%}) |")
     if len(lines) > 2:
-        out += ["The test failures that lost the target (`eval.analysis.failure_geometry`; seeds pooled, the seeds whose records have it):\n",
+        out += ["The test failures that lost the target (`eval.analysis.failure_geometry`; seeds pooled: those whose records have it):\n",
                 "\n".join(lines), ""]  # fmt: skip
     return "\n".join(out)
 
