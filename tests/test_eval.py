@@ -180,17 +180,21 @@ def test_episode_viewer_draws_a_run(synth_root: Path, tmp_path: Path) -> None:
         show_episode(run / "tasks.jsonl", 1, tmp_path / "x.png")
 
 
-def test_the_failure_analysis_accounts_for_every_task(synth_root: Path, bc_checkpoint: Path) -> None:
+@pytest.mark.parametrize("which", ["12x30", "8x45"])
+def test_the_failure_analysis_accounts_for_every_task(which: str, synth_root: Path, synth_root8: Path, bc_checkpoint: Path) -> None:
     """failure_geometry counts every task once and every target_lost once; the policy measures run on a
-    trained aod_bc and stay within their ranges; the exact expert's forward share falls at the image edge."""
+    trained aod_bc and stay within their ranges; the exact expert's forward share falls at the image edge.
+    On a 12 x 30 degree scan and on an 8 x 45 degree untextured one (diagonal moves): the measures read the
+    scan's boxes and its exact expert, nothing of our generator's geometry."""
     from aod_lerobot.eval.agents import LeRobotAgent
     from aod_lerobot.eval.analysis import action_probability_by_box, decision_accuracy, failure_geometry
 
-    scan = synth_root / "Home_002_1"
+    scan = synth_root / "Home_002_1" if which == "12x30" else synth_root8 / "Home_003_1"
     summary, results = run_long_term(make_agent("random", 0), [scan], tasks_per_scene=40, seed=0, resolution=(80, 45), progress=False)
     geo = failure_geometry(results, [scan])
     assert sum(c["tasks"] for c in geo["start_box"].values()) == 40 == sum(c["tasks"] for c in geo["optimal_length"].values())
     lost = summary["failures"].get("target_lost", 0)
+    assert lost > 0  # a random walk loses the target: the count below is not vacuous
     assert sum(geo["target_lost"]["by_action"].values()) == lost == sum(geo["target_lost"]["by_box_before"].values())
     assert sum(c["sr"] * c["tasks"] for c in geo["start_box"].values()) == pytest.approx(summary["successes"])
     agent = LeRobotAgent(bc_checkpoint)

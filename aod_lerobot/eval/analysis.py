@@ -33,14 +33,19 @@ def _bin(x: float | None) -> str:
     return "edge" if x < EDGE or x > 1 - EDGE else "inner"
 
 
-def failure_geometry(results: Iterable[TaskResult], scans: Iterable[str | Path]) -> dict:
-    """Counts over `results` (tasks of `scans`, by scene name):
+def load_scenes(scans: Iterable[str | Path]) -> dict[str, Scene]:
+    """The scans by scene name, loaded once for the analyses of one evaluation."""
+    return {Path(p).name: load_scene(p) for p in scans}
+
+
+def failure_geometry(results: Iterable[TaskResult], scans: Iterable[str | Path] | dict[str, Scene]) -> dict:
+    """Counts over `results` (tasks of `scans`, by scene name; `scans` may be `load_scenes`' answer):
 
     - `target_lost`: the losing action, and the box centre before it (`edge`: outer fifth, `inner`);
     - `start_box`: tasks and successes by where the box stood at the task's start;
     - `optimal_length`: tasks and successes by the exact expert's path length (how far the target was).
     """
-    scenes = {Path(p).name: load_scene(p) for p in scans}
+    scenes = scans if isinstance(scans, dict) else load_scenes(scans)
     lost_action: Counter[str] = Counter()
     lost_box: Counter[str] = Counter()
     start: dict[str, list[int]] = {}

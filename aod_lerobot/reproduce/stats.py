@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from aod_lerobot.avdb.scene import load_scene
+from aod_lerobot.avdb.scene import Scene, load_scene
 from aod_lerobot.avdb.tasks import SceneTasks
 from aod_lerobot.eval.harness import PL_BINS
 from aod_lerobot.expert.strategies import ExpertPlanner
@@ -43,10 +43,11 @@ def split_statistics(parts: dict[str, list[Path]], pictures: Path | None = None)
     return out
 
 
-def first_divergences(results: list, scans: list[Path]) -> dict:
+def first_divergences(results: list, scans: list[Path], scenes: dict[str, Scene] | None = None) -> dict:
     """On the failed tasks: the first decision that is not on an optimal path (a move that does not lower
     the exact expert's cost to go, a `done` away from a goal, or a collision), which branch of Algorithm 1
-    took it, and what was taken against what the expert would take."""
+    took it, and what was taken against what the expert would take. `scenes`: the scans already loaded, by
+    scene name."""
     failed = [r for r in results if not r.success]
     if not failed:
         return {"failed": 0}
@@ -55,7 +56,7 @@ def first_divergences(results: list, scans: list[Path]) -> dict:
     steps, branches, pairs = [], Counter(), Counter()
     for r in failed:
         if r.scene not in planners:
-            scene = load_scene(by_scan[r.scene])
+            scene = scenes[r.scene] if scenes and r.scene in scenes else load_scene(by_scan[r.scene])
             tasks = SceneTasks(scene)
             planners[r.scene] = (scene, tasks, ExpertPlanner(tasks))
         scene, tasks, planner = planners[r.scene]

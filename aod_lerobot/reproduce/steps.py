@@ -243,7 +243,7 @@ def evaluate(out: Path, p: PlanSettings, spec: str, part: str, row: dict, seed: 
     """One row on one part's scans (`part`: train, ke or ue, a suffix `_all` allowed), `tasks` per scan."""
     from aod_lerobot.eval import run_long_term, write_results
     from aod_lerobot.eval.agents import make_eval_agent
-    from aod_lerobot.eval.analysis import failure_geometry
+    from aod_lerobot.eval.analysis import failure_geometry, load_scenes
     from aod_lerobot.eval.batched import can_batch, run_batched
     from aod_lerobot.eval.known_env import carry_memories
     from aod_lerobot.reproduce.stats import first_divergences
@@ -273,11 +273,12 @@ def evaluate(out: Path, p: PlanSettings, spec: str, part: str, row: dict, seed: 
         summary["memory_from"] = carried
     write_results(dest, summary, results)
     # Where the failures happened (the move that lost the target, the box before it), while the per-task files exist.
-    geometry = {"geometry": failure_geometry(results, scans)} if part.removesuffix("_all") != "train" else {}
+    scenes = load_scenes(scans)
+    geometry = {"geometry": failure_geometry(results, scenes)} if part.removesuffix("_all") != "train" else {}
     keep = ("sr", "spl", "apl", "adt", "tasks", "successes", "failures", "path_length_bins", "memory_share", "branch_share", "evaluated",
             "sr_first_quarter", "sr_last_quarter", "tasks_with_veto")  # fmt: skip
     return {**{k: summary[k] for k in keep}, "tasks_file": str((dest / "tasks.jsonl").relative_to(out)), "optimal_apl": _optimal_apl(results),
-            "divergence": first_divergences(results, scans), "sequence": outcome_sequences(results),
+            "divergence": first_divergences(results, scans, scenes), "sequence": outcome_sequences(results),
             **geometry, **({"memory_from": carried} if carried is not None else {})}  # fmt: skip
 
 
