@@ -517,14 +517,18 @@ def write_study_report(keep: Path, s: Study, plan: Plan, seeds: list[int], *, co
     figures = keep / "figures"
     figures.mkdir(parents=True, exist_ok=True)
 
+    curves_of = {}
+    for row in s.rows:
+        keys = (f"seed{x}/{slug(row.row)}" for x in seeds)
+        if curves := [plan.results[k]["val_sr"] for k in keys if plan.results.get(k, {}).get("val_sr")]:
+            curves_of[row.row] = curves
+
     def draw(plt):  # noqa: ANN001, ANN202
         fig, ax = plt.subplots(figsize=(7, 4))
-        for row in s.rows:
-            curves = [plan.results[k]["val_sr"] for x in seeds if (k := f"seed{x}/{slug(row.row)}") in plan.results and plan.results[k].get("val_sr")]
-            if curves:
-                n = min(len(c) for c in curves)
-                ax.plot([statistics.mean(c[i][1] for c in curves) / 1e3 for i in range(n)], [statistics.mean(c[i][3] for c in curves) for i in range(n)],
-                        "-o", ms=2.5, label=row.row)  # fmt: skip
+        for row, curves in curves_of.items():
+            n = min(len(c) for c in curves)
+            ax.plot([statistics.mean(c[i][1] for c in curves) / 1e3 for i in range(n)], [statistics.mean(c[i][3] for c in curves) for i in range(n)],
+                    "-o", ms=2.5, label=row)  # fmt: skip
         ax.set_xlabel("env frames (thousands)")
         ax.set_ylabel("validation SR (train scans)")
         ax.set_ylim(0, 1)
@@ -542,6 +546,7 @@ def write_study_report(keep: Path, s: Study, plan: Plan, seeds: list[int], *, co
             study_table(s, plan, seeds), "",
             *(["Behind the memory (against the policy each row wraps, on the same task sequences):\n", memo, ""] if memo else []),
             *([measures] if (measures := measures_tables(s, plan, seeds)) else []),
-            "Validation SR along training (the `aod train` rows; mean over seeds):\n",
-            save_plot(figures / "validation_sr.png", draw)]  # fmt: skip
+            # A study of lerobot-train rows alone has no validation curve to draw.
+            *(["Validation SR along training (the `aod train` rows; mean over seeds):\n", save_plot(figures / "validation_sr.png", draw)]
+              if curves_of else [])]  # fmt: skip
     return write_text(keep / "REPORT.md", "\n".join(text) + "\n")
