@@ -136,7 +136,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     out = args.out or Path("runs") / "reproduce" / profile.profile
     keep = args.keep or Path("docs") / "reproduction" / profile.profile
     command = "aod reproduce " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["reproduce"] else f"aod reproduce --profile {args.profile}"
-    print(f"wrote {run_reproduce(out, profile, args.seeds, keep=keep, rerun=args.rerun, ray=args.ray, command=command, trust_rebuilt=args.trust_rebuilt)}")
+    print(f"wrote {run_reproduce(out, profile, args.seeds, keep=keep, rerun=args.rerun, ray=args.ray, command=command, trust_rebuilt=args.trust_rebuilt,
+                                report_only=args.report_only)}")  # fmt: skip
     return 0
 
 
@@ -447,6 +448,9 @@ def build_parser() -> argparse.ArgumentParser:
                           "(a training on another CPU); by default they run again")  # fmt: skip
     rep.add_argument("--ray", default=None, metavar="ADDRESS", help="run the steps as Ray tasks on this cluster ('auto', 'HOST:PORT'; 'local': a cluster "
                      "of this machine's cores); the work folder must be one every worker sees")  # fmt: skip
+    rep.add_argument("--report-only", action="store_true",
+                     help="run nothing: write KEEP/REPORT.md from the kept records (every kept seed, or --seeds), e.g. after a study file gained rows "
+                          "whose steps have not run")  # fmt: skip
     rep.add_argument("--scaling", nargs="+", default=None, metavar="STUDY",
                      help="train nothing: draw test SR against the number of train homes from these studies' kept records (e.g. many_homes_4 "
                      "many_homes_16 many_homes_64), in KEEP/SCALING.md (default docs/reproduction/SPLIT_scaling)")  # fmt: skip

@@ -311,6 +311,9 @@ def test_tiny_study_every_kind_of_row_kept_and_extended(tmp_path: Path) -> None:
     data["rows"].append({"row": "BC + CMG", "train": "eval", "start": "BC", "memory": True})
     more = tmp_path / "more.json"
     more.write_text(json.dumps(data))
+    # Only the report, from the records: the new row is listed with no seed, nothing runs.
+    text = run_reproduce(out, load_plan_file(more), keep=keep, progress=False, report_only=True).read_text()
+    assert "this run ran 0 of" in text and not (keep / "steps" / "seed0" / "eval" / "BC___CMG").exists()
     plan = build_study_plan(out, load_plan_file(more), [0], keep=keep)
     plan.run(progress=False)
     assert set(plan.steps) - set(plan.reused) == {f"seed0/eval/BC___CMG/{p}" for p in ("train", "ke", "ue")}

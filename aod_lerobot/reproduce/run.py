@@ -63,30 +63,36 @@ def work_folder_lock(out: Path) -> Iterator[None]:
 
 def run_reproduce(
     out: Path, p: Profile | Study, seeds: Iterable[int] | None = None, *, keep: Path | None = None, rerun: Iterable[str] = (), ray: str | None = None,
-    ray_cpus: int | None = None, progress: bool = True, command: str = "", trust_rebuilt: bool = False,
+    ray_cpus: int | None = None, progress: bool = True, command: str = "", trust_rebuilt: bool = False, report_only: bool = False,
 ) -> Path:  # fmt: skip
     """Run (or resume) the plan of `seeds` (default: the profile's 0..seeds-1) with its files under
     `out` and its records under `keep` (default `out`), then write `keep/REPORT.md` over every seed
     whose records `keep` holds with the current settings; returns the report's path. `rerun`: glob
     patterns of step names to run again whatever their records say; `ray`: run the steps as Ray tasks
     on that cluster ("local": one of `ray_cpus` workers here); `trust_rebuilt`: keep the records that read a
-    rebuilt step even where it did not reproduce its products (`Plan.finish`)."""
+    rebuilt step even where it did not reproduce its products (`Plan.finish`); `report_only`: run nothing, write
+    the report from the kept records (of every kept seed unless `seeds` says which)."""
     keep = keep or out
     out.mkdir(parents=True, exist_ok=True)
     keep.mkdir(parents=True, exist_ok=True)
     with work_folder_lock(out):
-        seed_list = sorted(set(seeds)) if seeds is not None else list(range(p.seeds))
+        default = kept_seeds(keep) if report_only else list(range(p.seeds))
+        seed_list = sorted(set(seeds)) if seeds is not None else default
         build = plan_builder(p)
         plan = build(out, p, seed_list, keep=keep, stamp={"commit": commit(), "machine": machine()})
-        executor = RayExecutor(ray, ray_cpus) if ray else None
+        executor = RayExecutor(ray, ray_cpus) if ray and not report_only else None
         t0 = time.perf_counter()
         try:
             plan.trust_rebuilt = trust_rebuilt
-            plan.run(progress=progress, rerun=rerun, executor=executor)
+            if report_only:
+                plan.load()
+                plan.reused = list(plan.steps)  # run nothing: the report says "ran 0"
+            else:
+                plan.run(progress=progress, rerun=rerun, executor=executor)
         finally:
             if executor is not None:
                 executor.shutdown()
-        every = sorted(set(seed_list) | set(kept_seeds(keep)))
+        every = seed_list if report_only else sorted(set(seed_list) | set(kept_seeds(keep)))
         report = build(out, p, every, keep=keep)
         report.load()  # the other seeds' current records; a record of other settings is left out (rerun that seed)
         if isinstance(p, Study):
