@@ -34,9 +34,8 @@ def main() -> None:
     from aod_lerobot.policies.aod_bc.configuration_aod_bc import AODBCConfig
 
     torch.set_num_threads(args.threads)
-    info = json.loads((args.dataset / "meta" / "info.json").read_text())
     ds = LeRobotDataset(f"local/{args.dataset.name}", root=args.dataset)
-    if "observation.move_outcomes" not in info["features"]:
+    if "observation.move_outcomes" not in ds.meta.features:
         raise SystemExit(f"{args.dataset}: no observation.move_outcomes (export with aod dataset export --move-outcomes)")
     loader = torch.utils.data.DataLoader(ds, batch_size=args.batch_size, shuffle=True, num_workers=0, generator=torch.Generator().manual_seed(0))
     batches = [b for _, b in zip(range(8), loader, strict=False)]

@@ -93,8 +93,9 @@ def run_reproduce(
             if executor is not None:
                 executor.shutdown()
         every = seed_list if report_only else sorted(set(seed_list) | set(kept_seeds(keep)))
-        report = build(out, p, every, keep=keep)
-        report.load()  # the other seeds' current records; a record of other settings is left out (rerun that seed)
+        report = plan if report_only else build(out, p, every, keep=keep)
+        if not report_only:
+            report.load()  # the other seeds' current records; a record of other settings is left out (rerun that seed)
         if isinstance(p, Study):
             return write_study_report(keep, p, report, every, command=command, ran=plan)
         return write_report(keep, p, report, every, command=command, wall_s=time.perf_counter() - t0, work=out, ran=plan)
