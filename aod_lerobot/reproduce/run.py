@@ -76,26 +76,28 @@ def run_reproduce(
     out.mkdir(parents=True, exist_ok=True)
     keep.mkdir(parents=True, exist_ok=True)
     with work_folder_lock(out):
-        default = kept_seeds(keep) if report_only else list(range(p.seeds))
-        seed_list = sorted(set(seeds)) if seeds is not None else default
         build = plan_builder(p)
-        plan = build(out, p, seed_list, keep=keep, stamp={"commit": commit(), "machine": machine()})
-        executor = RayExecutor(ray, ray_cpus) if ray and not report_only else None
-        t0 = time.perf_counter()
-        try:
-            plan.trust_rebuilt = trust_rebuilt
-            if report_only:
-                plan.load()
-                plan.reused = list(plan.steps)  # run nothing: the report says "ran 0"
-            else:
+        if report_only:  # run nothing: the kept records' report, which says "ran 0"
+            every = sorted(set(seeds)) if seeds is not None else kept_seeds(keep)
+            plan = report = build(out, p, every, keep=keep)
+            report.load()
+            plan.reused = list(plan.steps)
+            wall_s = 0.0
+        else:
+            seed_list = sorted(set(seeds)) if seeds is not None else list(range(p.seeds))
+            plan = build(out, p, seed_list, keep=keep, stamp={"commit": commit(), "machine": machine()})
+            executor = RayExecutor(ray, ray_cpus) if ray else None
+            t0 = time.perf_counter()
+            try:
+                plan.trust_rebuilt = trust_rebuilt
                 plan.run(progress=progress, rerun=rerun, executor=executor)
-        finally:
-            if executor is not None:
-                executor.shutdown()
-        every = seed_list if report_only else sorted(set(seed_list) | set(kept_seeds(keep)))
-        report = plan if report_only else build(out, p, every, keep=keep)
-        if not report_only:
+            finally:
+                if executor is not None:
+                    executor.shutdown()
+            every = sorted(set(seed_list) | set(kept_seeds(keep)))
+            report = build(out, p, every, keep=keep)
             report.load()  # the other seeds' current records; a record of other settings is left out (rerun that seed)
+            wall_s = time.perf_counter() - t0
         if isinstance(p, Study):
             return write_study_report(keep, p, report, every, command=command, ran=plan)
-        return write_report(keep, p, report, every, command=command, wall_s=time.perf_counter() - t0, work=out, ran=plan)
+        return write_report(keep, p, report, every, command=command, wall_s=wall_s, work=out, ran=plan)
