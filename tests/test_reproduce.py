@@ -278,6 +278,7 @@ def test_tiny_study_every_kind_of_row_kept_and_extended(tmp_path: Path) -> None:
     report = run_reproduce(out, study, keep=keep, progress=False, command="aod reproduce --profile tiny_study")
     text = report.read_text()
     assert text.startswith("# Study `tiny_study`") and "- seed 0: " in text and (keep / "figures" / "validation_sr.png").is_file()
+    assert "(figures/sr_by_row.png)" in text and (keep / "figures" / "sr_by_row.png").is_file()
     for row in study.rows:
         line = next(x for x in text.splitlines() if x.startswith(f"| {row.row} | "))
         assert line.split(" | ")[1] == "1", line  # one seed, every part evaluated

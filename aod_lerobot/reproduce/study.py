@@ -383,6 +383,40 @@ def study_table(s: Study, plan: Plan, seeds: list[int]) -> str:
     return "\n".join(lines)
 
 
+def sr_by_row_figure(s: Study, plan: Plan, seeds: list[int], path: Path) -> str:
+    """Each row's SR per part: the mean over the seeds that have it (a marker, with ± std) and every seed's value (dots),
+    on an axis zoomed to the values, so that a gap inside the spread reads as one; "" when no row has an evaluation."""
+    from aod_lerobot.reproduce.report import save_plot
+
+    rows = [(r.row, {p: got for p in r.parts if (got := [v for x in seeds if (v := _sr(plan, r.row, p, x)) is not None])}) for r in s.rows]
+    rows = [(name, parts) for name, parts in rows if parts]
+    if not rows:
+        return ""
+    parts = [p for p in PARTS if any(p in got for _, got in rows)]
+    values = [v for _, got in rows for vs in got.values() for v in vs]
+    offset = 0.6 / len(parts)
+
+    def draw(plt):  # noqa: ANN001, ANN202
+        fig, ax = plt.subplots(figsize=(8, 1.0 + 0.3 * len(rows)))
+        for j, part in enumerate(parts):
+            ys = [i + (j - (len(parts) - 1) / 2) * offset for i, (_, got) in enumerate(rows) if part in got]
+            got = [got[part] for _, got in rows if part in got]
+            std = [statistics.stdev(v) if len(v) > 1 else 0.0 for v in got]
+            line = ax.errorbar([statistics.mean(v) for v in got], ys, xerr=std, fmt="o", ms=5, capsize=2,
+                               label={"train": "train scans", "ke": "KE", "ue": "UE"}[part])  # fmt: skip
+            for y, v in zip(ys, got, strict=True):
+                ax.plot(v, [y] * len(v), ".", ms=3, color=line[0].get_color(), alpha=0.5)
+        ax.set_yticks(range(len(rows)), [name if len(name) <= 60 else name[:57] + "..." for name, _ in rows], fontsize=7)
+        ax.invert_yaxis()
+        ax.set_xlim(max(0.0, min(values) - 0.03), min(1.0, max(values) + 0.03))
+        ax.set_xlabel(f"SR (markers: mean ± std over seeds; dots: each seed; {len(seeds)} seed(s) asked)")
+        ax.grid(axis="x", alpha=0.3)
+        ax.legend(fontsize=7, loc="best")
+        return fig, ax
+
+    return save_plot(path, draw)
+
+
 def trained_row(s: Study, row: StudyRow) -> StudyRow:
     """The row whose training made `row`'s policy: its own, an eval row's start's, an average row's bc row."""
     if row.train in ("eval", "average"):
@@ -544,6 +578,7 @@ def write_study_report(keep: Path, s: Study, plan: Plan, seeds: list[int], *, co
             f"- seeds: {len(seeds)} ({', '.join(map(str, seeds))})", *provenance(plan, seeds),
             f"- steps: {len(plan.steps)}; this run ran {len(ran.steps) - len(ran.reused)} of its {len(ran.steps)}{diverged_note(ran)}\n",
             study_table(s, plan, seeds), "",
+            *([by_row] if (by_row := sr_by_row_figure(s, plan, seeds, figures / "sr_by_row.png")) else []),
             *(["Behind the memory (against the policy each row wraps, on the same task sequences):\n", memo, ""] if memo else []),
             *([measures] if (measures := measures_tables(s, plan, seeds)) else []),
             # A study of lerobot-train rows alone has no validation curve to draw.
