@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import json
 import statistics
+import textwrap
 from dataclasses import dataclass, field, fields
 from functools import partial
 from pathlib import Path
@@ -397,7 +398,7 @@ def sr_by_row_figure(s: Study, plan: Plan, seeds: list[int], path: Path) -> str:
     offset = 0.6 / len(parts)
 
     def draw(plt):  # noqa: ANN001, ANN202
-        fig, ax = plt.subplots(figsize=(8, 1.0 + 0.3 * len(rows)))
+        fig, ax = plt.subplots(figsize=(10, 1.0 + 0.42 * len(rows)))
         for j, part in enumerate(parts):
             ys = [i + (j - (len(parts) - 1) / 2) * offset for i, (_, got) in enumerate(rows) if part in got]
             got = [got[part] for _, got in rows if part in got]
@@ -406,10 +407,11 @@ def sr_by_row_figure(s: Study, plan: Plan, seeds: list[int], path: Path) -> str:
                                label={"train": "train scans", "ke": "KE", "ue": "UE"}[part])  # fmt: skip
             for y, v in zip(ys, got, strict=True):
                 ax.plot(v, [y] * len(v), ".", ms=3, color=line[0].get_color(), alpha=0.5)
-        ax.set_yticks(range(len(rows)), [name if len(name) <= 60 else name[:57] + "..." for name, _ in rows], fontsize=7)
+        # Wrapped, not cut: rows of one study often differ only at the end of their names.
+        ax.set_yticks(range(len(rows)), [textwrap.fill(name, 48) for name, _ in rows], fontsize=7)
         ax.invert_yaxis()
         ax.set_xlim(max(0.0, min(values) - 0.03), min(1.0, max(values) + 0.03))
-        ax.set_xlabel(f"SR (markers: mean ± std over seeds; dots: each seed; {len(seeds)} seed(s) asked)")
+        ax.set_xlabel("SR: mean ± std over the seeds (markers), each seed (dots)")
         ax.grid(axis="x", alpha=0.3)
         ax.legend(fontsize=7, loc="best")
         return fig, ax
