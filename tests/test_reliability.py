@@ -258,7 +258,7 @@ def test_dqn_wiring_double_q_prioritized_replay_and_dueling() -> None:
 def test_a_real_adversarial_run_trains_d_warms_the_critic_and_logs_every_gauge(gail_dataset: Path, synth_root: Path, tmp_path: Path) -> None:
     from safetensors.torch import load_file
 
-    from aod_lerobot.rl.logging import GAUGES
+    from aod_lerobot.rl.logging import GAUGES, REPORTED_GAUGES, last_quarter_gauges, read_metrics
 
     warm = tmp_path / "warm"
     assert main([*_gail(gail_dataset, synth_root, tmp_path / "cache", 0), "--policy.type=gail_aod", "--gail.warm_start_steps=5", f"--output_dir={warm}"]) == 0
@@ -279,6 +279,9 @@ def test_a_real_adversarial_run_trains_d_warms_the_critic_and_logs_every_gauge(g
         assert all(key in r for r in rows) and any(r[key] is not None for r in rows), key
     assert all(r["d_loss"] > 0.5 for r in rows) and rows[0]["loss_critic_before"] > rows[0]["loss_critic"]
     assert (out / "gauges.png").is_file()
+    # What a benchmark reports of the run: each gauge's mean over the last quarter of its iterations (here the last one of three).
+    ended = last_quarter_gauges(read_metrics(out))
+    assert set(ended) <= set(REPORTED_GAUGES) and "d_auc" in ended and ended["d_auc"] == rows[-1]["d_auc"]
 
 
 @pytest.mark.slow

@@ -279,11 +279,13 @@ def test_tiny_study_every_kind_of_row_kept_and_extended(tmp_path: Path) -> None:
     text = report.read_text()
     assert text.startswith("# Study `tiny_study`") and "- seed 0: " in text and (keep / "figures" / "validation_sr.png").is_file()
     assert "(figures/sr_by_row.png)" in text and (keep / "figures" / "sr_by_row.png").is_file()
+    gauges = text.split("The training rows' gauges")[1].split("\n\n")[1]  # the gail row's D and agreement at the end of its run
+    assert any(line.startswith("| ") and " | 1 | " in line and "D AUC" not in line for line in gauges.splitlines()), gauges
     for row in study.rows:
         line = next(x for x in text.splitlines() if x.startswith(f"| {row.row} | "))
         assert line.split(" | ")[1] == "1", line  # one seed, every part evaluated
     # Behind the memory: a second table against the policy each row wraps; the carried row evaluates KE alone.
-    table = text.split("Behind the memory")[1].split("Per-decision")[0]
+    table = text.split("Behind the memory")[1].split("The training rows' gauges")[0]
     behind = {x.split(" | ")[0][2:]: x.split(" | ") for x in table.splitlines() if x.startswith("| BC + ")}
     assert set(behind) == {"BC + lifelong memory", "BC + vetoes alone", "BC + lifelong memory of scan 1"}
     assert behind["BC + lifelong memory of scan 1"][1:5] == ["BC", "1", behind["BC + lifelong memory of scan 1"][3], "-"]

@@ -180,7 +180,7 @@ def average_weights(run: Path, from_step: int, dest: Path) -> dict:
 
 def aod_train(out: Path, p: PlanSettings, algo: str, flags: list[str], run: Path, steps: int | None, seed: int, *, frames: int | None = None) -> dict:
     """`aod train <algo>` with these flags, in this process: `steps` iterations, or a frame budget."""
-    from aod_lerobot.rl.logging import read_metrics
+    from aod_lerobot.rl.logging import last_quarter_gauges, read_metrics
     from aod_lerobot.rl.train import main as train_main
 
     scans = json.dumps([str(x) for x in scans_of(out, p, "train")])
@@ -199,7 +199,7 @@ def aod_train(out: Path, p: PlanSettings, algo: str, flags: list[str], run: Path
     val = [(r["step"], r["frames"], r["seconds"], r["sr"]) for r in rows if r.get("kind") == "val"]
     train = [r for r in rows if r.get("kind") == "train"]
     return {"checkpoint": str((run / CHECKPOINT).relative_to(out)), "val_sr": val, "frames": train[-1]["frames"] if train else 0,
-            "seconds": train[-1]["seconds"] if train else 0.0, "failures": _rollout_failures(train),
+            "seconds": train[-1]["seconds"] if train else 0.0, "failures": _rollout_failures(train), "gauges": last_quarter_gauges(rows),
             **({"resumed_from": resumed} if resumed is not None else {})}  # fmt: skip
 
 

@@ -499,6 +499,29 @@ def memory_table(s: Study, plan: Plan, seeds: list[int]) -> str:
     return "\n".join(lines)
 
 
+GAUGE_HEADS = {"d_auc": "D AUC (expert vs policy)", "d_rank_auc": "D rank AUC (optimal vs other actions)",
+               "agreement": "agreement with the exact expert", "p_done_goal": "P(done) at goal states"}  # fmt: skip
+
+
+def gauges_table(s: Study, plan: Plan, seeds: list[int]) -> str:
+    """The `aod train` rows' gauges at the end of training (`rl.logging.last_quarter_gauges`), mean ± std over the
+    seeds whose records hold them; "" when none does (records older than the gauges, or no such row)."""
+    from aod_lerobot.reproduce.report import mean_std
+
+    trained = [r.row for r in s.rows if r.train in ("gail", "dagger", "drl")]
+    got = {row: [g for x in seeds if (g := plan.results.get(f"seed{x}/{slug(row)}", {}).get("gauges"))] for row in trained}
+    keys = [k for k in GAUGE_HEADS if any(k in g for gs in got.values() for g in gs)]
+    if not keys:
+        return ""
+    lines = ["| row | seeds | " + " | ".join(GAUGE_HEADS[k] for k in keys) + " |", "|---|---|" + "---|" * len(keys)]
+    for name, gs in got.items():
+        if gs:
+            cells = [mean_std(vals) if (vals := [g[k] for g in gs if k in g]) else "-" for k in keys]
+            lines.append(f"| {name} | {len(gs)} | " + " | ".join(cells) + " |")
+    return ("The training rows' gauges over the last quarter of their iterations (`rl.logging.last_quarter_gauges`; mean ± std over the "
+            "seeds that have them):\n\n" + "\n".join(lines) + "\n")  # fmt: skip
+
+
 def measures_tables(s: Study, plan: Plan, seeds: list[int]) -> str:
     """The policy measures' tables (per-decision accuracy against the exact expert, P(forward) by the box's
     offset) of the rows that have them, and where every row's test failures lost the target; "" when none."""
@@ -582,6 +605,7 @@ def write_study_report(keep: Path, s: Study, plan: Plan, seeds: list[int], *, co
             study_table(s, plan, seeds), "",
             *([by_row] if (by_row := sr_by_row_figure(s, plan, seeds, figures / "sr_by_row.png")) else []),
             *(["Behind the memory (against the policy each row wraps, on the same task sequences):\n", memo, ""] if memo else []),
+            *([gauge_lines] if (gauge_lines := gauges_table(s, plan, seeds)) else []),
             *([measures] if (measures := measures_tables(s, plan, seeds)) else []),
             # A study of lerobot-train rows alone has no validation curve to draw.
             *(["Validation SR along training (the `aod train` rows; mean over seeds):\n", save_plot(figures / "validation_sr.png", draw)]

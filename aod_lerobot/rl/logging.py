@@ -104,6 +104,23 @@ GAUGES = (("d_auc", "D AUC, expert vs policy"), ("d_rank_auc", "D AUC, optimal v
           ("p_done_goal", "P(done) at goal states"), ("reward", "mean reward"), ("loss_critic", "critic loss"))  # fmt: skip
 
 
+# The gauges a benchmark reports for a finished run: what D separates, and how the policy stands against the exact expert.
+REPORTED_GAUGES = ("d_auc", "d_rank_auc", "agreement", "p_done_goal")
+
+
+def last_quarter_gauges(rows: list[dict]) -> dict[str, float]:
+    """The reported gauges' means over the last quarter of a run's training iterations (where it ended up,
+    not one noisy iteration); only those the run logged."""
+    train = [r for r in rows if r.get("kind") == "train"]
+    tail = train[len(train) - max(1, len(train) // 4) :]
+    out = {}
+    for key in REPORTED_GAUGES:
+        vals = [r[key] for r in tail if isinstance(r.get(key), int | float) and math.isfinite(r[key])]
+        if vals:
+            out[key] = sum(vals) / len(vals)
+    return out
+
+
 def plot_gail_gauges(output_dir: Path, title: str = "") -> Path | None:
     """`gauges.png`: validation SR (Fig. 7's shape) beside the discriminator's gauges, against frames."""
     import matplotlib
