@@ -499,21 +499,19 @@ def memory_table(s: Study, plan: Plan, seeds: list[int]) -> str:
     return "\n".join(lines)
 
 
-GAUGE_HEADS = {"d_auc": "D AUC (expert vs policy)", "d_rank_auc": "D rank AUC (optimal vs other actions)",
-               "agreement": "agreement with the exact expert", "p_done_goal": "P(done) at goal states"}  # fmt: skip
-
-
 def gauges_table(s: Study, plan: Plan, seeds: list[int]) -> str:
     """The `aod train` rows' gauges at the end of training (`rl.logging.last_quarter_gauges`), mean ± std over the
     seeds whose records hold them; "" when none does (records older than the gauges, or no such row)."""
     from aod_lerobot.reproduce.report import mean_std
+    from aod_lerobot.rl.logging import GAUGES, REPORTED_GAUGES
 
+    heads = {k: label for k, label in GAUGES if k in REPORTED_GAUGES}
     trained = [r.row for r in s.rows if r.train in ("gail", "dagger", "drl")]
     got = {row: [g for x in seeds if (g := plan.results.get(f"seed{x}/{slug(row)}", {}).get("gauges"))] for row in trained}
-    keys = [k for k in GAUGE_HEADS if any(k in g for gs in got.values() for g in gs)]
+    keys = [k for k in heads if any(k in g for gs in got.values() for g in gs)]
     if not keys:
         return ""
-    lines = ["| row | seeds | " + " | ".join(GAUGE_HEADS[k] for k in keys) + " |", "|---|---|" + "---|" * len(keys)]
+    lines = ["| row | seeds | " + " | ".join(heads[k] for k in keys) + " |", "|---|---|" + "---|" * len(keys)]
     for name, gs in got.items():
         if gs:
             cells = [mean_std(vals) if (vals := [g[k] for g in gs if k in g]) else "-" for k in keys]
