@@ -390,22 +390,22 @@ def sr_by_row_figure(s: Study, plan: Plan, seeds: list[int], path: Path) -> str:
     from aod_lerobot.reproduce.report import save_plot
 
     rows = [(r.row, {p: got for p in r.parts if (got := [v for x in seeds if (v := _sr(plan, r.row, p, x)) is not None])}) for r in s.rows]
-    rows = [(name, parts) for name, parts in rows if parts]
+    rows = [(name, by_part) for name, by_part in rows if by_part]
     if not rows:
         return ""
-    parts = [p for p in PARTS if any(p in got for _, got in rows)]
-    values = [v for _, got in rows for vs in got.values() for v in vs]
+    parts = [p for p in PARTS if any(p in by_part for _, by_part in rows)]
+    values = [v for _, by_part in rows for vs in by_part.values() for v in vs]
     offset = 0.6 / len(parts)
 
     def draw(plt):  # noqa: ANN001, ANN202
         fig, ax = plt.subplots(figsize=(10, 1.0 + 0.42 * len(rows)))
         for j, part in enumerate(parts):
-            ys = [i + (j - (len(parts) - 1) / 2) * offset for i, (_, got) in enumerate(rows) if part in got]
-            got = [got[part] for _, got in rows if part in got]
-            std = [statistics.stdev(v) if len(v) > 1 else 0.0 for v in got]
-            line = ax.errorbar([statistics.mean(v) for v in got], ys, xerr=std, fmt="o", ms=5, capsize=2,
+            ys = [i + (j - (len(parts) - 1) / 2) * offset for i, (_, by_part) in enumerate(rows) if part in by_part]
+            seeds_sr = [by_part[part] for _, by_part in rows if part in by_part]
+            std = [statistics.stdev(v) if len(v) > 1 else 0.0 for v in seeds_sr]
+            line = ax.errorbar([statistics.mean(v) for v in seeds_sr], ys, xerr=std, fmt="o", ms=5, capsize=2,
                                label={"train": "train scans", "ke": "KE", "ue": "UE"}[part])  # fmt: skip
-            for y, v in zip(ys, got, strict=True):
+            for y, v in zip(ys, seeds_sr, strict=True):
                 ax.plot(v, [y] * len(v), ".", ms=3, color=line[0].get_color(), alpha=0.5)
         # Wrapped, not cut: rows of one study often differ only at the end of their names.
         ax.set_yticks(range(len(rows)), [textwrap.fill(name, 48) for name, _ in rows], fontsize=7)
