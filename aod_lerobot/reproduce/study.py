@@ -506,8 +506,8 @@ def gauges_table(s: Study, plan: Plan, seeds: list[int]) -> str:
     from aod_lerobot.rl.logging import GAUGES, REPORTED_GAUGES
 
     heads = {k: label for k, label in GAUGES if k in REPORTED_GAUGES}
-    trained = [r.row for r in s.rows if r.train in ("gail", "dagger", "drl")]
-    got = {row: [g for x in seeds if (g := plan.results.get(f"seed{x}/{slug(row)}", {}).get("gauges"))] for row in trained}
+    # The rows whose records hold gauges (the `aod train` rows), as `curves_of` finds the rows with validation curves.
+    got = {r.row: [g for x in seeds if (g := plan.results.get(f"seed{x}/{slug(r.row)}", {}).get("gauges"))] for r in s.rows}
     keys = [k for k in heads if any(k in g for gs in got.values() for g in gs)]
     if not keys:
         return ""
