@@ -197,6 +197,7 @@ def test_the_failure_analysis_accounts_for_every_task(which: str, synth_root: Pa
     assert lost > 0  # a random walk loses the target: the count below is not vacuous
     assert sum(geo["target_lost"]["by_action"].values()) == lost == sum(geo["target_lost"]["by_box_before"].values())
     assert sum(c["sr"] * c["tasks"] for c in geo["start_box"].values()) == pytest.approx(summary["successes"])
+    assert sum(n for n, _ in geo["by_length"].values()) == 40 and sum(ok for _, ok in geo["by_length"].values()) == summary["successes"]
     agent = LeRobotAgent(bc_checkpoint)
     by_box = action_probability_by_box(agent, [scan], n_states=60)
     assert sum(b["states"] for b in by_box.values()) == 60 and all(0 <= b["policy"] <= 1 and 0 <= b["expert"] <= 1 for b in by_box.values())
@@ -204,6 +205,28 @@ def test_the_failure_analysis_accounts_for_every_task(which: str, synth_root: Pa
     assert bins[0]["expert"] > bins[-1]["expert"]  # forward keeps a centred target in view more often than one at the edge
     acc = decision_accuracy(agent, [scan], n_states=30)
     assert acc["move"]["states"] == 30 and acc["done"]["states"] > 0 and all(0 <= v["accuracy"] <= 1 for v in acc.values())
+
+
+def test_decision_reliability_recovers_the_per_decision_survival_of_simulated_tasks() -> None:
+    """Tasks of lengths 1-14 whose every decision survives with probability 0.93: the fit returns ~0.93 (not the
+    SR, not SR to the mean length's root), and the reliability a goal needs inverts the model on the same lengths."""
+    import numpy as np
+
+    from aod_lerobot.eval.analysis import decision_reliability, reliability_needed
+
+    rng = np.random.default_rng(0)
+    by_length = {}
+    for L in range(1, 15):
+        n = 3000 // L
+        by_length[str(L)] = [n, int((rng.random((n, L)) < 0.93).all(axis=1).sum())]
+    p = decision_reliability(by_length)
+    assert p == pytest.approx(0.93, abs=0.004)
+    sr = sum(ok for _, ok in by_length.values()) / sum(n for n, _ in by_length.values())
+    assert p > sr  # a per-decision number, not the task's
+    need = reliability_needed(by_length, 0.85)
+    assert sum(n * need ** int(L) for L, (n, _) in by_length.items()) / sum(n for n, _ in by_length.values()) == pytest.approx(0.85, abs=1e-6)
+    assert need > p  # 0.85 is above this SR
+    assert decision_reliability({"3": [5, 5]}) == 1.0 and decision_reliability({"3": [5, 0]}) == 0.0 and decision_reliability({}) is None
 
 
 def test_seed_agreement_counts_the_tasks_each_number_of_seeds_fails() -> None:

@@ -43,22 +43,24 @@ def failure_geometry(results: Iterable[TaskResult], scans: Iterable[str | Path] 
 
     - `target_lost`: the losing action, and the box centre before it (`edge`: outer fifth, `inner`);
     - `start_box`: tasks and successes by where the box stood at the task's start;
-    - `optimal_length`: tasks and successes by the exact expert's path length (how far the target was).
+    - `optimal_length`: tasks and successes by the exact expert's path length (how far the target was);
+    - `by_length`: [tasks, successes] at each such length, `done` counted (`decision_reliability` fits it).
     """
     scenes = scans if isinstance(scans, dict) else load_scenes(scans)
     lost_action: Counter[str] = Counter()
     lost_box: Counter[str] = Counter()
     start: dict[str, list[int]] = {}
     length: dict[str, list[int]] = {}
+    exact: dict[int, list[int]] = {}
     for r in results:
         scene = scenes[r.scene]
         cell = start.setdefault(_bin(box_centre_x(scene, r.start, r.target)), [0, 0])
         cell[0] += 1
         cell[1] += r.success
         label = next(f"{a}-{b}" if b < 10**9 else f"{a}+" for a, b in LENGTH_BINS if a <= max(r.optimal_length, 1) <= b)
-        cell = length.setdefault(label, [0, 0])
-        cell[0] += 1
-        cell[1] += r.success
+        for cell in (length.setdefault(label, [0, 0]), exact.setdefault(max(r.optimal_length, 1), [0, 0])):
+            cell[0] += 1
+            cell[1] += r.success
         if r.failure == "target_lost" and r.actions and len(r.path) >= 2:
             lost_action[r.actions[-1]] += 1
             lost_box[_bin(box_centre_x(scene, r.path[-2], r.target))] += 1
@@ -67,7 +69,52 @@ def failure_geometry(results: Iterable[TaskResult], scans: Iterable[str | Path] 
         "target_lost": {"by_action": dict(lost_action), "by_box_before": dict(lost_box)},
         "start_box": rates(start),
         "optimal_length": rates(length),
+        "by_length": {str(k): exact[k] for k in sorted(exact)},
     }
+
+
+def _lengths(by_length: dict[str, list[int]]) -> list[tuple[int, int, int]]:
+    return [(int(k), n, s) for k, (n, s) in by_length.items() if n]
+
+
+def decision_reliability(by_length: dict[str, list[int]]) -> float | None:
+    """The per-decision reliability p that best explains SR by task length as SR(L) = p^L: each of a task's
+    L decisions (the exact expert's count, `done` included) is survived with the same probability. The
+    maximum-likelihood p over every task (`failure_geometry`'s `by_length`); None without tasks.
+
+    Why this model: on every kept study the fitted p is nearly the same for short and long tasks, so one
+    number says how far a policy is from a goal SR on a split's lengths (`reliability_needed`), and the
+    train-to-test gap becomes the gap between two decision error rates."""
+    cells = _lengths(by_length)
+    if not cells:
+        return None
+    if all(s == n for _, n, s in cells):
+        return 1.0
+    if not any(s for _, _, s in cells):
+        return 0.0
+
+    def slope(p: float) -> float:  # d log-likelihood / dp, strictly decreasing in p
+        return sum(L * (s / p - (n - s) * p ** (L - 1) / (1 - p**L)) for L, n, s in cells)
+
+    lo, hi = 1e-9, 1 - 1e-12
+    for _ in range(200):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if slope(mid) > 0 else (lo, mid)
+    return (lo + hi) / 2
+
+
+def reliability_needed(by_length: dict[str, list[int]], sr: float) -> float | None:
+    """The per-decision reliability at which SR(L) = p^L averages to `sr` over these tasks' lengths: what a
+    policy would need on this split, under `decision_reliability`'s model, to reach `sr`."""
+    cells = _lengths(by_length)
+    if not cells or not 0 < sr < 1:
+        return None
+    total = sum(n for _, n, _ in cells)
+    lo, hi = 0.0, 1.0
+    for _ in range(100):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if sum(n * mid**L for L, n, _ in cells) / total < sr else (lo, mid)
+    return (lo + hi) / 2
 
 
 OFFSET_BINS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5001)  # the box centre's distance from the image's centre line

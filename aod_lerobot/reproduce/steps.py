@@ -272,9 +272,10 @@ def evaluate(out: Path, p: PlanSettings, spec: str, part: str, row: dict, seed: 
     if carried is not None:
         summary["memory_from"] = carried
     write_results(dest, summary, results)
-    # Where the failures happened (the move that lost the target, the box before it), while the per-task files exist.
-    scenes = load_scenes(scans) if part.removesuffix("_all") != "train" else None  # loaded once for both analyses
-    geometry = {"geometry": failure_geometry(results, scenes)} if scenes is not None else {}
+    # Where the failures happened (the move that lost the target, the box before it, SR by the task's length),
+    # while the per-task files exist; on the train scans too, whose per-decision reliability is the gap's other end.
+    scenes = load_scenes(scans)  # loaded once for both analyses
+    geometry = {"geometry": failure_geometry(results, scenes)}
     keep = ("sr", "spl", "apl", "adt", "tasks", "successes", "failures", "path_length_bins", "memory_share", "branch_share", "evaluated",
             "sr_first_quarter", "sr_last_quarter", "tasks_with_veto")  # fmt: skip
     return {**{k: summary[k] for k in keep}, "tasks_file": str((dest / "tasks.jsonl").relative_to(out)), "optimal_apl": _optimal_apl(results),

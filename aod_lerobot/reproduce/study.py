@@ -564,6 +564,102 @@ def measures_tables(s: Study, plan: Plan, seeds: list[int]) -> str:
     return "\n".join(out)
 
 
+def _by_length(plan: Plan, row: str, part: str, seeds: list[int]) -> list[dict]:
+    return [h for x in seeds if (h := ((_eval(plan, row, part, x) or {}).get("geometry") or {}).get("by_length"))]
+
+
+# The goals issue 26 sets per part, which `reliability_table` turns into the per-decision reliability they need.
+GOAL_SR = {"ke": 0.90, "ue": 0.85}
+
+
+def reliability_table(s: Study, plan: Plan, seeds: list[int]) -> str:
+    """Each row's per-decision reliability p per part (`eval.analysis.decision_reliability`: SR(L) = p^L fitted
+    over every task's optimal length L, `done` counted), mean ± std over the seeds whose records hold the
+    lengths; the SR that p predicts beside the measured one (how well the model holds); and the p that
+    each part's goal SR needs on its own tasks' lengths. "" when no record holds the lengths."""
+    from aod_lerobot.eval.analysis import decision_reliability, reliability_needed
+    from aod_lerobot.reproduce.report import mean_std
+
+    got = {(r.row, part): h for r in s.rows for part in r.parts if (h := _by_length(plan, r.row, part, seeds))}
+    if not got:
+        return ""
+    parts = [p for p in PARTS if any(k[1] == p for k in got)]
+
+    def predicted(h: dict) -> float:
+        p, n = decision_reliability(h), sum(c[0] for c in h.values())
+        return sum(c[0] * p ** int(k) for k, c in h.items()) / n
+
+    def measured_sr(h: dict) -> float:
+        return sum(c[1] for c in h.values()) / sum(c[0] for c in h.values())
+
+    lines = ["| row | seeds | " + " | ".join(f"p {q.upper() if q != 'train' else 'train scans'}" for q in parts)
+             + " | " + " | ".join(f"{q.upper()} SR: p's / measured" for q in parts if q != "train") + " |",
+             "|---|---|" + "---|" * (len(parts) + sum(q != "train" for q in parts))]  # fmt: skip
+    for r in s.rows:
+        if not any((r.row, q) in got for q in parts):
+            continue
+        n = max(len(got.get((r.row, q), [])) for q in parts)
+        cells = [mean_std([decision_reliability(h) for h in got.get((r.row, q), [])]) for q in parts]
+        cells += [f"{mean_std([predicted(h) for h in hs])} / {mean_std([measured_sr(h) for h in hs])}" if (hs := got.get((r.row, q))) else "-"
+                  for q in parts if q != "train"]  # fmt: skip
+        lines.append(f"| {r.row} | {n} | " + " | ".join(cells) + " |")
+    needs = []
+    for q, goal in GOAL_SR.items():
+        # The lengths are the task sequences' own (the same for every row of a seed); any row's will do.
+        hs = next((h for (_, part), h in got.items() if part == q), None)
+        if hs:
+            needs.append(f"{q.upper()} SR {goal:.2f} needs p ≥ {mean_std([reliability_needed(h, goal) for h in hs])}")
+    return ("Per-decision reliability (`eval.analysis.decision_reliability`: the p of SR(L) = p^L, fitted over every task's optimal "
+            "length L, `done` counted; seeds whose records hold the lengths). On these scans' lengths "
+            + "; ".join(needs) + ":\n\n" + "\n".join(lines) + "\n")  # fmt: skip
+
+
+def sr_by_length_figure(s: Study, plan: Plan, seeds: list[int], path: Path) -> str:
+    """SR against the task's optimal length per part (seeds pooled; lengths with at least 20 tasks), each row a
+    line, its fitted p^L dashed: whether one per-decision reliability explains short and long tasks alike."""
+    from aod_lerobot.eval.analysis import decision_reliability
+    from aod_lerobot.reproduce.report import save_plot
+
+    got = {(r.row, part): h for r in s.rows for part in r.parts if (h := _by_length(plan, r.row, part, seeds))}
+    if not got:
+        return ""
+    parts = [p for p in PARTS if any(k[1] == p for k in got)]
+    rows = [r.row for r in s.rows if any((r.row, q) in got for q in parts)]
+
+    def draw(plt):  # noqa: ANN001, ANN202
+        # The legend gets a panel of its own: inside the figure, so that the saved image keeps it.
+        fig, axes = plt.subplots(1, len(parts) + 1, figsize=(4.0 * len(parts) + 3.2, 4.4), squeeze=False,
+                                 gridspec_kw={"width_ratios": [4.0] * len(parts) + [3.2]})  # fmt: skip
+        axes[0][-1].axis("off")
+        colours = plt.get_cmap("tab20" if len(rows) > 10 else "tab10")
+        for ax, q in zip(axes[0][:-1], parts, strict=True):
+            for i, name in enumerate(rows):
+                if not (hs := got.get((name, q))):
+                    continue
+                pooled: dict[int, list[int]] = {}
+                for h in hs:
+                    for k, (n, ok) in h.items():
+                        c = pooled.setdefault(int(k), [0, 0])
+                        c[0] += n
+                        c[1] += ok
+                xs = sorted(k for k, (n, _) in pooled.items() if n >= 20)
+                colour = colours(i % colours.N)
+                ax.plot(xs, [pooled[k][1] / pooled[k][0] for k in xs], "o-", ms=3, lw=1, color=colour, label=textwrap.fill(name, 44))
+                p = statistics.mean(decision_reliability(h) for h in hs)
+                ax.plot(xs, [p**k for k in xs], "--", lw=0.8, color=colour)
+            ax.set_title({"train": "train scans", "ke": "KE", "ue": "UE"}[q])
+            ax.set_ylim(0, 1.02)
+            ax.xaxis.get_major_locator().set_params(integer=True)
+            ax.set_xlabel("optimal length L (decisions, done counted)")
+            ax.grid(alpha=0.3)
+        axes[0][0].set_ylabel("SR (seeds pooled); dashed: p^L")
+        handles, labels = max((ax.get_legend_handles_labels() for ax in axes[0][:-1]), key=lambda hl: len(hl[1]))
+        axes[0][-1].legend(handles, labels, fontsize=6.5, loc="center left", frameon=False)
+        return fig, axes
+
+    return save_plot(path, draw)
+
+
 def write_study_report(keep: Path, s: Study, plan: Plan, seeds: list[int], *, command: str, ran: Plan | None = None) -> Path:
     """`keep/REPORT.md`: the study's table, its provenance per seed and the validation curves of its `aod train` rows."""
     import time
@@ -605,6 +701,8 @@ def write_study_report(keep: Path, s: Study, plan: Plan, seeds: list[int], *, co
             *(["Behind the memory (against the policy each row wraps, on the same task sequences):\n", memo, ""] if memo else []),
             *([gauge_lines] if (gauge_lines := gauges_table(s, plan, seeds)) else []),
             *([measures] if (measures := measures_tables(s, plan, seeds)) else []),
+            *([reliability, sr_by_length_figure(s, plan, seeds, figures / "sr_by_length.png")]
+              if (reliability := reliability_table(s, plan, seeds)) else []),
             # A study of lerobot-train rows alone has no validation curve to draw.
             *(["Validation SR along training (the `aod train` rows; mean over seeds):\n", save_plot(figures / "validation_sr.png", draw)]
               if curves_of else [])]  # fmt: skip
