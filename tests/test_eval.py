@@ -198,6 +198,11 @@ def test_the_failure_analysis_accounts_for_every_task(which: str, synth_root: Pa
     assert sum(geo["target_lost"]["by_action"].values()) == lost == sum(geo["target_lost"]["by_box_before"].values())
     assert sum(c["sr"] * c["tasks"] for c in geo["start_box"].values()) == pytest.approx(summary["successes"])
     assert sum(n for n, _ in geo["by_length"].values()) == 40 and sum(ok for _, ok in geo["by_length"].values()) == summary["successes"]
+    # Every decision in one hazard cell (the target is in view before each), every fatal one counted once.
+    moves, dones = geo["move_hazard"], geo["done_hazard"]
+    assert sum(n for n, _ in moves.values()) + dones[0] == sum(len(r.actions) for r in results)
+    fatal = sum(summary["failures"].get(k, 0) for k in ("target_lost", "collision", "done_too_far"))
+    assert sum(f for _, f in moves.values()) + dones[1] == fatal and dones[1] == summary["failures"].get("done_too_far", 0)
     agent = LeRobotAgent(bc_checkpoint)
     by_box = action_probability_by_box(agent, [scan], n_states=60)
     assert sum(b["states"] for b in by_box.values()) == 60 and all(0 <= b["policy"] <= 1 and 0 <= b["expert"] <= 1 for b in by_box.values())

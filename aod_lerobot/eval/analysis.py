@@ -44,7 +44,10 @@ def failure_geometry(results: Iterable[TaskResult], scans: Iterable[str | Path] 
     - `target_lost`: the losing action, and the box centre before it (`edge`: outer fifth, `inner`);
     - `start_box`: tasks and successes by where the box stood at the task's start;
     - `optimal_length`: tasks and successes by the exact expert's path length (how far the target was);
-    - `by_length`: [tasks, successes] at each such length, `done` counted (`decision_reliability` fits it).
+    - `by_length`: [tasks, successes] at each such length, `done` counted (`decision_reliability` fits it);
+    - `move_hazard`: [moves, fatal moves] by the box centre's offset from the image's centre line before the
+      move (`OFFSET_BINS`; fatal: it lost the target or collided), and `done_hazard`: [dones, dones too far].
+      Every decision counted, not only the failures': where each decision is riskiest, in any home.
     """
     scenes = scans if isinstance(scans, dict) else load_scenes(scans)
     lost_action: Counter[str] = Counter()
@@ -52,8 +55,19 @@ def failure_geometry(results: Iterable[TaskResult], scans: Iterable[str | Path] 
     start: dict[str, list[int]] = {}
     length: dict[str, list[int]] = {}
     exact: dict[int, list[int]] = {}
+    moves: dict[str, list[int]] = {}
+    dones = [0, 0]
     for r in results:
         scene = scenes[r.scene]
+        for i, action in enumerate(r.actions):
+            fatal = i == len(r.actions) - 1 and r.failure in ("target_lost", "collision", "done_too_far")
+            if action == "done":
+                dones[0] += 1
+                dones[1] += fatal
+            elif i < len(r.path) and (x := box_centre_x(scene, r.path[i], r.target)) is not None:
+                cell = moves.setdefault(offset_bin(x), [0, 0])
+                cell[0] += 1
+                cell[1] += fatal
         cell = start.setdefault(_bin(box_centre_x(scene, r.start, r.target)), [0, 0])
         cell[0] += 1
         cell[1] += r.success
@@ -70,6 +84,8 @@ def failure_geometry(results: Iterable[TaskResult], scans: Iterable[str | Path] 
         "start_box": rates(start),
         "optimal_length": rates(length),
         "by_length": {str(k): exact[k] for k in sorted(exact)},
+        "move_hazard": {k: moves[k] for k in sorted(moves)},
+        "done_hazard": dones,
     }
 
 
@@ -118,6 +134,12 @@ def reliability_needed(by_length: dict[str, list[int]], sr: float) -> float | No
 
 
 OFFSET_BINS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5001)  # the box centre's distance from the image's centre line
+
+
+def offset_bin(x: float) -> str:
+    """The `OFFSET_BINS` label ("0.3-0.4") of a box centre at `x` (a fraction of the image width)."""
+    b = max(i for i, lo in enumerate(OFFSET_BINS[:-1]) if abs(x - 0.5) >= lo)
+    return f"{OFFSET_BINS[b]:.1f}-{min(OFFSET_BINS[b + 1], 0.5):.1f}"
 
 
 def _policy_at(agent: object, scans: Iterable[str | Path], pick: Callable, seed: int) -> Iterator[tuple]:

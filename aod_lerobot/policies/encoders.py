@@ -390,6 +390,20 @@ def outcome_head(n_in: int, hidden: int, n_moves: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, n_moves))
 
 
+class DoneFromDistance(nn.Module):
+    """The `done` logit from the target's distance and its flag alone (`observation.state[DISTANCE]`, as the
+    policy reads it): a task ends within the goal distance whatever the home looks like, so nothing of the
+    train homes' appearance can move where the policy stops. Small, since it learns one threshold."""
+
+    def __init__(self, hidden: int = 16) -> None:
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(2, hidden), nn.ReLU(), nn.Linear(hidden, 1))
+
+    def forward(self, distance: Tensor) -> Tensor:
+        """(..., 2) distance and flag -> (..., 1) logit."""
+        return self.net(distance)
+
+
 # Below any logit a head gives, as the feasible-action mask's fill: a vetoed move is never the argmax, and
 # its probability under a categorical is 0 without the infinities that break log-probabilities.
 VETOED = -1e9

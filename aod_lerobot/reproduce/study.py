@@ -609,9 +609,37 @@ def reliability_table(s: Study, plan: Plan, seeds: list[int]) -> str:
         hs = next((h for (_, part), h in got.items() if part == q), None)
         if hs:
             needs.append(f"{q.upper()} SR {goal:.2f} needs p ≥ {mean_std([reliability_needed(h, goal) for h in hs])}")
-    return ("Per-decision reliability (`eval.analysis.decision_reliability`: the p of SR(L) = p^L, fitted over every task's optimal "
+    text = ("Per-decision reliability (`eval.analysis.decision_reliability`: the p of SR(L) = p^L, fitted over every task's optimal "
             "length L, `done` counted; seeds whose records hold the lengths). On these scans' lengths "
             + "; ".join(needs) + ":\n\n" + "\n".join(lines) + "\n")  # fmt: skip
+    return text + hazard_table(s, plan, seeds)
+
+
+def hazard_table(s: Study, plan: Plan, seeds: list[int]) -> str:
+    """Fatal moves per 100 by the box centre's offset from the image's centre line before the move, and `done`s
+    too far per 100, per row and part (seeds pooled; `failure_geometry`'s `move_hazard`, `done_hazard`): where
+    the decisions that end tasks are, against every decision taken there. "" when no record holds them."""
+    got = {}
+    for r in s.rows:
+        for q in r.parts:
+            geos = [g for x in seeds if "move_hazard" in (g := (_eval(plan, r.row, q, x) or {}).get("geometry") or {})]
+            if geos:
+                got[(r.row, q)] = geos
+    if not got:
+        return ""
+    bins = sorted({b for geos in got.values() for g in geos for b in g["move_hazard"]})
+    lines = ["| row | part | seeds | " + " | ".join(f"offset {b}" for b in bins) + " | done too far |", "|---|---|---|" + "---|" * (len(bins) + 1)]
+
+    def rate(cells: list[list[int]]) -> str:
+        n = sum(c[0] for c in cells)
+        return f"{100 * sum(c[1] for c in cells) / n:.1f} ({n:,})" if n else "-"
+
+    for (row, q), geos in got.items():
+        cells = [rate([g["move_hazard"][b] for g in geos if b in g["move_hazard"]]) for b in bins] + [rate([g["done_hazard"] for g in geos])]
+        lines.append(f"| {row} | {q.upper() if q != 'train' else 'train scans'} | {len(geos)} | " + " | ".join(cells) + " |")
+    return ("\nWhere the fatal decisions are (`failure_geometry`'s hazards; seeds pooled): per 100 moves taken with the box centre at "
+            "that offset from the image's centre line (0.5: the edge), the moves that lost the target or collided, and per 100 `done`s "
+            "those too far; in brackets the decisions taken:\n\n" + "\n".join(lines) + "\n")  # fmt: skip
 
 
 def sr_by_length_figure(s: Study, plan: Plan, seeds: list[int], path: Path) -> str:

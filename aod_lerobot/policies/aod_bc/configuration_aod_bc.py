@@ -52,7 +52,8 @@ class AODBCConfig(PreTrainedConfig):
     the crop is the only view). `optimal_set_loss` trains on every action the exact expert
     finds optimal at the frame (`observation.optimal_actions`, `aod dataset export --optimal-actions`):
     the loss is -log of the probability the policy puts on that set, so ties need not be broken the
-    trajectory's way; that column is a label, never an input. `move_outcome_loss` adds a head, trained
+    trajectory's way; that column is a label, never an input. `done_from_distance` takes the `done` logit
+    from a small head on the distance and its flag alone (`DoneFromDistance`), the task's own criterion. `move_outcome_loss` adds a head, trained
     and never read at decision time, that predicts for each move whether the target stays in view
     (`observation.move_outcomes`, `aod dataset export --move-outcomes`): its gradient asks the encoder
     for the geometry that decides it, in every move's case, not only the expert's. `move_outcome_veto=P`
@@ -85,6 +86,10 @@ class AODBCConfig(PreTrainedConfig):
     # > 0 (with that head): at decision time a move the head gives less than this probability of keeping the
     # target in view is taken only when it says so of every move; 0: the head never decides
     move_outcome_veto: float = ranged(0.0, UNIT)
+    # true: the `done` logit comes from a small head on the target's distance and its flag alone, not from the
+    # head over every input: a task ends within the goal distance in any home, and the full head's done,
+    # read through the image, stops at 1.0-1.1 m in unseen homes (issue 26's per-decision hazards)
+    done_from_distance: bool = False
     use_pose: bool = False
     use_distance: bool = True  # the target's distance from depth (observation.state[14:16]); false: the paper's inputs
     use_identity: bool = False  # an embedding of the target's identity (the task string's instance)
@@ -133,6 +138,8 @@ class AODBCConfig(PreTrainedConfig):
             raise ConfigFieldError("--policy.mirror reflects the view, and the scan-frame pose (--policy.use_pose=true) has no reflection")
         if 0 < self.target_crop < 4:
             raise ConfigFieldError(f"--policy.target_crop must be 0 (off) or at least 4 pixels, got {self.target_crop}")
+        if self.done_from_distance and not self.use_distance:
+            raise ConfigFieldError("--policy.done_from_distance reads the target's distance: it needs --policy.use_distance=true")
         if self.move_outcome_veto and not self.move_outcome_loss:
             raise ConfigFieldError("--policy.move_outcome_veto is the outcome head's: it needs --policy.move_outcome_loss > 0 (the head trained)")
         GFEConfig(self.gfe_n_step, self.gfe_time_unit, self.gfe_tau)  # fails early on a bad setting

@@ -10,13 +10,22 @@ from lerobot.configs import NormalizationMode
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor, nn
 
-from aod_lerobot.avdb.scene import MOVES
-from aod_lerobot.avdb.state import BOX, OBS_MOVE_OUTCOMES, OBS_OPTIMAL, STATE_DIM, state_inputs
+from aod_lerobot.avdb.scene import ACTIONS, MOVES
+from aod_lerobot.avdb.state import BOX, DISTANCE, OBS_MOVE_OUTCOMES, OBS_OPTIMAL, STATE_DIM, state_inputs
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.policies.aod_bc.configuration_aod_bc import AODBCConfig
 from aod_lerobot.policies.augmentation import mirror, random_shift
 from aod_lerobot.policies.checks import check_dataset
-from aod_lerobot.policies.encoders import TargetCrop, TargetIdentity, box_mask, build_policy_encoder, outcome_head, target_ids, veto_losing_moves
+from aod_lerobot.policies.encoders import (
+    DoneFromDistance,
+    TargetCrop,
+    TargetIdentity,
+    box_mask,
+    build_policy_encoder,
+    outcome_head,
+    target_ids,
+    veto_losing_moves,
+)
 from aod_lerobot.policies.saved import LoadsFromOwnFolder
 
 OBS_IMAGE = "observation.image"
@@ -24,6 +33,8 @@ OBS_STATE = "observation.state"
 OBS_CMG = "observation.cmg"  # the CMG's graph feature (GFE), present for BC-G
 OBS_IMAGE_FEATURES = "observation.view_features"
 ACTION = "action"
+
+DONE = ACTIONS.index("done")
 
 
 def last_frame(x: Tensor, ndim: int) -> Tensor:
@@ -104,6 +115,7 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
         )  # fmt: skip
         # Trained beside the head on the same features; it decides only with `move_outcome_veto` (`_vetoed`).
         self.outcome_head = outcome_head(fused, config.hidden_dim, len(MOVES)) if config.move_outcome_loss else None
+        self.done_head = DoneFromDistance() if config.done_from_distance else None
         self.reset()
 
     def get_optim_params(self) -> dict:
@@ -160,7 +172,15 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
 
     def _head(self, frames: Tensor, past_actions: Tensor | None, batch: dict[str, Tensor]) -> Tensor:
         """frames (B, h + 1, F) oldest first, past_actions (B, h, n_actions) -> logits."""
-        return self.head(self._fused(frames, past_actions, batch))
+        return self._scores(self._fused(frames, past_actions, batch), batch)
+
+    def _scores(self, fused: Tensor, batch: dict[str, Tensor]) -> Tensor:
+        """The head's logits of `fused`; with `done_from_distance`, `done`'s from the batch's last frame's distance."""
+        logits = self.head(fused)
+        if self.done_head is None:
+            return logits
+        done = self.done_head(last_frame(batch[OBS_STATE], 2)[..., DISTANCE])
+        return torch.cat([logits[..., :DONE], done, logits[..., DONE + 1 :]], dim=-1)
 
     def _fused(self, frames: Tensor, past_actions: Tensor | None, batch: dict[str, Tensor]) -> Tensor:
         """What the head reads: the frames, past actions, CMG feature and identity side by side."""
@@ -176,7 +196,7 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
     def logits(self, batch: dict[str, Tensor]) -> Tensor:
         """Logits of the batch's last frame; with `history`, the batch holds windows (lerobot's delta
         indices) and the padded past (before the episode's start) reads as zeros."""
-        return self.head(self.fused_features(batch))
+        return self._scores(self.fused_features(batch), batch)
 
     def fused_features(self, batch: dict[str, Tensor]) -> Tensor:
         """What the head reads for the batch's last frame (`logits` is the head of it)."""
@@ -200,7 +220,7 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
             which = torch.rand(state.shape[0], device=state.device) < 0.5
             batch = mirror(batch, which, self.state_mean, self.state_std)
         fused = self.fused_features(batch)
-        logits = self.head(fused)
+        logits = self._scores(fused, batch)
         target = batch[ACTION].long().reshape(logits.shape[0], -1)[:, -1]
         pick = logits.argmax(-1)
         stats = {"accuracy": (pick == target).float().mean().item()}
@@ -243,7 +263,7 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
         h = self.config.history
         if h == 0:
             fused = self.fused_features(batch)
-            return self._vetoed(self.head(fused), fused)
+            return self._vetoed(self._scores(fused, batch), fused)
         current = self.frame_features(batch)  # (B, F)
         b = current.shape[0]
         past = list(self._frames)
@@ -252,7 +272,7 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
         zeros = torch.zeros(b, self.config.n_actions)
         actions = torch.stack([zeros] * (h - len(acts)) + acts, dim=1)
         fused = self._fused(frames, actions, batch)
-        scores = self._vetoed(self.head(fused), fused)
+        scores = self._vetoed(self._scores(fused, batch), fused)
         self._frames.append(current)
         self._actions.append(F.one_hot(scores.argmax(-1), self.config.n_actions).float())
         return scores

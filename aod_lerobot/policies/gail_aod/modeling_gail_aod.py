@@ -296,7 +296,8 @@ def start_as_bc(policy: GAILAODPolicy, folder: str | Path) -> None:
     bc = AODBCPolicy.from_pretrained(folder)
     c, bcc = policy.config, bc.config
     wanted = {"history": (bcc.history, 0), "use_image": (bcc.use_image, True), "CMG input": (bc.cmg_mlp is not None, False),
-              "target_crop": (getattr(bcc, "target_crop", 0), 0), "move outcome head": (bc.outcome_head is not None, bool(c.move_outcome_head)),
+              "target_crop": (getattr(bcc, "target_crop", 0), 0),
+              "done_from_distance": (bcc.done_from_distance, False), "move outcome head": (bc.outcome_head is not None, bool(c.move_outcome_head)),
               "use_pose": (bcc.use_pose, c.use_pose), "use_distance": (bcc.use_distance, c.use_distance), "use_identity": (bcc.use_identity, c.use_identity),
               "state_feature_dim": (bcc.state_feature_dim, c.state_embed_dim), "hidden_dim": (bcc.hidden_dim, c.head_hidden_dim),
               "image_feature_dim": (bcc.image_feature_dim, c.image_feature_dim), "encoder": (bcc.encoder, c.encoder)}  # fmt: skip
