@@ -307,14 +307,17 @@ def test_tiny_study_every_kind_of_row_kept_and_extended(tmp_path: Path) -> None:
     assert 0 < measures["decisions"]["ke"]["move"]["states"] <= 5 and 0.0 <= measures["decisions"]["ke"]["move"]["accuracy"] <= 1.0
     assert not (keep / "steps" / "seed0" / "measures" / "GAIL-AOD_from_BC.json").exists()  # measured: aod_bc rows alone
     assert (
-        set(bc["geometry"]) == {"target_lost", "start_box", "optimal_length", "by_length"}
+        set(bc["geometry"]) == {"target_lost", "start_box", "optimal_length", "by_length", "move_hazard", "done_hazard"}
         and sum(v["tasks"] for v in bc["geometry"]["start_box"].values()) == 6
     )
     train = json.loads((keep / "steps" / "seed0" / "eval" / "BC" / "train.json").read_text())["result"]
     assert sum(n for n, _ in train["geometry"]["by_length"].values()) == train["tasks"]  # the train scans too: the gap's other end
     assert sum(ok for _, ok in train["geometry"]["by_length"].values()) == train["successes"]
     assert (
-        "Per-decision reliability" in text and "| BC | 1 | " in text.split("Per-decision reliability")[1] and (keep / "figures" / "sr_by_length.png").exists()
+        "Per-decision reliability" in text
+        and "| BC | 1 | " in text.split("Per-decision reliability")[1]
+        and "| BC | UE | 1 | " in text.split("Where the fatal decisions")[1]
+        and (keep / "figures" / "sr_by_length.png").exists()
     )
     accuracy = text.split("Per-decision accuracy against the exact expert")[1]
     assert "| BC | 1 | " in accuracy and "| BC + depth + optimal set | 1 | " in accuracy and "| BC | ue | " in accuracy.split("P(forward)")[1]
