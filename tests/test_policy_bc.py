@@ -492,19 +492,22 @@ def test_the_move_outcome_label_is_the_scans_graph_and_trains_a_head_never_read(
         make_policy(AODBCConfig(device="cpu", move_outcome_loss=1.0), ds_meta=LeRobotDataset("local/aod_bc_test", root=bc_dataset).meta)
 
 
-def test_done_from_distance_reads_the_distance_alone_and_learns_the_goal_threshold(bc_dataset: Path, tmp_path: Path) -> None:
-    """`done_from_distance`: the `done` logit moves with the target's distance and with nothing else the policy
-    reads (image, box, moves), the move logits stay the full head's, a few hundred updates on the dataset put
-    P(done) above 1/2 within the goal distance and below it well beyond, it saves and loads, it needs the
-    distance, and gail_aod refuses to start as such a BC (its generator has no such head)."""
+def test_done_from_distance_gates_done_on_the_distance_alone_and_learns_the_goal_threshold(bc_dataset: Path, tmp_path: Path) -> None:
+    """`done_from_distance`: the scores are the log-probabilities of a gate on the target's distance (in metres)
+    followed by the full head's moves; P(done) moves with the distance and with nothing else the policy reads
+    (image, box, moves), never stops while the distance is unknown, its loss is the gate's binary cross-entropy
+    plus the moves' cross-entropy, a few hundred updates put the threshold where the expert stops, and it saves
+    and loads; it needs the distance, and gail_aod refuses to start as such a BC (its generator has no gate)."""
     from types import SimpleNamespace
 
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.policies.factory import make_policy, make_pre_post_processors
 
     from aod_lerobot.avdb.state import DISTANCE
-    from aod_lerobot.errors import ConfigFieldError
+    from aod_lerobot.errors import AODInputError, ConfigFieldError
     from aod_lerobot.policies.aod_bc.modeling_aod_bc import DONE, AODBCPolicy
+    from aod_lerobot.policies.gail_aod.configuration_gail_aod import GAILAODConfig
+    from aod_lerobot.policies.gail_aod.modeling_gail_aod import start_as_bc
 
     ds = LeRobotDataset("local/aod_bc_test", root=bc_dataset)
     cfg = AODBCConfig(device="cpu", dropout=0.0, done_from_distance=True)
@@ -513,16 +516,17 @@ def test_done_from_distance_reads_the_distance_alone_and_learns_the_goal_thresho
     loader = torch.utils.data.DataLoader(ds, batch_size=64, shuffle=True, generator=torch.Generator().manual_seed(0))
     batch = pre(next(iter(loader)))
     policy.eval()
-    logits = policy.logits(batch)
+    scores = policy.logits(batch)
+    torch.testing.assert_close(scores.logsumexp(-1), torch.zeros(64))  # log-probabilities
     other = {**batch, "observation.image": torch.rand_like(batch["observation.image"])}
     state = batch["observation.state"].clone()
     state[:, :10] = torch.randn_like(state[:, :10])  # the box and the moves
     other["observation.state"] = state
-    torch.testing.assert_close(policy.logits(other)[:, DONE], logits[:, DONE])
-    assert not torch.allclose(policy.logits(other)[:, :DONE], logits[:, :DONE])  # the moves read everything
-    nearer = batch["observation.state"].clone()
-    nearer[:, DISTANCE.start] -= 1.0
-    assert not torch.allclose(policy.logits({**batch, "observation.state": nearer})[:, DONE], logits[:, DONE])
+    torch.testing.assert_close(policy.logits(other)[:, DONE], scores[:, DONE])
+    assert not torch.allclose(policy.logits(other)[:, :DONE], scores[:, :DONE])  # the moves read everything
+    label = batch["action"].long().reshape(-1)
+    loss, _ = policy.forward(batch)
+    torch.testing.assert_close(loss, torch.nn.functional.nll_loss(scores, label))
 
     policy.train()
     optim = torch.optim.Adam(policy.parameters(), lr=3e-3)
@@ -532,24 +536,20 @@ def test_done_from_distance_reads_the_distance_alone_and_learns_the_goal_thresho
         loss.backward()
         optim.step()
     policy.eval()
-    stats = ds.meta.stats["observation.state"]
-    mean, std = (torch.as_tensor(stats[k], dtype=torch.float32)[DISTANCE] for k in ("mean", "std"))
 
-    def p_done(metres: float) -> float:
-        x = (torch.tensor([metres, 1.0]) - mean) / (std + 1e-8)
-        return torch.sigmoid(policy.done_head(x)).item()
+    def p_done(metres: float, known: float = 1.0) -> float:
+        return torch.sigmoid(policy.done_head(torch.tensor([metres, known]))).item()
 
-    assert p_done(0.6) > p_done(1.6) and p_done(2.5) < 0.5  # far: never done, whatever the home looks like
+    raw_state = ds.hf_dataset.with_format("numpy")["observation.state"]
+    stops = np.asarray(ds.hf_dataset.with_format("numpy")["action"]).reshape(-1) == DONE
+    d = np.asarray(raw_state)[:, DISTANCE.start]
+    assert p_done(float(d[stops].max()) - 0.1) > 0.5 > p_done(float(d[~stops & (d > 0)].min()) + 0.5)  # the expert's threshold, learned
+    assert p_done(0.1, known=0.0) < 1e-6  # no stop while the distance is unknown
     policy.save_pretrained(tmp_path / "saved")
     again = AODBCPolicy.from_pretrained(tmp_path / "saved")
     torch.testing.assert_close(again.logits(batch), policy.logits(batch))
     with pytest.raises(ConfigFieldError, match="use_distance"):
         AODBCConfig(device="cpu", done_from_distance=True, use_distance=False)
-
-    from aod_lerobot.errors import AODInputError
-    from aod_lerobot.policies.gail_aod.configuration_gail_aod import GAILAODConfig
-    from aod_lerobot.policies.gail_aod.modeling_gail_aod import start_as_bc
-
     generator = SimpleNamespace(config=GAILAODConfig(device="cpu", use_distance=True, actor_reads_frame=True))  # what the check reads
     with pytest.raises(AODInputError, match="done_from_distance True"):
         start_as_bc(generator, tmp_path / "saved")

@@ -20,9 +20,11 @@ processors, torchrl rollouts, per-image feature caches) feeds the backbone the s
 from __future__ import annotations
 
 import hashlib
+import math
 from pathlib import Path
 
 import torch
+import torch.nn.functional as F  # noqa: N812
 from torch import Tensor, nn
 
 from aod_lerobot.avdb.instances import AVDB_INSTANCES
@@ -391,17 +393,33 @@ def outcome_head(n_in: int, hidden: int, n_moves: int) -> nn.Sequential:
 
 
 class DoneFromDistance(nn.Module):
-    """The `done` logit from the target's distance and its flag alone (`observation.state[DISTANCE]`, as the
-    policy reads it): a task ends within the goal distance whatever the home looks like, so nothing of the
-    train homes' appearance can move where the policy stops. Small, since it learns one threshold."""
+    """Whether to stop, from the target's distance and its flag alone (`observation.state[DISTANCE]` in metres,
+    the task's own measure): the logit s (tau - d), a learned threshold tau and sharpness s, and no stop while
+    the distance is unknown. A task ends within the goal distance whatever the home looks like, so nothing of
+    the train homes' appearance can move where the policy stops; one threshold, because the expert's labels
+    are one (done exactly where d <= the goal distance)."""
 
-    def __init__(self, hidden: int = 16) -> None:
+    UNKNOWN = 20.0  # the logit while the distance is unknown (its flag 0): never a stop, however sharp the threshold
+
+    def __init__(self, tau: float = 1.0, sharpness: float = 10.0) -> None:
         super().__init__()
-        self.net = nn.Sequential(nn.Linear(2, hidden), nn.ReLU(), nn.Linear(hidden, 1))
+        self.tau = nn.Parameter(torch.tensor(float(tau)))
+        self.log_sharpness = nn.Parameter(torch.tensor(math.log(sharpness)))
 
     def forward(self, distance: Tensor) -> Tensor:
-        """(..., 2) distance and flag -> (..., 1) logit."""
-        return self.net(distance)
+        """(..., 2) distance in metres and its flag -> (..., 1) logit that the task is done."""
+        d, known = distance[..., :1], distance[..., 1:2]
+        return known * self.log_sharpness.exp() * (self.tau - d) - self.UNKNOWN * (1.0 - known)
+
+
+def with_done_gate(logits: Tensor, done: Tensor, done_index: int) -> Tensor:
+    """The log-probabilities of a policy that first decides `done` (probability sigmoid(done)) and otherwise
+    picks a move from `logits`' moves: log sigmoid(done) for done, log(1 - sigmoid(done)) + log softmax over
+    the moves for each move. Their cross-entropy is the gate's binary cross-entropy plus the moves' own on
+    the frames where the label is a move; their argmax stops only where the gate says so (ties aside), so
+    the moves' scale, which an unseen home changes, never decides whether to stop."""
+    moves = torch.cat([logits[..., :done_index], logits[..., done_index + 1 :]], dim=-1).log_softmax(-1) + F.logsigmoid(-done)
+    return torch.cat([moves[..., :done_index], F.logsigmoid(done), moves[..., done_index:]], dim=-1)
 
 
 # Below any logit a head gives, as the feasible-action mask's fill: a vetoed move is never the argmax, and

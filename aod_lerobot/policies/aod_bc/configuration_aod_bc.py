@@ -52,8 +52,9 @@ class AODBCConfig(PreTrainedConfig):
     the crop is the only view). `optimal_set_loss` trains on every action the exact expert
     finds optimal at the frame (`observation.optimal_actions`, `aod dataset export --optimal-actions`):
     the loss is -log of the probability the policy puts on that set, so ties need not be broken the
-    trajectory's way; that column is a label, never an input. `done_from_distance` takes the `done` logit
-    from a small head on the distance and its flag alone (`DoneFromDistance`), the task's own criterion. `move_outcome_loss` adds a head, trained
+    trajectory's way; that column is a label, never an input. `done_from_distance` decides `done` first, by a
+    learned threshold on the distance alone (`encoders.DoneFromDistance`, `with_done_gate`), and the move
+    after it from the full head: the task's own criterion, read the same in any home. `move_outcome_loss` adds a head, trained
     and never read at decision time, that predicts for each move whether the target stays in view
     (`observation.move_outcomes`, `aod dataset export --move-outcomes`): its gradient asks the encoder
     for the geometry that decides it, in every move's case, not only the expert's. `move_outcome_veto=P`
@@ -86,8 +87,8 @@ class AODBCConfig(PreTrainedConfig):
     # > 0 (with that head): at decision time a move the head gives less than this probability of keeping the
     # target in view is taken only when it says so of every move; 0: the head never decides
     move_outcome_veto: float = ranged(0.0, UNIT)
-    # true: the `done` logit comes from a small head on the target's distance and its flag alone, not from the
-    # head over every input: a task ends within the goal distance in any home, and the full head's done,
+    # true: whether to stop is a learned threshold on the target's distance alone (a gate before the moves),
+    # not the full head's done: a task ends within the goal distance in any home, and the full head's done,
     # read through the image, stops at 1.0-1.1 m in unseen homes (issue 26's per-decision hazards)
     done_from_distance: bool = False
     use_pose: bool = False

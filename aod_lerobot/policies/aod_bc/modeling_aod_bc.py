@@ -25,6 +25,7 @@ from aod_lerobot.policies.encoders import (
     outcome_head,
     target_ids,
     veto_losing_moves,
+    with_done_gate,
 )
 from aod_lerobot.policies.saved import LoadsFromOwnFolder
 
@@ -115,7 +116,14 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
         )  # fmt: skip
         # Trained beside the head on the same features; it decides only with `move_outcome_veto` (`_vetoed`).
         self.outcome_head = outcome_head(fused, config.hidden_dim, len(MOVES)) if config.move_outcome_loss else None
-        self.done_head = DoneFromDistance() if config.done_from_distance else None
+        self.done_head = None
+        if config.done_from_distance:
+            # The gate reads the distance in metres, as the task defines the goal: it keeps the statistics
+            # that undo the preprocessor's normalisation, and starts its threshold at the data's mean distance.
+            mean, std = state_statistics(config, dataset_meta)
+            self.register_buffer("distance_mean", mean[DISTANCE].clone())
+            self.register_buffer("distance_std", std[DISTANCE].clone())
+            self.done_head = DoneFromDistance(tau=float(mean[DISTANCE.start]) or 1.0)
         self.reset()
 
     def get_optim_params(self) -> dict:
@@ -175,12 +183,13 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
         return self._scores(self._fused(frames, past_actions, batch), batch)
 
     def _scores(self, fused: Tensor, batch: dict[str, Tensor]) -> Tensor:
-        """The head's logits of `fused`; with `done_from_distance`, `done`'s from the batch's last frame's distance."""
+        """The head's logits of `fused`; with `done_from_distance`, the log-probabilities of the distance's gate on
+        `done` and, past it, the head's moves (`encoders.with_done_gate`)."""
         logits = self.head(fused)
         if self.done_head is None:
             return logits
-        done = self.done_head(last_frame(batch[OBS_STATE], 2)[..., DISTANCE])
-        return torch.cat([logits[..., :DONE], done, logits[..., DONE + 1 :]], dim=-1)
+        distance = last_frame(batch[OBS_STATE], 2)[..., DISTANCE] * self.distance_std + self.distance_mean
+        return with_done_gate(logits, self.done_head(distance), DONE)
 
     def _fused(self, frames: Tensor, past_actions: Tensor | None, batch: dict[str, Tensor]) -> Tensor:
         """What the head reads: the frames, past actions, CMG feature and identity side by side."""
