@@ -433,6 +433,59 @@ def test_a_generator_started_as_a_bc_with_an_outcome_head_keeps_it_and_vetoes_as
         plain.step(dict(batch))
 
 
+def test_a_generator_started_as_a_bc_with_the_done_gate_keeps_it_and_scores_as_that_bc(
+    gail_dataset: Path, bc_checkpoint: Path, synth_root: Path, tmp_path: Path
+) -> None:  # fmt: skip
+    """`init_from_bc` naming a BC with `done_from_distance` hands its gate over (both read the distance in
+    metres): the generator's scores are that BC's log-probabilities, in its lerobot step and its torchrl
+    rollout alike, the gate trains in the adversarial phase, and a generator told otherwise is refused."""
+    import shutil
+
+    from lerobot.policies.factory import make_policy
+    from lerobot.processor import PolicyProcessorPipeline
+
+    from aod_lerobot.avdb.state import DISTANCE
+    from aod_lerobot.errors import AODInputError
+    from aod_lerobot.eval.agents import LeRobotAgent
+    from aod_lerobot.policies.encoders import DoneFromDistance
+
+    # The test's BC given a gate (stopping within 1.2 m) and saved: its normaliser's statistics undo the distance's.
+    folder = tmp_path / "bc_gate"
+    shutil.copytree(bc_checkpoint, folder)
+    bc = LeRobotAgent(folder)
+    pre = PolicyProcessorPipeline.from_pretrained(folder, config_filename="policy_preprocessor.json")
+    norm = next(s for s in pre.steps if getattr(s, "stats", None) and "observation.state" in s.stats)
+    bc.policy.config.done_from_distance = True
+    bc.policy.register_buffer("distance_mean", torch.as_tensor(norm.stats["observation.state"]["mean"], dtype=torch.float32)[DISTANCE].clone())
+    bc.policy.register_buffer("distance_std", torch.as_tensor(norm.stats["observation.state"]["std"], dtype=torch.float32)[DISTANCE] + norm.eps)
+    bc.policy.done_head = DoneFromDistance(tau=1.2, sharpness=30.0)
+    bc.policy.save_pretrained(folder)
+    bc = LeRobotAgent(folder)
+    kw = {"use_cmg_feature": False, "actor_reads_frame": True, "init_from_bc": str(folder)}
+    policy = make_policy(GAILAODConfig(device="cpu", lstm_hidden_size=32, **kw), ds_meta=_meta(gail_dataset)).eval()
+    assert policy.config.done_from_distance is True and policy.actor.done_gate is not None
+    assert all(p.requires_grad for p in policy.actor.done_gate.parameters())
+    frames, batch = _frames(gail_dataset, 40)
+    with torch.no_grad():
+        want = bc.policy.logits(bc.pre(dict(batch)))
+        policy.reset()
+        got = policy.step(dict(batch))
+    torch.testing.assert_close(got, want, atol=1e-4, rtol=1e-4)
+    torch.testing.assert_close(got.logsumexp(-1), torch.zeros(40), atol=1e-5, rtol=0)  # log-probabilities
+    td, _ = _rollout(policy, synth_root, 12)
+    starts, logits = td["is_init"].squeeze(-1), []
+    with torch.no_grad():
+        for t in range(len(td)):
+            if starts[t]:
+                policy.reset()
+            logits.append(policy.step({k: td[t][k][None] for k in ("observation.image", "observation.state")})[0])
+    torch.testing.assert_close(td["logits"], torch.stack(logits), atol=1e-5, rtol=1e-5)
+    with pytest.raises(AODInputError, match=r"done_from_distance True \(gail_aod needs False\)"):
+        make_policy(GAILAODConfig(device="cpu", lstm_hidden_size=32, done_from_distance=False, **kw), ds_meta=_meta(gail_dataset))
+    with pytest.raises(AODInputError, match="done_from_distance reads the target's distance"):
+        GAILAODConfig(done_from_distance=True, use_distance=False)
+
+
 def test_init_from_bc_starts_as_that_bc_and_trains_through_torchrl(gail_dataset: Path, bc_checkpoint: Path, synth_root: Path, tmp_path: Path) -> None:
     """The generator built with `init_from_bc` computes the BC's logits (its normaliser folded into the
     state embedding, the LSTM's columns at zero), keeps them through save/load, and the torchrl

@@ -10,7 +10,7 @@ from lerobot.configs import NormalizationMode
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor, nn
 
-from aod_lerobot.avdb.scene import ACTIONS, MOVES
+from aod_lerobot.avdb.scene import DONE, MOVES
 from aod_lerobot.avdb.state import BOX, DISTANCE, OBS_MOVE_OUTCOMES, OBS_OPTIMAL, STATE_DIM, state_inputs
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.policies.aod_bc.configuration_aod_bc import AODBCConfig
@@ -34,8 +34,6 @@ OBS_STATE = "observation.state"
 OBS_CMG = "observation.cmg"  # the CMG's graph feature (GFE), present for BC-G
 OBS_IMAGE_FEATURES = "observation.view_features"
 ACTION = "action"
-
-DONE = ACTIONS.index("done")
 
 
 def last_frame(x: Tensor, ndim: int) -> Tensor:

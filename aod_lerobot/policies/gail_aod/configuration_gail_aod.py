@@ -69,6 +69,9 @@ class GAILAODConfig(PreTrainedConfig):
       that head gives less than P of keeping the target in view to the mask's -1e9, unless that holds for
       every move: in the rollouts of `aod train gail` as at evaluation, so the phase trains the policy it
       evaluates. It can be set on a saved generator at evaluation too (a study `eval` row's `policy_config`).
+    - `done_from_distance` (None: that BC's setting, else False): decide `done` first by a learned threshold
+      on the target's distance alone, the moves after it (`aod_bc`'s gate, `encoders.with_done_gate`); a
+      generator started as a BC with the gate takes it over (trainable) and must have it.
 
     Optimisation of the adversarial phase (`aod train gail`) uses Adam at `optimizer_lr` (3e-4, the
     paper's) for generator and discriminator; the rest of its hyper-parameters live in the training
@@ -107,6 +110,8 @@ class GAILAODConfig(PreTrainedConfig):
     # that `init_from_bc` names has one (trained with move_outcome_loss > 0); False without a BC.
     move_outcome_head: bool | None = None
     move_outcome_veto: float = ranged(0.0, UNIT)
+    # The done gate on the distance (aod_bc's done_from_distance). None until __post_init__: the BC's setting.
+    done_from_distance: bool | None = None
     gfe_n_step: int = ranged(3, NON_NEGATIVE_INT)
     gfe_time_unit: str = "task"
     gfe_tau: float = ranged(50.0, DECAY)
@@ -142,6 +147,10 @@ class GAILAODConfig(PreTrainedConfig):
             self.use_distance = bool(_bc_setting(self.init_from_bc, "use_distance", True)) if self.init_from_bc else True
         if self.move_outcome_head is None:
             self.move_outcome_head = bool(_bc_setting(self.init_from_bc, "move_outcome_loss", 0.0)) if self.init_from_bc else False
+        if self.done_from_distance is None:
+            self.done_from_distance = bool(_bc_setting(self.init_from_bc, "done_from_distance", False)) if self.init_from_bc else False
+        if self.done_from_distance and not self.use_distance:
+            raise AODInputError("gail_aod: --policy.done_from_distance reads the target's distance: it needs --policy.use_distance=true")
         if self.move_outcome_head and not self.init_from_bc:
             raise AODInputError("gail_aod: --policy.move_outcome_head is the head of the BC the generator starts as: it needs --policy.init_from_bc")
         if self.move_outcome_veto and not self.move_outcome_head:

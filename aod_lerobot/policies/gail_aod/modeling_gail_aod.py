@@ -23,12 +23,23 @@ import torch.nn.functional as F  # noqa: N812
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor, nn
 
-from aod_lerobot.avdb.scene import MOVES
+from aod_lerobot.avdb.scene import DONE, MOVES
 from aod_lerobot.avdb.state import BOX, DISTANCE, FEASIBLE, state_inputs
 from aod_lerobot.cmg.features import GFE_DIM
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.policies.checks import check_dataset
-from aod_lerobot.policies.encoders import VETOED, ObservationFusion, build_policy_encoder, mlp, outcome_head, select_from_logits, target_ids, veto_losing_moves
+from aod_lerobot.policies.encoders import (
+    VETOED,
+    DoneFromDistance,
+    ObservationFusion,
+    build_policy_encoder,
+    mlp,
+    outcome_head,
+    select_from_logits,
+    target_ids,
+    veto_losing_moves,
+    with_done_gate,
+)
 from aod_lerobot.policies.gail_aod.configuration_gail_aod import OBS_CMG, OBS_IMAGE, OBS_IMAGE_FEATURES, OBS_STATE, GAILAODConfig
 from aod_lerobot.policies.saved import LoadsFromOwnFolder
 
@@ -85,15 +96,20 @@ class ActorHead(nn.Module):
     """Logits over the 7 actions; optionally moves the feasible-action mask forbids are never chosen, and
     (with `outcomes` and `move_outcome_veto`) moves expected to lose the target neither."""
 
-    def __init__(self, n_in: int, hidden: int, n_actions: int, mask_infeasible: bool, outcomes: MoveOutcomes | None = None) -> None:
+    def __init__(self, n_in: int, hidden: int, n_actions: int, mask_infeasible: bool, outcomes: MoveOutcomes | None = None,
+                 done_gate: DoneFromDistance | None = None) -> None:  # fmt: skip
         super().__init__()
         self.net = mlp(n_in, hidden, n_actions)
         self.mask_infeasible = mask_infeasible
         self.outcomes = outcomes
+        self.done_gate = done_gate
 
     def forward(self, features: Tensor, state: Tensor, veto: bool = True) -> Tensor:
-        """`veto=False`: the scores the behaviour-cloning loss trains, before the decision rule."""
+        """`veto=False`: the scores the behaviour-cloning loss trains, before the decision rule. `state` is raw
+        (metres for the distance the done gate reads)."""
         logits = self.net(features)
+        if self.done_gate is not None:
+            logits = with_done_gate(logits, self.done_gate(state[..., DISTANCE]), DONE)
         if self.mask_infeasible:
             blocked = state[..., FEASIBLE] < 0.5
             blocked = torch.cat([blocked, torch.zeros_like(blocked[..., :1])], dim=-1)  # done is always possible
@@ -149,7 +165,8 @@ class GAILAODPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
         frame_dim = img_dim + config.state_embed_dim + identity_dim
         n = config.lstm_hidden_size + (frame_dim if config.actor_reads_frame else 0) + cmg_dim
         outcomes = MoveOutcomes(config.lstm_hidden_size, frame_dim, config.head_hidden_dim, len(MOVES), config) if config.move_outcome_head else None
-        self.actor = ActorHead(n, config.head_hidden_dim, config.n_actions, config.mask_infeasible_actions, outcomes)
+        gate = DoneFromDistance() if config.done_from_distance else None
+        self.actor = ActorHead(n, config.head_hidden_dim, config.n_actions, config.mask_infeasible_actions, outcomes, gate)
         self.critic = CriticHead(n, config.head_hidden_dim)
         self.register_buffer("transition_index", torch.tensor(TRANSITION_STATE, dtype=torch.long), persistent=False)
         if config.discriminator_input == "transition":
@@ -297,7 +314,8 @@ def start_as_bc(policy: GAILAODPolicy, folder: str | Path) -> None:
     c, bcc = policy.config, bc.config
     wanted = {"history": (bcc.history, 0), "use_image": (bcc.use_image, True), "CMG input": (bc.cmg_mlp is not None, False),
               "target_crop": (getattr(bcc, "target_crop", 0), 0),
-              "done_from_distance": (bcc.done_from_distance, False), "move outcome head": (bc.outcome_head is not None, bool(c.move_outcome_head)),
+              "done_from_distance": (bcc.done_from_distance, bool(c.done_from_distance)),
+              "move outcome head": (bc.outcome_head is not None, bool(c.move_outcome_head)),
               "use_pose": (bcc.use_pose, c.use_pose), "use_distance": (bcc.use_distance, c.use_distance), "use_identity": (bcc.use_identity, c.use_identity),
               "state_feature_dim": (bcc.state_feature_dim, c.state_embed_dim), "hidden_dim": (bcc.hidden_dim, c.head_hidden_dim),
               "image_feature_dim": (bcc.image_feature_dim, c.image_feature_dim), "encoder": (bcc.encoder, c.encoder)}  # fmt: skip
@@ -331,6 +349,8 @@ def start_as_bc(policy: GAILAODPolicy, folder: str | Path) -> None:
         mine.load_state_dict(theirs.state_dict())
     if bc.outcome_head is not None:  # it read the BC's features, which are N's frame columns
         policy.actor.outcomes.net.load_state_dict(bc.outcome_head.state_dict())
+    if bc.done_head is not None:  # both read the distance in metres: the gate carries over as it is
+        policy.actor.done_gate.load_state_dict(bc.done_head.state_dict())
 
 
 def onehot(action: Tensor, n: int) -> Tensor:
