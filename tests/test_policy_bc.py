@@ -545,6 +545,20 @@ def test_done_from_distance_gates_done_on_the_distance_alone_and_learns_the_goal
     d = np.asarray(raw_state)[:, DISTANCE.start]
     assert p_done(float(d[stops].max()) - 0.1) > 0.5 > p_done(float(d[~stops & (d > 0)].min()) + 0.5)  # the expert's threshold, learned
     assert p_done(0.1, known=0.0) < 1e-6  # no stop while the distance is unknown
+    # The outcome head's veto acts among the moves: a vetoed forward's share goes to the other moves, not to the stop.
+    from aod_lerobot.avdb.scene import MOVES
+    from aod_lerobot.policies.encoders import outcome_head
+
+    policy.outcome_head = outcome_head(policy.head[0].in_features, policy.config.hidden_dim, len(MOVES))
+    with torch.no_grad():
+        policy.outcome_head[-1].weight.zero_()
+        policy.outcome_head[-1].bias.copy_(torch.tensor([-9.0, 9.0, 9.0, 9.0, 9.0, 9.0]))  # forward alone loses the target
+    policy.config.move_outcome_veto = 0.5
+    vetoed, free = policy.action_scores(batch), policy.logits(batch)
+    assert (vetoed[:, MOVES.index("forward")] < -1e8).all()
+    torch.testing.assert_close(vetoed[:, DONE], free[:, DONE])
+    torch.testing.assert_close(vetoed.logsumexp(-1), torch.zeros(64))
+    policy.config.move_outcome_veto, policy.outcome_head = 0.0, None
     policy.save_pretrained(tmp_path / "saved")
     again = AODBCPolicy.from_pretrained(tmp_path / "saved")
     torch.testing.assert_close(again.logits(batch), policy.logits(batch))

@@ -180,10 +180,14 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
         """frames (B, h + 1, F) oldest first, past_actions (B, h, n_actions) -> logits."""
         return self._scores(self._fused(frames, past_actions, batch), batch)
 
-    def _scores(self, fused: Tensor, batch: dict[str, Tensor]) -> Tensor:
-        """The head's logits of `fused`; with `done_from_distance`, the log-probabilities of the distance's gate on
-        `done` and, past it, the head's moves (`encoders.with_done_gate`)."""
+    def _scores(self, fused: Tensor, batch: dict[str, Tensor], veto: bool = False) -> Tensor:
+        """The head's logits of `fused`, with `veto` its outcome head's veto (`_vetoed`); with `done_from_distance`,
+        the log-probabilities of the distance's gate on `done` and, past it, the head's moves (`encoders.with_done_gate`).
+        The veto acts among the moves, before the gate: a vetoed move hands its share to the other moves, never
+        to a stop the gate did not choose."""
         logits = self.head(fused)
+        if veto:
+            logits = self._vetoed(logits, fused)
         if self.done_head is None:
             return logits
         distance = last_frame(batch[OBS_STATE], 2)[..., DISTANCE] * self.distance_std + self.distance_mean
@@ -270,7 +274,7 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
         h = self.config.history
         if h == 0:
             fused = self.fused_features(batch)
-            return self._vetoed(self._scores(fused, batch), fused)
+            return self._scores(fused, batch, veto=True)
         current = self.frame_features(batch)  # (B, F)
         b = current.shape[0]
         past = list(self._frames)
@@ -279,7 +283,7 @@ class AODBCPolicy(LoadsFromOwnFolder, PreTrainedPolicy):
         zeros = torch.zeros(b, self.config.n_actions)
         actions = torch.stack([zeros] * (h - len(acts)) + acts, dim=1)
         fused = self._fused(frames, actions, batch)
-        scores = self._vetoed(self._scores(fused, batch), fused)
+        scores = self._scores(fused, batch, veto=True)
         self._frames.append(current)
         self._actions.append(F.one_hot(scores.argmax(-1), self.config.n_actions).float())
         return scores

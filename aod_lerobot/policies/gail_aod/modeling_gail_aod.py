@@ -108,14 +108,14 @@ class ActorHead(nn.Module):
         """`veto=False`: the scores the behaviour-cloning loss trains, before the decision rule. `state` is raw
         (metres for the distance the done gate reads)."""
         logits = self.net(features)
-        if self.done_gate is not None:
-            logits = with_done_gate(logits, self.done_gate(state[..., DISTANCE]), DONE)
         if self.mask_infeasible:
             blocked = state[..., FEASIBLE] < 0.5
             blocked = torch.cat([blocked, torch.zeros_like(blocked[..., :1])], dim=-1)  # done is always possible
             logits = logits.masked_fill(blocked, VETOED)
         if veto and self.outcomes is not None:
             logits = self.outcomes.veto(features, logits)
+        if self.done_gate is not None:  # after the moves' mask and veto: what they take away goes to other moves
+            logits = with_done_gate(logits, self.done_gate(state[..., DISTANCE]), DONE)
         return logits
 
 
