@@ -416,8 +416,9 @@ def with_done_gate(logits: Tensor, done: Tensor, done_index: int) -> Tensor:
     """The log-probabilities of a policy that first decides `done` (probability sigmoid(done)) and otherwise
     picks a move from `logits`' moves: log sigmoid(done) for done, log(1 - sigmoid(done)) + log softmax over
     the moves for each move. Their cross-entropy is the gate's binary cross-entropy plus the moves' own on
-    the frames where the label is a move; their argmax stops only where the gate says so (ties aside), so
-    the moves' scale, which an unseen home changes, never decides whether to stop."""
+    the frames where the label is a move. Their argmax stops where sigmoid(done) outweighs the best move's
+    share of the rest: off a sharp threshold's few centimetres that is the gate's answer alone, so the moves'
+    scale, which an unseen home changes, does not decide whether to stop."""
     moves = torch.cat([logits[..., :done_index], logits[..., done_index + 1 :]], dim=-1).log_softmax(-1) + F.logsigmoid(-done)
     return torch.cat([moves[..., :done_index], F.logsigmoid(done), moves[..., done_index:]], dim=-1)
 
