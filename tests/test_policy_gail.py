@@ -59,6 +59,18 @@ def _rollout(policy, synth_root: Path, steps: int):  # noqa: ANN001, ANN202
         return env.rollout(steps, actor, break_when_any_done=False)[0], actor
 
 
+def _assert_rollout_logits_are_the_steps(policy, synth_root: Path) -> None:  # noqa: ANN001
+    """A torchrl rollout's logits equal the lerobot step's on the same observations, the state reset at each task's start."""
+    td, _ = _rollout(policy, synth_root, 12)
+    starts, logits = td["is_init"].squeeze(-1), []
+    with torch.no_grad():
+        for t in range(len(td)):
+            if starts[t]:
+                policy.reset()
+            logits.append(policy.step({k: td[t][k][None] for k in ("observation.image", "observation.state")})[0])
+    torch.testing.assert_close(td["logits"], torch.stack(logits), atol=1e-5, rtol=1e-5)
+
+
 def _train(args: list[str], out: Path) -> Path:
     """`aod train gail` in this process, on home 1 scan 1 of the test split."""
     from aod_lerobot.cli import main
@@ -472,14 +484,7 @@ def test_a_generator_started_as_a_bc_with_the_done_gate_keeps_it_and_scores_as_t
         got = policy.step(dict(batch))
     torch.testing.assert_close(got, want, atol=1e-4, rtol=1e-4)
     torch.testing.assert_close(got.logsumexp(-1), torch.zeros(40), atol=1e-5, rtol=0)  # log-probabilities
-    td, _ = _rollout(policy, synth_root, 12)
-    starts, logits = td["is_init"].squeeze(-1), []
-    with torch.no_grad():
-        for t in range(len(td)):
-            if starts[t]:
-                policy.reset()
-            logits.append(policy.step({k: td[t][k][None] for k in ("observation.image", "observation.state")})[0])
-    torch.testing.assert_close(td["logits"], torch.stack(logits), atol=1e-5, rtol=1e-5)
+    _assert_rollout_logits_are_the_steps(policy, synth_root)
     with pytest.raises(AODInputError, match=r"done_from_distance True \(gail_aod needs False\)"):
         make_policy(GAILAODConfig(device="cpu", lstm_hidden_size=32, done_from_distance=False, **kw), ds_meta=_meta(gail_dataset))
     with pytest.raises(AODInputError, match="done_from_distance reads the target's distance"):
@@ -519,14 +524,7 @@ def test_init_from_bc_starts_as_that_bc_and_trains_through_torchrl(gail_dataset:
     with torch.no_grad():
         torch.testing.assert_close(again.step(dict(batch)), want, atol=1e-4, rtol=1e-4)
     # The torchrl modules read the frame's stream too: rollout logits = step logits.
-    td, _ = _rollout(policy, synth_root, 12)
-    starts, logits = td["is_init"].squeeze(-1), []
-    with torch.no_grad():
-        for t in range(len(td)):
-            if starts[t]:
-                policy.reset()
-            logits.append(policy.step({k: td[t][k][None] for k in ("observation.image", "observation.state")})[0])
-    torch.testing.assert_close(td["logits"], torch.stack(logits), atol=1e-5, rtol=1e-5)
+    _assert_rollout_logits_are_the_steps(policy, synth_root)
     with pytest.raises(AODInputError, match="actor_reads_frame"):
         GAILAODConfig(init_from_bc=str(bc_checkpoint))
     with pytest.raises(AODInputError, match="takes its encoder from that folder"):
