@@ -59,6 +59,18 @@ def _rollout(policy, synth_root: Path, steps: int):  # noqa: ANN001, ANN202
         return env.rollout(steps, actor, break_when_any_done=False)[0], actor
 
 
+def _scores_as_the_bc(bc, policy, root: Path):  # noqa: ANN001, ANN202
+    """A generator started as `bc` (a `LeRobotAgent`) scores the dataset's first 40 frames as that BC: the batch, the
+    BC's scores and the generator's."""
+    _, batch = _frames(root, 40)
+    with torch.no_grad():
+        want = bc.policy.logits(bc.pre(dict(batch)))
+        policy.reset()
+        got = policy.step(dict(batch))
+    torch.testing.assert_close(got, want, atol=1e-4, rtol=1e-4)
+    return batch, want, got
+
+
 def _assert_rollout_logits_are_the_steps(policy, synth_root: Path) -> None:  # noqa: ANN001
     """A torchrl rollout's logits equal the lerobot step's on the same observations, the state reset at each task's start."""
     td, _ = _rollout(policy, synth_root, 12)
@@ -477,12 +489,7 @@ def test_a_generator_started_as_a_bc_with_the_done_gate_keeps_it_and_scores_as_t
     policy = make_policy(GAILAODConfig(device="cpu", lstm_hidden_size=32, **kw), ds_meta=_meta(gail_dataset)).eval()
     assert policy.config.done_from_distance is True and policy.actor.done_gate is not None
     assert all(p.requires_grad for p in policy.actor.done_gate.parameters())
-    frames, batch = _frames(gail_dataset, 40)
-    with torch.no_grad():
-        want = bc.policy.logits(bc.pre(dict(batch)))
-        policy.reset()
-        got = policy.step(dict(batch))
-    torch.testing.assert_close(got, want, atol=1e-4, rtol=1e-4)
+    batch, want, got = _scores_as_the_bc(bc, policy, gail_dataset)
     torch.testing.assert_close(got.logsumexp(-1), torch.zeros(40), atol=1e-5, rtol=0)  # log-probabilities
     _assert_rollout_logits_are_the_steps(policy, synth_root)
     with pytest.raises(AODInputError, match=r"done_from_distance True \(gail_aod needs False\)"):
@@ -513,12 +520,7 @@ def test_init_from_bc_starts_as_that_bc_and_trains_through_torchrl(gail_dataset:
     assert GAILAODConfig().use_distance is True and GAILAODConfig(use_distance=False).use_distance is False
     with pytest.raises(AODInputError, match="use_distance True .gail_aod needs False."):
         make_policy(GAILAODConfig(device="cpu", lstm_hidden_size=32, use_distance=False, **kw), ds_meta=_meta(gail_dataset))
-    frames, batch = _frames(gail_dataset, 40)
-    with torch.no_grad():
-        want = bc.policy.logits(bc.pre(dict(batch)))
-        policy.reset()
-        got = policy.step(dict(batch))
-    torch.testing.assert_close(got, want, atol=1e-4, rtol=1e-4)
+    batch, want, got = _scores_as_the_bc(bc, policy, gail_dataset)
     policy.save_pretrained(tmp_path / "p")
     again = GAILAODPolicy.from_pretrained(tmp_path / "p").eval()
     with torch.no_grad():
