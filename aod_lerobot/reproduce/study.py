@@ -553,7 +553,7 @@ def measures_tables(s: Study, plan: Plan, seeds: list[int]) -> str:
     lines = ["| row | part | seeds | target_lost | lost by forward | the box in the outer fifth before the move |", "|---|---|---|---|---|---|"]
     for row in s.rows:
         for part in (p for p in row.parts if p != "train"):
-            lost = [g["target_lost"] for x in seeds if (g := (_eval(plan, row.row, part, x) or {}).get("geometry"))]
+            lost = _geometry(plan, row.row, part, seeds, "target_lost")
             n = sum(sum(x["by_action"].values()) for x in lost)
             if n:
                 fwd, edge = sum(x["by_action"].get("forward", 0) for x in lost), sum(x["by_box_before"].get("edge", 0) for x in lost)
@@ -564,8 +564,14 @@ def measures_tables(s: Study, plan: Plan, seeds: list[int]) -> str:
     return "\n".join(out)
 
 
+def _geometry(plan: Plan, row: str, part: str, seeds: list[int], key: str | None) -> list:
+    """`failure_geometry`'s `key` (None: the whole geometry) of each seed whose eval record of `row` on `part` holds it."""
+    geos = [g for x in seeds if (g := (_eval(plan, row, part, x) or {}).get("geometry"))]
+    return geos if key is None else [v for g in geos if (v := g.get(key))]
+
+
 def _by_length(plan: Plan, row: str, part: str, seeds: list[int]) -> list[dict]:
-    return [h for x in seeds if (h := ((_eval(plan, row, part, x) or {}).get("geometry") or {}).get("by_length"))]
+    return _geometry(plan, row, part, seeds, "by_length")
 
 
 # The goals issue 26 sets per part, which `reliability_table` turns into the per-decision reliability they need.
@@ -622,7 +628,8 @@ def hazard_table(s: Study, plan: Plan, seeds: list[int]) -> str:
     got = {}
     for r in s.rows:
         for q in r.parts:
-            geos = [g for x in seeds if "move_hazard" in (g := (_eval(plan, r.row, q, x) or {}).get("geometry") or {})]
+            # Whole geometries: a policy that only ever stops has an empty move_hazard beside its done_hazard.
+            geos = [g for g in _geometry(plan, r.row, q, seeds, None) if "done_hazard" in g]
             if geos:
                 got[(r.row, q)] = geos
     if not got:
