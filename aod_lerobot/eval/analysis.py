@@ -136,10 +136,17 @@ def reliability_needed(by_length: dict[str, list[int]], sr: float) -> float | No
 OFFSET_BINS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5001)  # the box centre's distance from the image's centre line
 
 
+OFFSET_LABELS = tuple(f"{lo:.1f}-{min(hi, 0.5):.1f}" for lo, hi in zip(OFFSET_BINS, OFFSET_BINS[1:], strict=False))
+
+
+def offset_index(x: float) -> int:
+    """The `OFFSET_BINS` bin of a box centre at `x` (a fraction of the image width); `OFFSET_LABELS` names it."""
+    return max(i for i, lo in enumerate(OFFSET_BINS[:-1]) if abs(x - 0.5) >= lo)
+
+
 def offset_bin(x: float) -> str:
-    """The `OFFSET_BINS` label ("0.3-0.4") of a box centre at `x` (a fraction of the image width)."""
-    b = max(i for i, lo in enumerate(OFFSET_BINS[:-1]) if abs(x - 0.5) >= lo)
-    return f"{OFFSET_BINS[b]:.1f}-{min(OFFSET_BINS[b + 1], 0.5):.1f}"
+    """The `OFFSET_LABELS` label ("0.3-0.4") of a box centre at `x`."""
+    return OFFSET_LABELS[offset_index(x)]
 
 
 def _policy_at(agent: object, scans: Iterable[str | Path], pick: Callable, seed: int) -> Iterator[tuple]:
@@ -193,13 +200,8 @@ def action_probability_by_box(agent: object, scans: Iterable[str | Path], *, act
     for scene, task, start, logits, optimal in _policy_at(agent, scans, starts, seed):
         x = box_centre_x(scene, start, task.target)
         if x is not None:
-            b = int(np.searchsorted(OFFSET_BINS, abs(x - 0.5), side="right") - 1)
-            sums[b] += (1, torch.softmax(logits, -1)[a].item(), optimal[a])
-    return {
-        f"{lo:.1f}-{min(hi, 0.5):.1f}": {"states": int(n), "policy": float(s / n), "expert": float(e / n)}
-        for (lo, hi), (n, s, e) in zip(zip(OFFSET_BINS, OFFSET_BINS[1:], strict=False), sums, strict=True)
-        if n
-    }
+            sums[offset_index(x)] += (1, torch.softmax(logits, -1)[a].item(), optimal[a])
+    return {label: {"states": int(n), "policy": float(s / n), "expert": float(e / n)} for label, (n, s, e) in zip(OFFSET_LABELS, sums, strict=True) if n}
 
 
 def decision_accuracy(agent: object, scans: Iterable[str | Path], *, n_states: int = 400, seed: int = 0) -> dict:
