@@ -464,7 +464,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--resolution", type=_resolution, default=DemoConfig.resolution, help="WxH the policies see")
     demo.add_argument("--train-steps", type=COUNT.arg(), default=DemoConfig.train_steps, help="lerobot-train steps of the BC baseline")
     demo.add_argument("--paper-inputs", action="store_true",
-                      help="the policies read the paper's inputs alone (image, box, feasible moves), not the target's distance from depth as well")  # fmt: skip
+                      help="the policies read the paper's inputs alone (image, box, feasible moves), not the target's distance from depth as well, and "
+                           "decide done with the moves, not first from that distance")  # fmt: skip
     demo.add_argument("--gail-start", choices=GAIL_STARTS, default=DemoConfig.gail_start,
                       help="GAIL-AOD's generator starts as the BC (bc: --policy.init_from_bc) or fresh on its encoder (scratch)")  # fmt: skip
     demo.add_argument("--gail-warm-steps", type=NON_NEGATIVE_INT.arg(), default=DemoConfig.gail_warm_steps,

@@ -37,8 +37,9 @@ class DemoConfig:
     # BENCHMARKS.md has what longer runs and the paper's LSTM of 1024 give.
     resolution: tuple[int, int] = (80, 45)  # chosen by the resolution study in BENCHMARKS.md
     train_steps: int = 2000  # lerobot-train steps of aod_bc
-    # The policies read the target's distance from depth beside the paper's inputs (aod_bc's and gail_aod's
-    # default: it is what lifts SR in unseen homes, BENCHMARKS.md issue 26); false: the paper's inputs alone.
+    # The policies read the target's distance from depth beside the paper's inputs, and decide done first from
+    # it (aod_bc's and gail_aod's defaults: what lifts SR in unseen homes, BENCHMARKS.md issue 26); false: the
+    # paper's inputs and its one head alone.
     use_distance: bool = True
     batch_size: int = 64
     # GAIL-AOD's generator starts as the BC ("bc": `--policy.init_from_bc`, the LSTM's and GFE's columns at
@@ -183,8 +184,9 @@ def _trained(run: Path, recipe: dict, cmd: list[str], log: Path, what: str) -> P
 
 
 def _train_bc(cfg: DemoConfig, dataset_root: Path) -> Path:
+    # aod_bc's done gate is on wherever it reads the distance: a BC trained before that default is not reused.
     recipe = {"dataset": _read_recipe(dataset_root), "steps": cfg.train_steps, "batch_size": cfg.batch_size, "seed": cfg.seed,
-              "use_distance": cfg.use_distance}  # fmt: skip
+              "use_distance": cfg.use_distance, "done_from_distance": cfg.use_distance}  # fmt: skip
     cmd = lerobot_train_command("aod_bc", dataset_root, "local/aod_optimal_demo", cfg.out / "bc", cfg.train_steps, cfg.batch_size, cfg.seed,
                                 ["--policy.use_cmg_feature=false", f"--policy.use_distance={str(cfg.use_distance).lower()}"])  # fmt: skip
     return _trained(cfg.out / "bc", recipe, cmd, cfg.out / "bc_train.log", "training BC (stock lerobot-train)")

@@ -97,7 +97,7 @@ def test_batched_done_rules(bc_dataset: Path, synth_root: Path) -> None:
 
     ds = LeRobotDataset("local/aod_bc_test", root=bc_dataset)
     torch.manual_seed(0)
-    cfg = AODBCConfig(device="cpu", dropout=0.0)
+    cfg = AODBCConfig(device="cpu", dropout=0.0, done_from_distance=False)  # done from the head alone
     policy = make_policy(cfg, ds_meta=ds.meta)
     with torch.no_grad():
         policy.head[-1].bias[DONE] += 3.0  # done, unless the inputs push hard the other way

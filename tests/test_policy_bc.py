@@ -450,7 +450,7 @@ def test_the_move_outcome_label_is_the_scans_graph_and_trains_a_head_never_read(
         nxt = tasks.scene.pointers[tasks.scene.index[name]]
         np.testing.assert_array_equal(flags[k], [float(j >= 0 and in_view[j]) for j in nxt])
 
-    cfg = AODBCConfig(device="cpu", dropout=0.0, move_outcome_loss=0.5)
+    cfg = AODBCConfig(device="cpu", dropout=0.0, move_outcome_loss=0.5, done_from_distance=False)  # the veto beside done: the gate's own test
     policy = make_policy(cfg, ds_meta=ds.meta)
     assert OBS_MOVE_OUTCOMES not in cfg.input_features  # a label, not an input
     pre, _ = make_pre_post_processors(cfg, dataset_stats=ds.meta.stats)
@@ -567,6 +567,37 @@ def test_done_from_distance_gates_done_on_the_distance_alone_and_learns_the_goal
     generator = SimpleNamespace(config=GAILAODConfig(device="cpu", use_distance=True, actor_reads_frame=True))  # what the check reads
     with pytest.raises(AODInputError, match="done_from_distance True"):
         start_as_bc(generator, tmp_path / "saved")
+
+
+def test_the_done_gate_is_on_wherever_the_distance_is_read_and_a_folder_saved_before_it_loads_without(bc_dataset: Path, tmp_path: Path) -> None:
+    """`done_from_distance`'s default follows `use_distance`; a saved folder whose config.json predates the
+    field loads as the gate-less policy it was, by `from_pretrained` and by lerobot's `--policy.path` route."""
+    import json
+
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.factory import make_policy
+
+    from aod_lerobot.policies.aod_bc.modeling_aod_bc import AODBCPolicy
+
+    assert AODBCConfig().done_from_distance is True
+    assert AODBCConfig(use_distance=False).done_from_distance is False
+    assert AODBCConfig(done_from_distance=False).done_from_distance is False
+    ds = LeRobotDataset("local/aod_bc_test", root=bc_dataset)
+    old = make_policy(AODBCConfig(device="cpu", dropout=0.0, done_from_distance=False), ds_meta=ds.meta).eval()
+    assert old.done_head is None
+    old.save_pretrained(tmp_path / "old")
+    path = tmp_path / "old" / "config.json"
+    saved = json.loads(path.read_text())
+    del saved["done_from_distance"]
+    path.write_text(json.dumps(saved))
+    assert PreTrainedConfig.from_pretrained(tmp_path / "old").done_from_distance is True  # what the default alone gives
+    again = AODBCPolicy.from_pretrained(tmp_path / "old")
+    assert again.config.done_from_distance is False and again.done_head is None
+    via_path = AODBCPolicy.from_pretrained(tmp_path / "old", config=PreTrainedConfig.from_pretrained(tmp_path / "old"))
+    assert via_path.done_head is None
+    for a, b in zip(again.state_dict().values(), old.state_dict().values(), strict=True):
+        torch.testing.assert_close(a, b)
 
 
 def test_the_target_crop_reads_the_pixels_around_the_box_and_nowhere_else(bc_dataset: Path, synth_root: Path, tmp_path: Path) -> None:

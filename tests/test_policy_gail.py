@@ -429,7 +429,8 @@ def test_a_generator_started_as_a_bc_with_an_outcome_head_keeps_it_and_vetoes_as
     assert (want[:, forward] == VETOED).all() and (got[:, forward] == VETOED).all()
     torch.testing.assert_close(got.argmax(-1), want.argmax(-1))
     keep = [i for i in range(got.shape[-1]) if i != forward]
-    torch.testing.assert_close(got[:, keep], free[:, keep])
+    torch.testing.assert_close(got[:, keep], want[:, keep], atol=1e-4, rtol=1e-4)
+    torch.testing.assert_close(got[:, -1], free[:, -1])  # the stop is the gate's (or done's own logit), never a vetoed move's share
     # The rollout's actor is the same head: the veto holds in training as at evaluation.
     td, _ = _rollout(policy, synth_root, 12)
     assert (td["logits"][:, forward] == VETOED).all() and (td["action"].argmax(-1) != forward).all()
@@ -515,7 +516,8 @@ def test_init_from_bc_starts_as_that_bc_and_trains_through_torchrl(gail_dataset:
     assert policy.config.use_distance is True  # the BC's inputs (aod_bc's default reads the distance)
     paper_bc = tmp_path / "paper_bc"  # a BC of the paper's inputs: the generator started as it reads those
     paper_bc.mkdir()
-    (paper_bc / "config.json").write_text(json.dumps({**json.loads((bc_checkpoint / "config.json").read_text()), "use_distance": False}))
+    paper = {**json.loads((bc_checkpoint / "config.json").read_text()), "use_distance": False, "done_from_distance": False}
+    (paper_bc / "config.json").write_text(json.dumps(paper))
     assert GAILAODConfig(actor_reads_frame=True, init_from_bc=str(paper_bc)).use_distance is False
     assert GAILAODConfig().use_distance is True and GAILAODConfig(use_distance=False).use_distance is False
     with pytest.raises(AODInputError, match="use_distance True .gail_aod needs False."):

@@ -451,10 +451,10 @@ def _last(flags: list[str], name: str) -> str | None:
 
 
 def test_kept_rows_read_the_paper_inputs_unless_their_flags_say_otherwise(tmp_path: Path) -> None:
-    """The policies' default reads the target's distance (issue 26): every BC and GAIL-AOD of the reproduction
-    pins the paper's inputs, so a seed kept before that default means what a seed kept after it does; a study
-    row reads the distance only when its flags ask, and a generator started as a BC adds no flag of its own
-    (it takes the BC's, `GAILAODConfig.use_distance`)."""
+    """The policies' default reads the target's distance and decides done first from it (issue 26): every BC
+    and GAIL-AOD of the reproduction pins the paper's inputs and head, so a seed kept before those defaults
+    means what a seed kept after them does; a study row reads the distance, or gates done on it, only when its
+    flags ask, and a generator started as a BC adds no flag of its own (it takes the BC's, `GAILAODConfig`)."""
     plan = build_plan(tmp_path / "tiny", load_profile("tiny"), [0])
     trained = {n: st.fn for n, st in plan.steps.items() if st.fn.func.__name__ in ("lerobot_train", "aod_train")}
     bcs = {n: fn.args[6] for n, fn in trained.items() if fn.func.__name__ == "lerobot_train"}
@@ -462,6 +462,7 @@ def test_kept_rows_read_the_paper_inputs_unless_their_flags_say_otherwise(tmp_pa
     assert set(bcs) == {"seed0/bc", "seed0/bcg"} and len(gails) >= 4
     for name, flags in {**bcs, **gails}.items():
         assert _last(flags, "--policy.use_distance") == "false", name
+        assert _last(flags, "--policy.done_from_distance") == "false", name  # the paper's one head, not the done gate
     study = load_plan_file("tiny_study")
     plan = build_study_plan(tmp_path / "study", study, [0])
     for row in (r for r in study.rows if r.train in ("bc", "gail")):
@@ -469,6 +470,7 @@ def test_kept_rows_read_the_paper_inputs_unless_their_flags_say_otherwise(tmp_pa
         asked = _last(list(row.flags), "--policy.use_distance")
         if row.train == "bc":
             assert _last(step.fn.args[6], "--policy.use_distance") == (asked or "false"), row.row
+            assert _last(step.fn.args[6], "--policy.done_from_distance") == (_last(list(row.flags), "--policy.done_from_distance") or "false"), row.row
         elif row.train == "gail":
             assert _last(step.fn.args[3], "--policy.use_distance") == asked and _last(step.fn.args[3], "--policy.init_from_bc"), row.row
     assert any(r.train == "bc" and _last(list(r.flags), "--policy.use_distance") == "true" for r in study.rows)

@@ -6,6 +6,7 @@ the Hub, evaluated from another directory, after the run that named those weight
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 from lerobot.configs.policies import PreTrainedConfig
@@ -26,6 +27,7 @@ class LoadsFromOwnFolder:
             config = PreTrainedConfig.from_pretrained(pretrained_name_or_path=pretrained_name_or_path, **hub)
         # The dataset checks compare the encoder's weights with the dataset's per-image features: they
         # run once the folder's weights are in, not on the freshly built architecture.
+        _as_saved(config, pretrained_name_or_path, {k: kwargs[k] for k in HUB_OPTIONS if k in kwargs})
         meta = kwargs.pop("dataset_meta", None)
         policy = super().from_pretrained(pretrained_name_or_path, config=config, from_saved=True, **kwargs)
         if meta is not None:
@@ -38,3 +40,23 @@ class LoadsFromOwnFolder:
     def _load_as_safetensor(cls, model: object, model_file: str, map_location: str, strict: bool) -> object:
         # A checkpoint that does not fit the architecture is an error, never a half-random policy.
         return super()._load_as_safetensor(model, model_file, map_location, True)
+
+
+def _as_saved(config: PreTrainedConfig, pretrained_name_or_path: str | Path, hub: dict[str, object]) -> None:
+    """Set each field of `config.SAVED_BEFORE` that the folder's `config.json` lacks to the value such a
+    folder behaved as: a default that changed after the folder was saved must not build an architecture
+    its weights do not have."""
+    legacy = getattr(config, "SAVED_BEFORE", {})
+    if not legacy:
+        return
+    folder = Path(pretrained_name_or_path)
+    if folder.is_dir():
+        path = folder / "config.json"
+    else:
+        from huggingface_hub import hf_hub_download
+
+        path = Path(hf_hub_download(repo_id=str(pretrained_name_or_path), filename="config.json", **hub))
+    saved = json.loads(path.read_text())
+    for key, value in legacy.items():
+        if key not in saved:
+            setattr(config, key, value)

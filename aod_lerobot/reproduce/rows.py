@@ -6,11 +6,12 @@ from __future__ import annotations
 
 from aod_lerobot.reproduce.profile import DEFAULT_N, Profile
 
-# The paper's policy inputs (image, target box, feasible-action mask), pinned on every BC and GAIL-AOD the
-# reproduction and the studies train: `aod_bc` and `gail_aod` also read the target's distance by default
-# (issue 26), and a kept seed must mean what the seeds kept before that default did. A study row that wants
-# the distance says `--policy.use_distance=true` after these (the last flag wins).
-PAPER_INPUTS: tuple[str, ...] = ("--policy.use_distance=false",)
+# The paper's policy (its inputs: image, target box, feasible-action mask; its one head deciding done among
+# the moves), pinned on every BC and GAIL-AOD the reproduction and the studies train: `aod_bc` and `gail_aod`
+# also read the target's distance by default, and decide done first from it (issue 26), and a kept seed must
+# mean what the seeds kept before those defaults did. A study row that wants either says so after these
+# (`--policy.use_distance=true`, `--policy.done_from_distance=true`; the last flag wins).
+PAPER_INPUTS: tuple[str, ...] = ("--policy.use_distance=false", "--policy.done_from_distance=false")
 
 # Table III's deep-RL baselines: `aod train` command and flags.
 DRL: dict[str, list[str]] = {

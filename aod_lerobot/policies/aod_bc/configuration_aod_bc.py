@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
@@ -64,6 +65,10 @@ class AODBCConfig(PreTrainedConfig):
     dataset's `observation.cmg`, see `aod dataset export --cmg-feature`).
     """
 
+    # Fields whose default changed after folders were saved without them: such a folder's policy behaved
+    # as the value here, and `policies.saved` loads it so (its weights have no part of the newer default).
+    SAVED_BEFORE: ClassVar[dict[str, object]] = {"done_from_distance": False}
+
     n_obs_steps: int = 1
     n_actions: int = len(ACTIONS)
     # false: the image-free reference policy (box, feasible moves, and the distance when asked): what the
@@ -89,8 +94,10 @@ class AODBCConfig(PreTrainedConfig):
     move_outcome_veto: float = ranged(0.0, UNIT)
     # true: whether to stop is a learned threshold on the target's distance alone (a gate before the moves),
     # not the full head's done: a task ends within the goal distance in any home, and the full head's done,
-    # read through the image, stops at 1.0-1.1 m in unseen homes (issue 26's per-decision hazards)
-    done_from_distance: bool = False
+    # read through the image, stops at 1.0-1.1 m in unseen homes (issue 26's per-decision hazards; +0.054
+    # mean SR over 3 seeds). None until __post_init__: on wherever the policy reads the distance. A folder
+    # saved before the field existed loads as it behaved, without the gate (`SAVED_BEFORE`).
+    done_from_distance: bool | None = None
     use_pose: bool = False
     use_distance: bool = True  # the target's distance from depth (observation.state[14:16]); false: the paper's inputs
     use_identity: bool = False  # an embedding of the target's identity (the task string's instance)
@@ -139,6 +146,8 @@ class AODBCConfig(PreTrainedConfig):
             raise ConfigFieldError("--policy.mirror reflects the view, and the scan-frame pose (--policy.use_pose=true) has no reflection")
         if 0 < self.target_crop < 4:
             raise ConfigFieldError(f"--policy.target_crop must be 0 (off) or at least 4 pixels, got {self.target_crop}")
+        if self.done_from_distance is None:
+            self.done_from_distance = self.use_distance
         if self.done_from_distance and not self.use_distance:
             raise ConfigFieldError("--policy.done_from_distance reads the target's distance: it needs --policy.use_distance=true")
         if self.move_outcome_veto and not self.move_outcome_loss:
