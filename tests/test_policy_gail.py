@@ -521,7 +521,7 @@ def test_init_from_bc_starts_as_that_bc_and_trains_through_torchrl(gail_dataset:
     assert GAILAODConfig(actor_reads_frame=True, init_from_bc=str(paper_bc)).use_distance is False
     assert GAILAODConfig().use_distance is True and GAILAODConfig(use_distance=False).use_distance is False
     with pytest.raises(AODInputError, match="use_distance True .gail_aod needs False."):
-        make_policy(GAILAODConfig(device="cpu", lstm_hidden_size=32, use_distance=False, **kw), ds_meta=_meta(gail_dataset))
+        make_policy(GAILAODConfig(device="cpu", lstm_hidden_size=32, use_distance=False, done_from_distance=False, **kw), ds_meta=_meta(gail_dataset))
     batch, want, got = _scores_as_the_bc(bc, policy, gail_dataset)
     policy.save_pretrained(tmp_path / "p")
     again = GAILAODPolicy.from_pretrained(tmp_path / "p").eval()
