@@ -71,7 +71,8 @@ class GAILAODConfig(PreTrainedConfig):
       evaluates. It can be set on a saved generator at evaluation too (a study `eval` row's `policy_config`).
     - `done_from_distance` (None: that BC's setting, else False): decide `done` first by a learned threshold
       on the target's distance alone, the moves after it (`aod_bc`'s gate, `encoders.with_done_gate`); a
-      generator started as a BC with the gate takes it over (trainable) and must have it.
+      generator started as a BC with the gate (aod_bc's default with the distance) takes it over (trainable)
+      and must have it. Without a BC it is off unless asked: the gate was measured only taken over.
 
     Optimisation of the adversarial phase (`aod train gail`) uses Adam at `optimizer_lr` (3e-4, the
     paper's) for generator and discriminator; the rest of its hyper-parameters live in the training
