@@ -6,6 +6,7 @@ import json
 import math
 import zlib
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -14,7 +15,7 @@ from test_cmg import _agent_at, _obs
 from aod_lerobot.avdb import ACTIONS
 from aod_lerobot.cmg import CMGAgent, CMGConfig, CMGFileError, ContextualizedMemoryGraph, LongTermMemory, failure_step
 from aod_lerobot.eval import make_agent, run_long_term
-from aod_lerobot.eval.agents import ExpertAgent
+from aod_lerobot.eval.agents import ExpertAgent, LeRobotAgent
 
 FORWARD, LEFT, RIGHT, DONE = ACTIONS.index("forward"), ACTIONS.index("left"), ACTIONS.index("right"), ACTIONS.index("done")
 ROT_CW, ROT_CCW = ACTIONS.index("rotate_cw"), ACTIONS.index("rotate_ccw")
@@ -83,6 +84,57 @@ def test_a_veto_fires_on_a_planted_failure_and_changes_the_action() -> None:
     for a in range(len(ACTIONS)):
         g.fail(node, 12, a, BOX, "done_too_far")
     assert _at(g, node, BOX, Scored())._decide(_obs(BOX), None) == (FORWARD, "policy")
+
+
+class GatedScored(Unscored):
+    """A policy with the done gate (`aod_bc --policy.done_from_distance`): P(done) 0.3 decided first, then
+    forward 0.8 and rotate_cw 0.15 of the moves; its scores are that two-stage policy's log-probabilities."""
+
+    policy = SimpleNamespace(config=SimpleNamespace(done_from_distance=True))
+    scores_without = LeRobotAgent.scores_without
+
+    def act_scored(self, obs: dict, env) -> tuple[int, np.ndarray]:  # noqa: ANN001
+        import torch
+
+        from aod_lerobot.policies.encoders import with_done_gate
+
+        moves = torch.full((len(ACTIONS) - 1,), 0.05 / (len(ACTIONS) - 3))
+        moves[FORWARD], moves[ROT_CW] = 0.8, 0.15
+        logits = torch.cat([moves.log()[:DONE], torch.zeros(1), moves.log()[DONE:]])
+        scores = with_done_gate(logits, torch.tensor([math.log(0.3 / 0.7)]), DONE).numpy()
+        return FORWARD, scores
+
+
+def test_a_veto_of_a_gated_policys_move_hands_its_share_to_the_other_moves_not_to_the_stop() -> None:
+    """Behind the done gate, the stop's probability is the gate's alone: vetoing the move the policy chose
+    leaves it 0.3 against rotate_cw's 0.7 x 0.15 / 0.2 = 0.525, so the memory turns, where ranking by the
+    unconditioned scores (0.3 against 0.105) would stop too far. A softmax over every action keeps its ranking."""
+    import torch
+
+    from aod_lerobot.policies.encoders import gated_scores_without, with_done_gate
+
+    g = ContextualizedMemoryGraph(0.3, math.pi / 6)
+    node = g.locate((0, 0, 0), np.zeros(4))
+    g.fail(node, 12, FORWARD, BOX, "target_lost")
+    inner = GatedScored()
+    _, scores = inner.act_scored({}, None)
+    assert int(np.argsort(-scores)[1]) == DONE  # the stop is the unconditioned runner-up
+    assert _at(g, node, BOX, inner)._decide(_obs(BOX), None) == (ROT_CW, "veto")
+    ungated = GatedScored()
+    ungated.policy = SimpleNamespace(config=SimpleNamespace(done_from_distance=False))
+    assert _at(g, node, BOX, ungated)._decide(_obs(BOX), None) == (DONE, "veto")
+    # The conditional itself: P(done) kept, the moves left sum to 1 - P(done) in their own proportions.
+    logits, done = torch.randn(5, len(ACTIONS)), torch.randn(5, 1)
+    gated = with_done_gate(logits, done, DONE)
+    vetoed = torch.zeros(5, len(ACTIONS), dtype=torch.bool)
+    vetoed[:, [FORWARD, LEFT]] = True
+    given = gated_scores_without(gated, vetoed, DONE)
+    torch.testing.assert_close(given[:, DONE], gated[:, DONE])
+    left = [a for a in range(len(ACTIONS)) if a not in (FORWARD, LEFT, DONE)]
+    torch.testing.assert_close(given[:, left].exp().sum(-1), 1 - gated[:, DONE].exp())
+    torch.testing.assert_close(given[:, left] - given[:, left[:1]], gated[:, left] - gated[:, left[:1]])
+    every = torch.ones_like(vetoed)
+    torch.testing.assert_close(gated_scores_without(gated, every, DONE), gated)  # every move vetoed: as they were
 
 
 def test_an_in_task_loop_veto_stops_a_move_repeated_from_the_same_view() -> None:

@@ -29,8 +29,10 @@ adds what the robot learns from every task (`LongTermMemory` writes it):
 4. **veto** — the policy's action failed here before for this target with the box looking as it does
    now (done too far, the move that lost the target, a collision, the move that closed a loop), or
    it is a move the map knows into a view where the target was last seen out of view: the
-   policy's next-best possible action that did not fail, by its scores (`act_scored`); a policy
-   without scores gets the first possible action that did not fail. With every action vetoed, the
+   policy's next-best possible action that did not fail, by its scores (`act_scored`) given that the
+   vetoed ones are not taken (`scores_without`: a policy that decides the stop before the moves keeps the
+   stop's probability, and the moves left share the vetoed ones'); a policy without scores gets the first
+   possible action that did not fail. With every action vetoed, the
    policy's own. With `task_loops` (off by default), also the moves this task already made from this
    node with the box as it is now: a policy that reads only the current frame, back at a view it left,
    makes the same move again and goes round the same loop until the step limit, which the failure
@@ -52,6 +54,9 @@ BRANCHES: tuple[str, ...] = ("map", "plan", "memory", "veto", "policy")
 
 # What the policy is asked when the memory does not decide: (its action, its scores per action or None).
 PolicyDecision = Callable[[], tuple[int, np.ndarray | None]]
+# The policy's scores given that some actions are not taken (`LeRobotAgent.scores_without`): how a veto ranks
+# what is left. None: the scores as they are.
+Rescore = Callable[[np.ndarray, set[int]], np.ndarray]
 
 
 class MemoryDecisions:
@@ -84,8 +89,9 @@ class MemoryDecisions:
         seen = self.memory.cmg.seen.get(self.memory.node, {})
         return self.memory.target not in seen or boxes_agree(self.memory.box, seen[self.memory.target], self.u_th)
 
-    def decide(self, feasible_mask: np.ndarray, policy: PolicyDecision) -> tuple[int, str]:
-        """The action at the current node (the memory has observed this decision's view) and its branch."""
+    def decide(self, feasible_mask: np.ndarray, policy: PolicyDecision, rescore: Rescore | None = None) -> tuple[int, str]:
+        """The action at the current node (the memory has observed this decision's view) and its branch;
+        `rescore` conditions the policy's scores on the vetoed actions before a veto ranks the rest."""
         if not self.use_memory:
             return int(policy()[0]), "policy"
         cmg, node, target, box = self.memory.cmg, self.memory.node, self.memory.target, self.memory.box
@@ -122,6 +128,8 @@ class MemoryDecisions:
         action = int(action)
         if action not in vetoed:
             return action, "policy"
+        if scores is not None and rescore is not None:
+            scores = rescore(np.asarray(scores, dtype=np.float64), vetoed)
         order = np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable") if scores is not None else range(len(ACTIONS))
         for a in order:
             if int(a) not in vetoed and possible(int(a)):

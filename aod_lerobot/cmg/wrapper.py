@@ -76,4 +76,4 @@ class CMGAgent(MemoryDecisions):
                 return self.inner.act_scored(seen, env)
             return int(self.inner.act(seen, env)), None
 
-        return self.decide(np.asarray(obs["agent_pos"])[FEASIBLE], policy)
+        return self.decide(np.asarray(obs["agent_pos"])[FEASIBLE], policy, getattr(self.inner, "scores_without", None))

@@ -165,6 +165,21 @@ class LeRobotAgent:
             action = self.post(self.policy.choose(scores, batch))
         return int(action.reshape(-1)[0]), scores.reshape(-1).float().cpu().numpy()
 
+    def scores_without(self, scores: np.ndarray, vetoed: set[int]) -> np.ndarray:
+        """`act_scored`'s scores given that the actions `vetoed` are not taken, which the lifelong memory ranks
+        the alternatives of a vetoed move by: for a policy with the done gate (`done_from_distance`) the moves
+        left share the vetoed ones' probability and the stop keeps its own; for one softmax over every action,
+        the scores as they are (its ranking of the rest does not change)."""
+        import torch
+
+        from aod_lerobot.policies.encoders import gated_scores_without
+
+        if not getattr(self.policy.config, "done_from_distance", False) or not vetoed:
+            return scores
+        mask = torch.zeros(len(scores), dtype=torch.bool)
+        mask[sorted(vetoed)] = True
+        return gated_scores_without(torch.as_tensor(scores, dtype=torch.float64), mask, DONE).numpy()
+
     def batch(self, obs: dict[str, np.ndarray], env: AODEnv) -> dict:
         """The policy's input for one observation, through its own preprocessor (as `act` feeds it)."""
         if self.uses_cmg_feature and "cmg" not in obs:

@@ -423,6 +423,23 @@ def with_done_gate(logits: Tensor, done: Tensor, done_index: int) -> Tensor:
     return torch.cat([moves[..., :done_index], F.logsigmoid(done), moves[..., done_index:]], dim=-1)
 
 
+def gated_scores_without(scores: Tensor, vetoed: Tensor, done_index: int) -> Tensor:
+    """`with_done_gate`'s log-probabilities given that the moves `vetoed` (a bool mask over the actions) are not
+    taken: the stop keeps its own probability, the moves left share what the vetoed ones had. A memory that
+    vetoes a move a two-stage policy chose ranks the rest by these: ranked by the unconditioned scores, the
+    vetoed move's share goes to the stop, which then wins near the threshold (done too far). Nothing changes
+    where every move is vetoed."""
+    vetoed = vetoed.clone()
+    vetoed[..., done_index] = False
+    p = scores.exp()
+    rest = p.sum(-1, keepdim=True) - p[..., done_index : done_index + 1]
+    left = rest - (p * vetoed).sum(-1, keepdim=True)
+    lift = torch.where(left > 0, rest.clamp_min(1e-30).log() - left.clamp_min(1e-30).log(), torch.zeros_like(left))
+    moves = torch.ones_like(vetoed)
+    moves[..., done_index] = False
+    return scores + lift * (moves & ~vetoed)
+
+
 # Below any logit a head gives, as the feasible-action mask's fill: a vetoed move is never the argmax, and
 # its probability under a categorical is 0 without the infinities that break log-probabilities.
 VETOED = -1e9
