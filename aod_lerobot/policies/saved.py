@@ -25,9 +25,9 @@ class LoadsFromOwnFolder:
         if config is None:
             hub = {k: kwargs[k] for k in HUB_OPTIONS if k in kwargs}
             config = PreTrainedConfig.from_pretrained(pretrained_name_or_path=pretrained_name_or_path, **hub)
+        _as_saved(config, pretrained_name_or_path, {k: kwargs[k] for k in HUB_OPTIONS if k in kwargs})
         # The dataset checks compare the encoder's weights with the dataset's per-image features: they
         # run once the folder's weights are in, not on the freshly built architecture.
-        _as_saved(config, pretrained_name_or_path, {k: kwargs[k] for k in HUB_OPTIONS if k in kwargs})
         meta = kwargs.pop("dataset_meta", None)
         policy = super().from_pretrained(pretrained_name_or_path, config=config, from_saved=True, **kwargs)
         if meta is not None:
