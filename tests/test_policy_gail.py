@@ -430,7 +430,7 @@ def test_a_generator_started_as_a_bc_with_an_outcome_head_keeps_it_and_vetoes_as
     torch.testing.assert_close(got.argmax(-1), want.argmax(-1))
     keep = [i for i in range(got.shape[-1]) if i != forward]
     torch.testing.assert_close(got[:, keep], want[:, keep], atol=1e-4, rtol=1e-4)
-    torch.testing.assert_close(got[:, -1], free[:, -1])  # the stop is the gate's (or done's own logit), never a vetoed move's share
+    torch.testing.assert_close(got[:, len(MOVES)], free[:, len(MOVES)])  # the stop is the gate's (or done's own logit), never a vetoed move's share
     # The rollout's actor is the same head: the veto holds in training as at evaluation.
     td, _ = _rollout(policy, synth_root, 12)
     assert (td["logits"][:, forward] == VETOED).all() and (td["action"].argmax(-1) != forward).all()

@@ -128,9 +128,11 @@ class MemoryDecisions:
         action = int(action)
         if action not in vetoed:
             return action, "policy"
-        if scores is not None and rescore is not None:
-            scores = rescore(np.asarray(scores, dtype=np.float64), vetoed)
-        order = np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable") if scores is not None else range(len(ACTIONS))
+        if scores is not None:
+            scores = np.asarray(scores, dtype=np.float64)
+            if rescore is not None:
+                scores = rescore(scores, vetoed)
+        order = np.argsort(-scores, kind="stable") if scores is not None else range(len(ACTIONS))
         for a in order:
             if int(a) not in vetoed and possible(int(a)):
                 return int(a), "veto"
