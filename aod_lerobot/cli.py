@@ -221,8 +221,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
                                 "run's): this task sequence would start from it. Pass --memory-continue if meant, or an empty --memory-dir")  # fmt: skip
     if args.cmg_mode != "paper" and not args.cmg:
         raise AODInputError(f"--cmg-mode {args.cmg_mode} is a mode of the memory's decisions: pass --cmg too")
-    if args.cmg_task_loops and args.cmg_mode != "lifelong":
-        raise AODInputError("--cmg-task-loops is the lifelong memory's: pass --cmg --cmg-mode lifelong too")
+    if args.cmg_task_loops and not args.cmg:
+        raise AODInputError("--cmg-task-loops is a veto of the memory's decisions: pass --cmg too")
     agent = make_agent(args.policy, seed=args.seed)
     resolution = getattr(agent, "resolution", (160, 90))  # a learned policy sees what it was trained on
     if args.batched:
@@ -410,8 +410,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="paper: Algorithm 1 as published (memory of successes); lifelong: also remembers failures (their actions are vetoed "
                          "on a later visit) and where each target was seen, and plans on the robot's own map first")  # fmt: skip
     ev.add_argument("--cmg-task-loops", action="store_true",
-                    help="lifelong mode: also veto a move this task already made from the same node and view, breaking a loop in "
-                         "the task where it first closes (off by default)")  # fmt: skip
+                    help="with --cmg (either mode): also veto a move this task already made from the same node and view, breaking a "
+                         "loop in the task where it first closes (off by default)")  # fmt: skip
     ev.add_argument("--u-th", type=UNIT.arg(), default=0.5, help="IoU threshold of eq. (7)")
     ev.add_argument("--cmg-odometry", choices=ODOMETRY_MODELS, default="measured",
                     help="measured: each move's pose change as odometry reports it (ours, default); eq6: the paper's idealised model")  # fmt: skip

@@ -139,7 +139,8 @@ def test_a_veto_of_a_gated_policys_move_hands_its_share_to_the_other_moves_not_t
 
 def test_an_in_task_loop_veto_stops_a_move_repeated_from_the_same_view() -> None:
     """`task_loops`: a move this task already made from this node, with the box as it is now, is vetoed
-    (the policy's next best acts); not in another view, not for `done`, not unless asked, not as published."""
+    (the policy's next best acts); not in another view, not for `done`, not unless asked; behind Algorithm 1 as
+    published too, where it is the only veto."""
     g = ContextualizedMemoryGraph(0.3, math.pi / 6)
     node = g.locate((0, 0, 0), np.zeros(4))
     other = g.locate((0.3, 0, 0), np.zeros(4))
@@ -153,20 +154,23 @@ def test_an_in_task_loop_veto_stops_a_move_repeated_from_the_same_view() -> None
     been = [(node, BOX, FORWARD), (other, BOX, LEFT)]
     assert agent(been)._decide(_obs(BOX), None) == (ROT_CW, "veto")  # forward from here closed a loop: the next best
     assert agent(been, loops=False)._decide(_obs(BOX), None) == (FORWARD, "policy")
-    assert agent(been, mode="paper")._decide(_obs(BOX), None) == (FORWARD, "policy")
+    assert agent(been, mode="paper")._decide(_obs(BOX), None) == (ROT_CW, "veto")
+    assert agent(been, loops=False, mode="paper")._decide(_obs(BOX), None) == (FORWARD, "policy")
     moved = (0.0, 0.0, 0.2, 0.2)
     assert agent(been, box=moved)._decide(_obs(moved), None) == (FORWARD, "policy")  # another view: another decision
     assert agent([(other, BOX, FORWARD)])._decide(_obs(BOX), None) == (FORWARD, "policy")  # made elsewhere
     assert agent([(node, BOX, FORWARD), (node, BOX, ROT_CW)])._decide(_obs(BOX), None)[0] not in (FORWARD, ROT_CW)
 
 
-def test_in_task_loop_vetoes_break_the_loops_on_an_8_heading_home(synth_root8: Path) -> None:
+@pytest.mark.parametrize("mode", ["lifelong", "paper"])
+def test_in_task_loop_vetoes_break_the_loops_on_an_8_heading_home(synth_root8: Path, mode: str) -> None:
     """The other geometry (45-degree headings, diagonal moves, plain walls): the flawed expert's loops behind the
-    lifelong memory are gone with `task_loops`, and SR rises (BENCHMARKS.md, "In-task loop vetoes")."""
+    lifelong memory, and behind Algorithm 1 as published (which replays a frame-only policy's own choices), are
+    gone with `task_loops`, and SR rises (BENCHMARKS.md, "In-task loop vetoes")."""
     scan = [synth_root8 / "Home_003_1"]
     out = {}
     for loops in (False, True):
-        agent = CMGAgent(FlawedExpert(), mode="lifelong")
+        agent = CMGAgent(FlawedExpert(), mode=mode)
         agent.task_loops = loops
         out[loops], _ = run_long_term(agent, scan, tasks_per_scene=300, seed=0, progress=False)
     assert out[False]["failures"].get("max_steps", 0) >= 10 and out[True]["failures"].get("max_steps", 0) == 0
@@ -341,7 +345,8 @@ def test_cli_lifelong_mode_and_learning_curve(synth_root: Path, tmp_path: Path) 
     assert summary["policy"] == "forward+cmg-lifelong" and "sr_last_quarter" in summary and (out / "learning_curve.png").is_file()
     saved = ContextualizedMemoryGraph.load(tmp_path / "m" / "Home_001_1.cmg.json")
     assert saved.failures and saved.seen  # every task of forward fails: each one left its failure behind
-    assert main(["eval", "--policy", "forward", "--cmg", "--cmg-task-loops", *scans, "--out", str(tmp_path / "y")]) == 2  # lifelong only
+    assert main(["eval", "--policy", "forward", "--cmg-task-loops", *scans, "--out", str(tmp_path / "y")]) == 2  # needs --cmg
+    assert main(["eval", "--policy", "forward", "--cmg", "--cmg-task-loops", *scans, "--out", str(tmp_path / "y")]) == 0  # as published + loops
     assert main(["eval", "--policy", "forward", "--cmg", "--cmg-mode", "lifelong", "--cmg-task-loops", *scans, "--out", str(tmp_path / "y")]) == 0
 
 

@@ -519,7 +519,10 @@ def test_an_eval_rows_policy_config_changes_the_saved_policy_for_its_evaluation_
     path.write_text(json.dumps({**data, "rows": [data["rows"][0], loops]}))
     looped = build_study_plan(tmp_path / "out", load_plan_file(path), [0])
     assert looped.steps["seed0/eval/BC___loops/ue"].settings["task_loops"] is True and "task_loops" not in looped.steps["seed0/eval/BC/ue"].settings
-    for change, message in (({**loops, "mode": "paper"}, "field 'task_loops' is the lifelong memory's"),
+    path.write_text(json.dumps({**data, "rows": [data["rows"][0], {**loops, "mode": "paper"}]}))  # Algorithm 1 as published + loop vetoes
+    published = build_study_plan(tmp_path / "out", load_plan_file(path), [0]).steps["seed0/eval/BC___loops/ue"].settings
+    assert published["task_loops"] is True and published["mode"] == "paper"
+    for change, message in (({**loops, "mode": "paper", "map_plans": False}, "field 'map_plans' is the lifelong memory's"),
                             ({**loops, "memory": False, "mode": "paper"}, "field 'task_loops' is for an eval row behind the memory")):  # fmt: skip
         path.write_text(json.dumps({**data, "rows": [data["rows"][0], change]}))
         with pytest.raises(AODInputError, match="pc.json: row 'BC . loops': " + message):

@@ -33,11 +33,14 @@ adds what the robot learns from every task (`LongTermMemory` writes it):
    vetoed ones are not taken (`scores_without`: a policy that decides the stop before the moves keeps the
    stop's probability, and the moves left share the vetoed ones'); a policy without scores gets the first
    possible action that did not fail. With every action vetoed, the
-   policy's own. With `task_loops` (off by default), also the moves this task already made from this
-   node with the box as it is now: a policy that reads only the current frame, back at a view it left,
-   makes the same move again and goes round the same loop until the step limit, which the failure
-   memory vetoes only after that task has failed; this breaks the loop in the task where it first
-   closes, from the task's own odometry.
+   policy's own.
+
+In either mode, `task_loops` (off by default) also vetoes the moves this task already made from this node
+with the box as it is now: a policy that reads only the current frame, back at a view it left, makes the
+same move again and goes round the same loop until the step limit, which the failure memory vetoes only
+after that task has failed. This breaks the loop in the task where it first closes, from the task's own
+odometry. Behind Algorithm 1 as published it is the only veto, and it carries nothing from one task to
+the next.
 """
 
 from __future__ import annotations
@@ -119,7 +122,7 @@ class MemoryDecisions:
             self.expected = cmg.edges.get((node, a), node)
             return a, self.plan_kind
         vetoed = (cmg.vetoed(node, target, box, self.u_th) | {a for a in range(len(ACTIONS)) if (node, a) in cmg.blocked}) if self.lifelong else set()
-        if self.lifelong and self.task_loops:
+        if self.task_loops:
             vetoed |= {a for n, b, a in self.memory.steps if n == node and a != DONE and boxes_agree(b, box, self.u_th)}
         mem = cmg.remembered(node, target)
         if agrees and possible(mem.action) and (node, mem.action) not in cmg.blocked and mem.action not in vetoed:

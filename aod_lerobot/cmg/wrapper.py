@@ -71,8 +71,8 @@ class CMGAgent(MemoryDecisions):
     def _decide(self, obs: dict[str, np.ndarray], env) -> tuple[int, str]:  # noqa: ANN001
         def policy() -> tuple[int, np.ndarray | None]:
             seen = {**obs, "cmg": self.memory.feature()} if getattr(self.inner, "uses_cmg_feature", False) else obs
-            # Scores only where a veto may need the next-best action; Algorithm 1 asks for the action alone.
-            if self.lifelong and hasattr(self.inner, "act_scored"):
+            # Scores only where a veto may need the next-best action; Algorithm 1 alone asks for the action.
+            if (self.lifelong or self.task_loops) and hasattr(self.inner, "act_scored"):
                 return self.inner.act_scored(seen, env)
             return int(self.inner.act(seen, env)), None
 

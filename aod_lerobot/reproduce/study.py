@@ -19,8 +19,8 @@ one split's optimal expert data, each trained per seed and evaluated on every ta
   `from_step` to its last (`policies.averaging`: stochastic weight averaging of the checkpoints lerobot-train
   saved every 1,000 steps), a saved policy evaluated like the others;
 - `eval`: no training: the row `start` names evaluated again, e.g. behind the CMG (`memory`, `mode`, `u_th`;
-  `map_plans: false` keeps the lifelong memory's vetoes without its map plans, `task_loops: true` adds its in-task
-  loop vetoes (`cmg.algorithm`); `carried: true` starts each KE
+  `map_plans: false` keeps the lifelong memory's vetoes without its map plans, `task_loops: true` adds the in-task
+  loop vetoes in either mode (`cmg.algorithm`); `carried: true` starts each KE
   scan from the memory the policy built over every task of its home's scan 1, and evaluates KE alone).
 With `measure_states`, each bc and average row's policy is also measured decision by decision against the
 exact expert (`steps.policy_measures`), and the report adds those tables and where the test failures lost the
@@ -97,7 +97,7 @@ class StudyRow:
     mode: str = "paper"
     u_th: float = DEFAULT_U_TH
     map_plans: bool = True  # lifelong memory: plan on the robot's own map (False: its vetoes alone)
-    task_loops: bool = False  # lifelong memory: also veto a move the task already made from this node and view
+    task_loops: bool = False  # behind the memory: also veto a move the task already made from this node and view
     carried: bool = False  # KE scans start from the memory of their home's scan 1
     # eval: fields of the saved policy's config set for this evaluation (e.g. {"move_outcome_veto": 0.5})
     policy_config: dict = field(default_factory=dict)
@@ -254,9 +254,8 @@ def _check_row(where: str, row: StudyRow, before: dict[str, StudyRow]) -> None:
         raise AODInputError(f"{where}: field 'policy_config' is for an eval row (train: eval): it changes a saved policy at evaluation")
     if row.series is not None and not (isinstance(row.series, str) and row.series.strip()):
         raise AODInputError(f"{where}: field 'series' must be a non-empty name (the scaling figure's line), got {row.series!r}")
-    for name, default in (("map_plans", True), ("task_loops", False)):
-        if getattr(row, name) != default and row.mode != "lifelong":
-            raise AODInputError(f"{where}: field {name!r} is the lifelong memory's (mode: lifelong)")
+    if not row.map_plans and row.mode != "lifelong":
+        raise AODInputError(f"{where}: field 'map_plans' is the lifelong memory's (mode: lifelong)")
 
 
 def build_study_plan(out: Path, s: Study, seeds: list[int], *, keep: Path | None = None, stamp: dict | None = None) -> Plan:
