@@ -390,3 +390,31 @@ def test_the_avdb_env_lets_the_memory_decide_for_lerobot_eval(synth_root: Path) 
         AVDBEnvConfig(cmg_mode="always")
     with pytest.raises(ConfigFieldError, match="needs the CMG"):
         AVDBEnvConfig(cmg_mode="paper", cmg_feature=False)
+    with pytest.raises(ConfigFieldError, match="--env.cmg_task_loops is a veto of the memory's decisions"):
+        AVDBEnvConfig(cmg_task_loops=True)
+
+
+def test_the_avdb_envs_in_task_loop_vetoes_break_the_loops_for_lerobot_eval(synth_root: Path) -> None:
+    """`--env.cmg_task_loops` behind Algorithm 1 as published: the flawed expert's episodes that ran to the step
+    limit, going round a loop, end instead; a vetoed move is never the one the policy sent."""
+    from aod_lerobot.envs.configuration_avdb import AVDBEnvConfig
+    from aod_lerobot.envs.wrappers import make_cmg_env
+
+    limits = {}
+    for loops in (False, True):
+        cfg = AVDBEnvConfig(scene_dirs=[str(synth_root / "Home_001_1")], cmg_mode="paper", cmg_task_loops=loops, observation_width=80,
+                            observation_height=45, episode_length=40)  # fmt: skip
+        env = make_cmg_env(**cfg.gym_kwargs)
+        base, policy = env.unwrapped, FlawedExpert()
+        obs, _ = env.reset(seed=0)
+        policy.reset_scan(base)
+        limits[loops], episodes = 0, 0
+        while episodes < 120:
+            a = policy.act(obs, base)
+            obs, _, term, trunc, info = env.step(np.array([a]))
+            assert info["cmg_branch"] != "veto" or (loops and info["cmg_action"] != a)
+            if term or trunc:
+                limits[loops] += int(info.get("failure") == "max_steps")
+                episodes += 1
+                obs, _ = env.reset()
+    assert limits[False] >= 5 and limits[True] == 0, limits

@@ -45,6 +45,9 @@ class AVDBEnvConfig(EnvConfig):
     # with failure vetoes and map plans); None: the feature only. Needs cmg_feature.
     cmg_mode: str | None = None
     cmg_u_th: float = ranged(0.5, UNIT)
+    # lerobot-eval: the memory also vetoes a move the episode already made from the same node and view (`aod eval
+    # --cmg-task-loops`), in either cmg_mode. Needs cmg_mode.
+    cmg_task_loops: bool = False
     gfe_n_step: int = ranged(3, NON_NEGATIVE_INT)
     gfe_time_unit: str = "task"
     gfe_tau: float = ranged(50.0, DECAY)
@@ -58,6 +61,8 @@ class AVDBEnvConfig(EnvConfig):
             raise ConfigFieldError(f"--env.cmg_mode must be one of {', '.join(CMG_MODES)} (or unset: the memory makes no decisions), got {self.cmg_mode!r}")
         if self.cmg_mode is not None and not self.cmg_feature:
             raise ConfigFieldError("--env.cmg_mode needs the CMG: leave --env.cmg_feature=true")
+        if self.cmg_task_loops and self.cmg_mode is None:
+            raise ConfigFieldError("--env.cmg_task_loops is a veto of the memory's decisions: set --env.cmg_mode too (paper or lifelong)")
         self.features = {
             "action": PolicyFeature(type=FeatureType.ACTION, shape=(1,)),
             "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(STATE_DIM,)),
@@ -99,7 +104,8 @@ class AVDBEnvConfig(EnvConfig):
         }
 
     def cmg_kwargs(self) -> dict:
-        return {"gfe_n_step": self.gfe_n_step, "gfe_time_unit": self.gfe_time_unit, "gfe_tau": self.gfe_tau, "cmg_mode": self.cmg_mode, "u_th": self.cmg_u_th}
+        return {"gfe_n_step": self.gfe_n_step, "gfe_time_unit": self.gfe_time_unit, "gfe_tau": self.gfe_tau, "cmg_mode": self.cmg_mode, "u_th": self.cmg_u_th,
+                "task_loops": self.cmg_task_loops}  # fmt: skip
 
 
 @dataclass

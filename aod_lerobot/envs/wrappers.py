@@ -50,13 +50,19 @@ def start_episode(memory: LongTermMemory, scene: Scene, image: int, target: int,
 class CMGObservation(gym.Wrapper):
     def __init__(
         self, env: gym.Env, config: CMGConfig | None = None, *, sequence_length: int | None = None, decide: bool = False, u_th: float = 0.5,
+        task_loops: bool = False,
     ) -> None:  # fmt: skip
         """`sequence_length`: start each scan's memory afresh after that many episodes in it (the
         long-term evaluation's tasks per scan); None keeps it for the wrapper's whole life. `decide`:
-        the memory takes its decisions (in `config.mode`, at IoU threshold `u_th`) over the policy's."""
+        the memory takes its decisions (in `config.mode`, at IoU threshold `u_th`) over the policy's;
+        `task_loops`: with them, the in-task loop vetoes (`cmg.algorithm`)."""
         super().__init__(env)
+        if task_loops and not decide:
+            raise AODInputError("CMGObservation: task_loops is a veto of the memory's decisions: pass decide=True too")
         self.memory = LongTermMemory(config)
         self.decisions = MemoryDecisions(self.memory, u_th) if decide else None
+        if self.decisions is not None:
+            self.decisions.task_loops = task_loops
         self.sequence_length = sequence_length
         self.observation_space = spaces.Dict({**env.observation_space.spaces, "cmg": spaces.Box(0.0, np.inf, (GFE_DIM,), dtype=np.float32)})
         self._feature = np.zeros(GFE_DIM, dtype=np.float32)
@@ -93,17 +99,19 @@ class CMGObservation(gym.Wrapper):
 
 
 def make_cmg_env(
-    *, gfe_n_step: int = 3, gfe_time_unit: str = "task", gfe_tau: float = 50.0, cmg_mode: str | None = None, u_th: float = 0.5, **kwargs: Any,
+    *, gfe_n_step: int = 3, gfe_time_unit: str = "task", gfe_tau: float = 50.0, cmg_mode: str | None = None, u_th: float = 0.5,
+    task_loops: bool = False, **kwargs: Any,
 ) -> gym.Env:  # fmt: skip
     """`AODEnv(**kwargs)` with the CMG feature as `environment_state` (the `aod_lerobot/AOD-CMG-v0` id,
     which lerobot-eval builds through the avdb env type): one CMG per scan across the episodes, the
     memory written on success, the feature computed with the policy's GFE settings; with `cmg_mode`
-    (paper, lifelong) the memory also decides, as `aod eval --cmg --cmg-mode` does."""
+    (paper, lifelong) the memory also decides, as `aod eval --cmg --cmg-mode` does (`task_loops`: and
+    `--cmg-task-loops`)."""
     from aod_lerobot.cmg.features import GFEConfig
     from aod_lerobot.envs.aod_env import AODEnv
 
     config = CMGConfig(gfe=GFEConfig(gfe_n_step, gfe_time_unit, gfe_tau), mode=cmg_mode or "paper")
-    env = CMGObservation(AODEnv(**kwargs), config, decide=cmg_mode is not None, u_th=u_th)
+    env = CMGObservation(AODEnv(**kwargs), config, decide=cmg_mode is not None, u_th=u_th, task_loops=task_loops)
     return EnvironmentState(env)
 
 
