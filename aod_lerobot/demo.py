@@ -3,8 +3,9 @@
 synthetic split -> optimal expert data -> LeRobot dataset (images + the CMG feature) -> stock
 `lerobot-train` of `aod_bc` -> the same data with the BC encoder's per-image features -> `aod train
 gail`'s generator started as that BC (`--policy.init_from_bc`) -> `aod train gail`'s adversarial phase
-(the batched env) -> `aod eval` of Random, Forward, Expert, BC, GAIL-AOD's warm start, GAIL-AOD and Ours
-(GAIL-AOD + CMG) on KE and UE -> the results table, with the time of every stage.
+(the batched env) -> `aod eval` of Random, Forward, Expert, BC, GAIL-AOD's warm start, GAIL-AOD, Ours
+(GAIL-AOD + CMG) and Ours with the CMG's in-task loop vetoes on KE and UE -> the results table, with the time of
+every stage.
 """
 
 from __future__ import annotations
@@ -244,14 +245,19 @@ def _evaluate(cfg: DemoConfig, parts: dict[str, list[Path]], bc: Path, warm: Pat
     from aod_lerobot.eval.agents import make_eval_agent
 
     rows = []
-    methods = (("Random", "random", "random", False), ("Forward", "forward", "forward", False), ("Expert", "expert", "expert", False),
-               ("BC", str(bc), "bc", False), ("GAIL-AOD (warm start)", str(warm), "gail_aod_warm", False), ("GAIL-AOD", str(gail), "gail_aod", False),
-               ("Ours (GAIL-AOD + CMG)", str(gail), "ours", True))  # fmt: skip
-    for label, spec, name, cmg in methods:
+    # (label, policy, run name, memory decisions, in-task loop vetoes)
+    methods = (("Random", "random", "random", False, False), ("Forward", "forward", "forward", False, False), ("Expert", "expert", "expert", False, False),
+               ("BC", str(bc), "bc", False, False), ("GAIL-AOD (warm start)", str(warm), "gail_aod_warm", False, False),
+               ("GAIL-AOD", str(gail), "gail_aod", False, False), ("Ours (GAIL-AOD + CMG)", str(gail), "ours", True, False),
+               ("Ours + in-task loop vetoes", str(gail), "ours_loops", True, True))  # fmt: skip
+    for label, spec, name, cmg, loops in methods:
         row = {"method": label}
         for part, key in (("KE", "ke_test"), ("UE", "ue_test")):
-            # GAIL-AOD takes the CMG feature as an input (memory decisions off); Ours adds Algorithm 1.
+            # GAIL-AOD takes the CMG feature as an input (memory decisions off); Ours adds Algorithm 1, and the last
+            # row its in-task loop vetoes (beyond the paper: the loops GAIL-AOD's phase leaves, broken where they close).
             agent, resolution = make_eval_agent(spec, cfg.seed, memory=cmg, resolution=cfg.resolution)
+            if loops:
+                agent.task_loops = True
             summary, results = run_long_term(agent, parts[key], tasks_per_scene=cfg.tasks_per_scene, seed=cfg.seed, resolution=resolution)
             write_results(cfg.out / "eval" / f"{name}_{part.lower()}", summary, results)
             row.update({f"{part} SR": round(summary["sr"], 3), f"{part} SPL": _r(summary["spl"]), f"{part} APL": _r(summary["apl"]),

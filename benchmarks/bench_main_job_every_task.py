@@ -2,11 +2,12 @@
 the main job does not use (issue 28's check that GAIL-AOD is above its BC, and Ours above GAIL-AOD, beyond
 the main job's 50 tasks per scan).
 
-    .venv/bin/python benchmarks/bench_main_job_every_task.py [--demo runs/main2] [--seed 1] [--rows BC GAIL-AOD Ours] \
+    .venv/bin/python benchmarks/bench_main_job_every_task.py [--demo runs/main2] [--seed 1] [--rows BC GAIL-AOD Ours 'Ours + loops'] \
         [--out docs/gail_bc_level/main_job_every_task_seed1.json]
 
 The BC runs batched, GAIL-AOD (it reads the CMG feature) in the long-term harness with its memory
-decisions off, Ours with them on (Algorithm 1); the same task sequences for all. Rows already in `--out`
+decisions off, Ours with them on (Algorithm 1), and Ours + loops with the CMG's in-task loop vetoes too; the same
+task sequences for all. Rows already in `--out`
 and not named by `--rows` are kept.
 """
 
@@ -23,7 +24,8 @@ from aod_lerobot.eval import run_long_term
 from aod_lerobot.eval.agents import make_eval_agent
 from aod_lerobot.eval.batched import can_batch, run_batched
 
-ROWS = {"BC": ("bc", False), "GAIL-AOD": ("gail", False), "Ours": ("gail", True)}  # row -> (the main job's run, memory decisions)
+# row -> (the main job's run, memory decisions, in-task loop vetoes)
+ROWS = {"BC": ("bc", False, False), "GAIL-AOD": ("gail", False, False), "Ours": ("gail", True, False), "Ours + loops": ("gail", True, True)}
 
 
 def main() -> None:
@@ -36,10 +38,12 @@ def main() -> None:
     ke, ue, _ = demo_scans(args.demo)
     out = json.loads(args.out.read_text()) if args.out.is_file() else {}
     for name in args.rows:
-        run_dir, memory = ROWS[name]
+        run_dir, memory, loops = ROWS[name]
         spec = str(args.demo / run_dir / "checkpoints" / "last" / "pretrained_model")
         for part, scans in (("ke", ke), ("ue", ue)):
             agent, res = make_eval_agent(spec, args.seed, memory=memory)
+            if loops:
+                agent.task_loops = True
             t0 = time.perf_counter()
             run = run_batched if can_batch(agent) else run_long_term
             s, _ = run(agent, scans, tasks_per_scene="all", seed=args.seed, resolution=res, progress=False)
@@ -47,7 +51,7 @@ def main() -> None:
             print(f"{name} {part}: SR {s['sr']:.3f} on {s['tasks']} tasks ({time.perf_counter() - t0:.0f} s)", flush=True)
     keep_json(args.out, out)
     for part in ("ke", "ue"):
-        for a, b in (("GAIL-AOD", "BC"), ("Ours", "GAIL-AOD")):
+        for a, b in (("GAIL-AOD", "BC"), ("Ours", "GAIL-AOD"), ("Ours + loops", "GAIL-AOD")):
             if f"{a}/{part}" in out and f"{b}/{part}" in out:
                 print(f"{part}: {a} − {b} = {out[f'{a}/{part}']['sr'] - out[f'{b}/{part}']['sr']:+.3f}")
 

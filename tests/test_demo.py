@@ -20,13 +20,14 @@ def test_main_job_end_to_end_on_a_tiny_split(tmp_path: Path) -> None:
                      gail_warm_steps=10, gail_steps=4, gail_lstm=32, tasks_per_scene=6)  # fmt: skip
     rows = run_demo(cfg)
     by = {r["method"]: r for r in rows}
-    assert set(by) == {"Random", "Forward", "Expert", "BC", "GAIL-AOD (warm start)", "GAIL-AOD", "Ours (GAIL-AOD + CMG)"}
+    assert set(by) == {"Random", "Forward", "Expert", "BC", "GAIL-AOD (warm start)", "GAIL-AOD", "Ours (GAIL-AOD + CMG)", "Ours + in-task loop vetoes"}
     assert by["Expert"]["KE SR"] == 1.0 and by["Expert"]["UE SR"] == 1.0
     out = cfg.out
     assert (out / "results.md").read_text().startswith("| method | KE SR |")
     for name in ("random_ke", "forward_ue", "expert_ke", "bc_ue", "gail_aod_warm_ke", "gail_aod_ke", "ours_ue"):
         assert (out / "eval" / name / "results.json").is_file() and (out / "eval" / name / "path_lengths.png").is_file()
     assert json.loads((out / "eval" / "ours_ke" / "results.json").read_text())["policy"].endswith("+cmg")
+    assert json.loads((out / "eval" / "ours_loops_ue" / "results.json").read_text())["policy"].endswith("+cmg-loops")
     for run in ("bc", "gail_warm", "gail"):
         assert (out / run / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
         # The default inputs read the target's distance; GAIL-AOD, started as the BC, takes the BC's.

@@ -31,10 +31,14 @@ class CMGAgent(MemoryDecisions):
         if mode is not None:
             config = dataclasses.replace(config, mode=mode)
         super().__init__(LongTermMemory(config, memory_dir=memory_dir), u_th=u_th, use_memory=use_memory)
-        self.name = f"{getattr(inner, 'name', 'policy')}+cmg" + ("-lifelong" if config.mode == "lifelong" else "")
         self.last_branch = "policy"
         if hasattr(inner, "resolution"):
             self.resolution = inner.resolution
+
+    @property
+    def name(self) -> str:
+        """The wrapped policy's name and the memory's decisions, as the results record it (e.g. bc+cmg-loops)."""
+        return f"{getattr(self.inner, 'name', 'policy')}+cmg" + ("-lifelong" if self.lifelong else "") + ("-loops" if self.task_loops else "")
 
     @property
     def cmg(self) -> ContextualizedMemoryGraph | None:
