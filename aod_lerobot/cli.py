@@ -242,8 +242,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
                   "(--cmg adds Algorithm 1's plan and remembered actions)")  # fmt: skip
         config = CMGConfig(args.cmg_odometry, args.odometry_noise, args.view_tol, _gfe(args, getattr(agent, "gfe_config", None)), args.seed,
                            args.cmg_mode)  # fmt: skip
-        agent = CMGAgent(agent, u_th=args.u_th, config=config, memory_dir=args.memory_dir, use_memory=args.cmg)
-        agent.task_loops = args.cmg_task_loops
+        agent = CMGAgent(agent, u_th=args.u_th, config=config, memory_dir=args.memory_dir, use_memory=args.cmg, task_loops=args.cmg_task_loops)
     carried = None
     if args.memory_from:
         from aod_lerobot.eval.known_env import carry_memories

@@ -255,9 +255,7 @@ def _evaluate(cfg: DemoConfig, parts: dict[str, list[Path]], bc: Path, warm: Pat
         for part, key in (("KE", "ke_test"), ("UE", "ue_test")):
             # GAIL-AOD takes the CMG feature as an input (memory decisions off); Ours adds Algorithm 1, and the last
             # row its in-task loop vetoes (beyond the paper: the loops GAIL-AOD's phase leaves, broken where they close).
-            agent, resolution = make_eval_agent(spec, cfg.seed, memory=cmg, resolution=cfg.resolution)
-            if loops:
-                agent.task_loops = True
+            agent, resolution = make_eval_agent(spec, cfg.seed, memory=cmg, resolution=cfg.resolution, task_loops=loops)
             summary, results = run_long_term(agent, parts[key], tasks_per_scene=cfg.tasks_per_scene, seed=cfg.seed, resolution=resolution)
             write_results(cfg.out / "eval" / f"{name}_{part.lower()}", summary, results)
             row.update({f"{part} SR": round(summary["sr"], 3), f"{part} SPL": _r(summary["spl"]), f"{part} APL": _r(summary["apl"]),

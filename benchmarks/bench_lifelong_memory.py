@@ -44,9 +44,8 @@ def _cell_path(out: Path, name: str, mode: str, part: str) -> Path:
 def run_cell(spec: str, mode: str, scans: list[Path], tasks: int | str, carry_from: Path | None = None) -> dict:
     """One evaluation; `carry_from`: each KE scan starts from the memory this agent built over every task of
     its home's scan 1 there (`eval.known_env`: the objects moved since)."""
-    agent, res = make_eval_agent(spec, 0, memory=mode != "none", mode="paper" if mode in ("none", "paper") else "lifelong")
-    if mode == "failures":
-        agent.map_plans = False
+    agent, res = make_eval_agent(spec, 0, memory=mode != "none", mode="paper" if mode in ("none", "paper") else "lifelong",
+                                 map_plans=mode != "failures")  # fmt: skip
     t0 = time.perf_counter()
     if carry_from is not None:
         carry_memories(agent, scans, carry_from, tasks_per_scene=tasks, seed=0, resolution=res, progress=True)

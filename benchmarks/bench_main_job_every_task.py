@@ -41,9 +41,7 @@ def main() -> None:
         run_dir, memory, loops = ROWS[name]
         spec = str(args.demo / run_dir / "checkpoints" / "last" / "pretrained_model")
         for part, scans in (("ke", ke), ("ue", ue)):
-            agent, res = make_eval_agent(spec, args.seed, memory=memory)
-            if loops:
-                agent.task_loops = True
+            agent, res = make_eval_agent(spec, args.seed, memory=memory, task_loops=loops)
             t0 = time.perf_counter()
             run = run_batched if can_batch(agent) else run_long_term
             s, _ = run(agent, scans, tasks_per_scene="all", seed=args.seed, resolution=res, progress=False)

@@ -170,8 +170,7 @@ def test_in_task_loop_vetoes_break_the_loops_on_an_8_heading_home(synth_root8: P
     scan = [synth_root8 / "Home_003_1"]
     out = {}
     for loops in (False, True):
-        agent = CMGAgent(FlawedExpert(), mode=mode)
-        agent.task_loops = loops
+        agent = CMGAgent(FlawedExpert(), mode=mode, task_loops=loops)
         out[loops], _ = run_long_term(agent, scan, tasks_per_scene=300, seed=0, progress=False)
     assert out[False]["failures"].get("max_steps", 0) >= 10 and out[True]["failures"].get("max_steps", 0) == 0
     assert out[True]["sr"] >= out[False]["sr"] + 0.03
@@ -288,8 +287,7 @@ def test_lifelong_memory_learns_the_home_behind_a_flawed_policy(synth_root: Path
     assert life["tasks_with_veto"] == sum("veto" in r.branches for r in results) > 0
     assert agent.cmg.failures and agent.cmg.seen
     # The in-task loop veto: the loops this policy goes round (max_steps) are broken in the task where they close.
-    looping = CMGAgent(FlawedExpert(), mode="lifelong")
-    looping.task_loops = True
+    looping = CMGAgent(FlawedExpert(), mode="lifelong", task_loops=True)
     loops, _ = run_long_term(looping, scan, tasks_per_scene=300, seed=0, progress=False)
     assert life["failures"].get("max_steps", 0) >= 10 and loops["failures"].get("max_steps", 0) == 0
     assert loops["sr"] > life["sr"]

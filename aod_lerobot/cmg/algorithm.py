@@ -65,12 +65,16 @@ Rescore = Callable[[np.ndarray, set[int]], np.ndarray]
 class MemoryDecisions:
     """Per task, the plan being followed and whether plans are still trusted; `decide` is one decision."""
 
-    def __init__(self, memory: LongTermMemory, u_th: float = 0.5, use_memory: bool = True) -> None:
+    def __init__(
+        self, memory: LongTermMemory, u_th: float = 0.5, use_memory: bool = True, *, map_plans: bool = True, task_loops: bool = False,
+    ) -> None:  # fmt: skip
+        """`map_plans` False: the lifelong memory's vetoes without its map plans (an ablation); `task_loops`:
+        also veto a move this task already made from this node and view."""
         self.memory = memory
         self.u_th = u_th
         self.use_memory = use_memory
-        self.map_plans = True  # False: the lifelong memory's vetoes without its map plans (an ablation)
-        self.task_loops = False  # True: also veto a move this task already made from this node and view
+        self.map_plans = map_plans
+        self.task_loops = task_loops
         self.start_plans()
 
     @property

@@ -22,15 +22,15 @@ __all__ = ["BRANCHES", "CMGAgent"]
 class CMGAgent(MemoryDecisions):
     def __init__(
         self, inner: object, *, u_th: float = 0.5, config: CMGConfig | None = None, use_memory: bool = True, memory_dir: str | Path | None = None,
-        mode: CMGMode | None = None,
+        mode: CMGMode | None = None, map_plans: bool = True, task_loops: bool = False,
     ) -> None:  # fmt: skip
-        """`mode` (paper, lifelong) overrides `config`'s."""
+        """`mode` (paper, lifelong) overrides `config`'s; `map_plans`, `task_loops`: as `MemoryDecisions`."""
         self.inner = inner
         # The graph feature follows the wrapped policy's own settings (those it was trained with).
         config = config or CMGConfig(gfe=getattr(inner, "gfe_config", GFEConfig()))
         if mode is not None:
             config = dataclasses.replace(config, mode=mode)
-        super().__init__(LongTermMemory(config, memory_dir=memory_dir), u_th=u_th, use_memory=use_memory)
+        super().__init__(LongTermMemory(config, memory_dir=memory_dir), u_th=u_th, use_memory=use_memory, map_plans=map_plans, task_loops=task_loops)
         self.last_branch = "policy"
         if hasattr(inner, "resolution"):
             self.resolution = inner.resolution

@@ -60,9 +60,7 @@ class CMGObservation(gym.Wrapper):
         if task_loops and not decide:
             raise AODInputError("CMGObservation: task_loops is a veto of the memory's decisions: pass decide=True too")
         self.memory = LongTermMemory(config)
-        self.decisions = MemoryDecisions(self.memory, u_th) if decide else None
-        if self.decisions is not None:
-            self.decisions.task_loops = task_loops
+        self.decisions = MemoryDecisions(self.memory, u_th, task_loops=task_loops) if decide else None
         self.sequence_length = sequence_length
         self.observation_space = spaces.Dict({**env.observation_space.spaces, "cmg": spaces.Box(0.0, np.inf, (GFE_DIM,), dtype=np.float32)})
         self._feature = np.zeros(GFE_DIM, dtype=np.float32)

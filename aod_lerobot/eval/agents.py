@@ -270,15 +270,16 @@ def make_agent(spec: str, seed: int = 0) -> Agent:
 
 def make_eval_agent(
     spec: str, seed: int = 0, *, memory: bool = False, u_th: float = 0.5, resolution: tuple[int, int] = (160, 90), mode: str = "paper",
+    map_plans: bool = True, task_loops: bool = False,
 ) -> tuple[Agent, tuple[int, int]]:  # fmt: skip
     """The agent `spec` names as the harness runs it, and the resolution it sees (a learned policy's
     own, else `resolution`): with `memory`, wrapped in the CMG (Algorithm 1 at `u_th`, or the
-    `lifelong` memory with `mode`); a policy that reads the CMG feature is wrapped either way, its
-    memory decisions off unless `memory`."""
+    `lifelong` memory with `mode`; `map_plans`, `task_loops`: as `MemoryDecisions`); a policy that reads
+    the CMG feature is wrapped either way, its memory decisions off unless `memory`."""
     from aod_lerobot.cmg.wrapper import CMGAgent
 
     agent = make_agent(spec, seed=seed)
     res = getattr(agent, "resolution", resolution)
     if memory or getattr(agent, "uses_cmg_feature", False):
-        agent = CMGAgent(agent, u_th=u_th, use_memory=memory, mode=mode)
+        agent = CMGAgent(agent, u_th=u_th, use_memory=memory, mode=mode, map_plans=map_plans, task_loops=task_loops)
     return agent, res

@@ -248,11 +248,10 @@ def evaluate(out: Path, p: PlanSettings, spec: str, part: str, row: dict, seed: 
     from aod_lerobot.eval.known_env import carry_memories
     from aod_lerobot.reproduce.stats import first_divergences
 
-    agent, resolution = make_eval_agent(spec, seed, memory=row["memory"], u_th=row["u_th"], resolution=p.resolution, mode=row["mode"])
+    # A row without the memory's decisions has neither veto (the study's check refuses them there).
+    agent, resolution = make_eval_agent(spec, seed, memory=row["memory"], u_th=row["u_th"], resolution=p.resolution, mode=row["mode"],
+                                        map_plans=row.get("map_plans", True), task_loops=row.get("task_loops", False))  # fmt: skip
     configure_policy(agent, row.get("policy_config", {}), spec)
-    if row["memory"]:
-        agent.map_plans = row.get("map_plans", True)  # False: the lifelong memory's vetoes alone (an ablation)
-        agent.task_loops = row.get("task_loops", False)
     scans = scans_of(out, p, part)
     carried = None
     if row["carried"]:
