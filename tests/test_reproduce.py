@@ -691,7 +691,8 @@ def test_an_interrupted_aod_train_step_goes_on_from_its_last_checkpoint(bc_check
 def test_the_scaling_figure_reads_each_studys_kept_seeds(tmp_path: Path) -> None:
     """`aod reproduce --scaling`: one point per study and row, from the seeds whose every part has a current
     record (a seed half evaluated, or a record of other settings, is left out), fewest homes first; a series
-    whose studies do not share a split, or one without `train_homes`, is refused naming the file and field."""
+    whose studies do not share a split, or one without `train_homes`, is refused naming the file and field, and
+    so is a line with two points at one number of homes."""
     from aod_lerobot.cli import main
     from aod_lerobot.reproduce.scaling import drawn_series, load_series, write_scaling_report
 
@@ -741,8 +742,16 @@ def test_the_scaling_figure_reads_each_studys_kept_seeds(tmp_path: Path) -> None
     (tmp_path / "scale_c.json").write_text(json.dumps(other))
     with pytest.raises(AODInputError, match=r"scale_c.json: field 'split' is 'synthetic'.*a scaling series shares its test scans"):
         load_series([str(files[4]), str(tmp_path / "scale_c.json")])
-    with pytest.raises(AODInputError, match="the same number of homes"):
+    with pytest.raises(AODInputError, match=r"scale_a.json: row 'BC' draws line 'BC' at 4 train homes, as .*scale_a.json does"):
         load_series([str(files[4]), str(files[4])])
+    # A second study on 4 homes is a point of the figure where its lines are its own (a GAIL-AOD study's BC).
+    gated = {**json.loads(files[4].read_text()), "profile": "scale_d", "reference": "gated",
+             "rows": [{"row": "gated", "train": "bc", "steps": 10, "series": "the gated BC"}]}  # fmt: skip
+    (tmp_path / "scale_d.json").write_text(json.dumps(gated))
+    assert [s.profile for s in load_series([str(files[16]), str(tmp_path / "scale_d.json"), str(files[4])])] == ["scale_d", "scale_a", "scale_b"]
+    (tmp_path / "scale_d.json").write_text(json.dumps({**gated, "rows": [{**gated["rows"][0], "series": "BC with depth, long training"}]}))
+    with pytest.raises(AODInputError, match=r"scale_d.json: row 'gated' draws line 'BC with depth, long training' at 4 train homes"):
+        load_series([str(files[4]), str(tmp_path / "scale_d.json")])
     assert main(["reproduce", "--scaling", str(files[4]), "bc_levers"]) == 2  # the CLI's one-line refusal
 
 

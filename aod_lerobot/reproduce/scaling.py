@@ -27,7 +27,9 @@ GOAL = {"ke": 0.90, "ue": 0.85}
 
 def load_series(names: list[str | Path]) -> list[Study]:
     """The studies of one scaling series, fewest train homes first; refused unless each names `train_homes`
-    and all share one split and resolution (their test scans and inputs then match)."""
+    and all share one split and resolution (their test scans and inputs then match). Two studies may train on
+    the same number of homes (e.g. a GAIL-AOD study whose BC is one line's point) where no line (a row's
+    `series`, else its name) would get two points there."""
     studies = []
     for name in names:
         s = load_plan_file(name)
@@ -40,9 +42,14 @@ def load_series(names: list[str | Path]) -> list[Study]:
             if getattr(s, field) != getattr(first, field):
                 raise AODInputError(f"{s.source}: field '{field}' is {getattr(s, field)!r}, {first.source} has {getattr(first, field)!r}: "
                                     "a scaling series shares its test scans and inputs")  # fmt: skip
-    homes = [s.train_homes for s in studies]
-    if len(set(homes)) != len(homes):
-        raise AODInputError(f"two studies of the series train on the same number of homes: {homes}")
+    drawn: dict[tuple[str, int], str] = {}  # (line, homes) -> the study file drawing it
+    for s in studies:
+        for row in s.rows:
+            point = (row.series or row.row, s.train_homes)
+            if point in drawn:
+                raise AODInputError(f"{s.source}: row {row.row!r} draws line {point[0]!r} at {point[1]} train homes, as {drawn[point]} "
+                                    "does: a line has one point per number of homes (set the row's 'series')")  # fmt: skip
+            drawn[point] = s.source
     return sorted(studies, key=lambda s: s.train_homes)
 
 
