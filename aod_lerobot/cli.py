@@ -136,8 +136,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     out = args.out or Path("runs") / "reproduce" / profile.profile
     keep = args.keep or Path("docs") / "reproduction" / profile.profile
     command = "aod reproduce " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["reproduce"] else f"aod reproduce --profile {args.profile}"
-    print(f"wrote {run_reproduce(out, profile, args.seeds, keep=keep, rerun=args.rerun, ray=args.ray, command=command, trust_rebuilt=args.trust_rebuilt,
-                                report_only=args.report_only)}")  # fmt: skip
+    print(f"wrote {run_reproduce(out, profile, args.seeds, keep=keep, rerun=args.rerun, only=args.only, ray=args.ray, command=command,
+                                trust_rebuilt=args.trust_rebuilt, report_only=args.report_only)}")  # fmt: skip
     return 0
 
 
@@ -442,6 +442,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="kept results: each step's record, the figures, REPORT.md; commit it (default docs/reproduction/PROFILE)")  # fmt: skip
     rep.add_argument("--rerun", action="append", default=[], metavar="GLOB",
                      help="run the steps matching this pattern again although their records are current (after a code change), e.g. 'seed*/drl/*'")  # fmt: skip
+    rep.add_argument("--only", action="append", default=[], metavar="GLOB",
+                     help="run only the steps matching this pattern that lack a current record, and the ones they read; the rest is left for a "
+                          "later run, e.g. '*BC_with_depth*' for one row of a study and its evaluations")  # fmt: skip
     rep.add_argument("--trust-rebuilt", action="store_true",
                      help="keep the records that read a finished step rebuilt here for its files even where it did not make the same files "
                           "(a training on another CPU); by default they run again")  # fmt: skip

@@ -206,6 +206,34 @@ def test_plan_keeps_records_apart_from_files_and_rebuilds_only_what_a_new_step_r
     assert kept_seeds(tmp_path / "keep") == [0, 1]
 
 
+def test_only_runs_the_matching_steps_and_what_they_read_and_leaves_the_rest(tmp_path: Path) -> None:
+    """`only` patterns: the matching steps without a record, and the unrecorded steps they read, run; every
+    other unrecorded step is left (not run, not counted as reused) for a later run, which runs it alone."""
+    calls: list[str] = []
+    deps = {"scan": [], "data": ["scan"], "seed0/bc": ["data"], "seed0/eval/bc": ["seed0/bc"], "seed0/gail": ["seed0/bc"], "seed0/eval/gail": ["seed0/gail"]}
+
+    def plan_of() -> Plan:
+        plan = Plan(tmp_path / "out", tmp_path / "keep")
+        for n, d in deps.items():
+            plan.add(n, {"n": n}, d, lambda n=n: calls.append(n) or {"value": n})
+        return plan
+
+    (tmp_path / "out").mkdir()
+    first = plan_of()
+    first.run(progress=False, only=["seed*/eval/bc"])
+    assert calls == ["scan", "data", "seed0/bc", "seed0/eval/bc"]
+    assert first.left == ["seed0/gail", "seed0/eval/gail"] and first.ran == calls and first.reused == []
+    calls.clear()
+    rest = plan_of()
+    rest.run(progress=False)
+    assert calls == ["seed0/gail", "seed0/eval/gail"] and rest.left == [] and rest.reused == ["scan", "data", "seed0/bc", "seed0/eval/bc"]
+    calls.clear()
+    plan_of().run(progress=False, only=["seed0/gail"])
+    assert calls == []  # matched, but current: nothing to do
+    with pytest.raises(AODInputError, match=r"--only 'seed0/dqn\*'.*no step"):
+        plan_of().run(progress=False, only=["seed0/eval/*", "seed0/dqn*"])
+
+
 def test_a_training_rebuilt_into_other_weights_reruns_the_kept_steps_that_read_the_old_ones(tmp_path: Path) -> None:
     """A finished step rebuilt on another machine for a new step's sake: when its products' digest equals its
     record's, its readers' records stand; when it differs, or a training's record has none (one kept before

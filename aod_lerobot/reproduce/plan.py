@@ -15,7 +15,8 @@ for a training kept before digests: trainings are not bit-reproducible from one 
 made by seeded code is) every kept step downstream of it read other products, and runs again in the
 same run (`Plan.diverged` names the steps that did not reproduce). A code change
 that changes results is not in any key: `rerun` (glob patterns of step names: those steps and every
-step that reads them) or deleting a record is how a user says so.
+step that reads them) or deleting a record is how a user says so. `only` (glob patterns too) runs part
+of a plan: the matching steps that lack a current record and what they need; the rest is left for a later run.
 
 Steps run one after another in this process, or as Ray tasks (`RayExecutor`): each step as soon as
 the steps it reads have finished, so seeds and rows run side by side on a cluster. Records are written
@@ -36,6 +37,7 @@ from pathlib import Path
 from tqdm.auto import tqdm
 
 from aod_lerobot.atomic import write_json
+from aod_lerobot.errors import AODInputError
 
 
 @dataclass
@@ -62,6 +64,7 @@ class Plan:
     reused: list[str] = field(default_factory=list)
     rebuilt: list[str] = field(default_factory=list)  # finished elsewhere, run again for their products
     diverged: list[str] = field(default_factory=list)  # rebuilt into other products than its record's: its readers ran again
+    left: list[str] = field(default_factory=list)  # without a current record, not run: outside this run's `only` patterns
     trust_rebuilt: bool = False  # True: such readers keep their records (the user's call, `aod reproduce --trust-rebuilt`)
 
     def add(self, name: str, settings: dict, deps: list[str], fn: Callable[[], dict], products: Iterable[Path] = (), *, reproducible: bool = True) -> str:
@@ -72,6 +75,11 @@ class Plan:
             raise ValueError(f"step {name!r} planned twice")
         self.steps[name] = Step(name, settings, deps, fn, tuple(products), reproducible)
         return name
+
+    @property
+    def ran(self) -> list[str]:
+        """The steps the last `run` ran: neither reused nor left."""
+        return [n for n in self.steps if n not in self.reused and n not in self.left]
 
     def readers(self, name: str) -> list[str]:
         """Every step that reads `name`'s products, directly or through other steps, in plan order."""
@@ -106,10 +114,29 @@ class Plan:
             self.records[name], self.results[name], self.seconds[name] = done, done["result"], done["seconds"]
         return missing
 
-    def to_run(self, rerun: Iterable[str] = ()) -> list[str]:
+    def to_run(self, rerun: Iterable[str] = (), only: Iterable[str] = ()) -> list[str]:
         """The steps this machine must run: those without a current record, and every finished step
-        whose products are missing here while a step that must run reads them (transitively)."""
-        return self._with_products(set(self.load(rerun)))
+        whose products are missing here while a step that must run reads them (transitively). `only`:
+        of the steps without a record, those matching one of these patterns and the ones they read, alone;
+        the others are `left`."""
+        missing = self.load(rerun)
+        need = self._only(missing, list(only)) if only else set(missing)
+        names = self._with_products(need)
+        self.left = [n for n in missing if n not in need]
+        return names
+
+    def _only(self, missing: list[str], patterns: list[str]) -> set[str]:
+        """The steps of `missing` matching `patterns`, and every step of `missing` they read (transitively)."""
+        unmatched = [p for p in patterns if not any(fnmatch.fnmatchcase(n, p) for n in self.steps)]
+        if unmatched:
+            examples = ", ".join(list(self.steps)[-3:])
+            raise AODInputError(f"--only {', '.join(map(repr, unmatched))}: no step of this plan has such a name (its steps are named like {examples})")
+        lacking = set(missing)
+        need = {n for n in missing if any(fnmatch.fnmatchcase(n, p) for p in patterns)}
+        for name in reversed(list(self.steps)):  # deps are planned before their readers: one backward pass closes the set
+            if name in need:
+                need.update(d for d in self.steps[name].deps if d in lacking)
+        return need
 
     def _with_products(self, need: set[str]) -> list[str]:
         """`need` and every finished step whose products a step of it reads and this machine lacks, in plan order."""
@@ -122,10 +149,10 @@ class Plan:
                     self.rebuilt.append(dep)
         return [n for n in self.steps if n in need]
 
-    def run(self, *, progress: bool = True, rerun: Iterable[str] = (), executor: RayExecutor | None = None) -> dict[str, dict]:
-        names = self.to_run(rerun)
-        self.reused = [n for n in self.steps if n not in names]
-        bar = tqdm(total=len(self.steps), initial=len(self.reused), desc="reproduce", unit="step", disable=not progress)
+    def run(self, *, progress: bool = True, rerun: Iterable[str] = (), only: Iterable[str] = (), executor: RayExecutor | None = None) -> dict[str, dict]:
+        names = self.to_run(rerun, only)
+        self.reused = [n for n in self.steps if n not in names and n not in self.left]
+        bar = tqdm(total=len(self.steps) - len(self.left), initial=len(self.reused), desc="reproduce", unit="step", disable=not progress)
         bar.set_postfix(reused=len(self.reused))
         if executor is None:
             queue, done = list(names), set()

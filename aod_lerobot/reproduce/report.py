@@ -159,8 +159,8 @@ def write_report(
         f"- report written: {time.strftime('%Y-%m-%d %H:%M')}; code: commit {commit()}; machine: {machine()}",
         f"- seeds: {len(seeds)} ({', '.join(map(str, seeds))}; every training repeated per seed; cells are mean ± std over seeds, one number for one seed)",
         *provenance(plan, seeds),
-        f"- steps: {len(plan.steps)}; this run ran {len(ran.steps) - len(ran.reused)} of its {len(ran.steps)} ({len(ran.rebuilt)} finished before, "
-        f"rebuilt for their files{diverged_note(ran)}); compute of all steps {total / 60:.1f} min, this run {wall_s / 60:.1f} min",
+        f"- steps: {len(plan.steps)}; this run ran {len(ran.ran)} of its {len(ran.steps)} ({len(ran.rebuilt)} finished before, "
+        f"rebuilt for their files{diverged_note(ran)}){left_note(ran)}; compute of all steps {total / 60:.1f} min, this run {wall_s / 60:.1f} min",
         f"- profile file: `{relative(p.source, out)}`; tasks per test scan: {p.tasks_per_scene} (and every task for {', '.join(p.all_tasks_rows)}); "
         "ADT is milliseconds on this CPU (the paper's: seconds on an RTX 3090); rows without memory are evaluated on the batched env, their ADT "
         "in the long-term harness on a sample of each scan's tasks",
@@ -183,6 +183,11 @@ def write_report(
         _times(plan),
     ]
     return write_text(out / "REPORT.md", "\n".join(parts))
+
+
+def left_note(ran: Plan) -> str:
+    """What a report says of the steps a run restricted by `--only` left without a record (`Plan.left`)."""
+    return f"; {len(ran.left)} left for a later run (outside its --only patterns)" if ran.left else ""
 
 
 def diverged_note(ran: Plan) -> str:

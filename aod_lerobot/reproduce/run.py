@@ -62,13 +62,14 @@ def work_folder_lock(out: Path) -> Iterator[None]:
 
 
 def run_reproduce(
-    out: Path, p: Profile | Study, seeds: Iterable[int] | None = None, *, keep: Path | None = None, rerun: Iterable[str] = (), ray: str | None = None,
-    ray_cpus: int | None = None, progress: bool = True, command: str = "", trust_rebuilt: bool = False, report_only: bool = False,
+    out: Path, p: Profile | Study, seeds: Iterable[int] | None = None, *, keep: Path | None = None, rerun: Iterable[str] = (), only: Iterable[str] = (),
+    ray: str | None = None, ray_cpus: int | None = None, progress: bool = True, command: str = "", trust_rebuilt: bool = False, report_only: bool = False,
 ) -> Path:  # fmt: skip
     """Run (or resume) the plan of `seeds` (default: the profile's 0..seeds-1) with its files under
     `out` and its records under `keep` (default `out`), then write `keep/REPORT.md` over every seed
     whose records `keep` holds with the current settings; returns the report's path. `rerun`: glob
-    patterns of step names to run again whatever their records say; `ray`: run the steps as Ray tasks
+    patterns of step names to run again whatever their records say; `only`: glob patterns of the
+    steps to run, with the steps they read that lack a record, the rest left for a later run; `ray`: run the steps as Ray tasks
     on that cluster ("local": one of `ray_cpus` workers here); `trust_rebuilt`: keep the records that read a
     rebuilt step even where it did not reproduce its products (`Plan.finish`); `report_only`: run nothing, write
     the report from the kept records (of every kept seed unless `seeds` says which)."""
@@ -90,7 +91,7 @@ def run_reproduce(
             t0 = time.perf_counter()
             try:
                 plan.trust_rebuilt = trust_rebuilt
-                plan.run(progress=progress, rerun=rerun, executor=executor)
+                plan.run(progress=progress, rerun=rerun, only=only, executor=executor)
             finally:
                 if executor is not None:
                     executor.shutdown()

@@ -698,7 +698,7 @@ def write_study_report(keep: Path, s: Study, plan: Plan, seeds: list[int], *, co
     """`keep/REPORT.md`: the study's table, its provenance per seed and the validation curves of its `aod train` rows."""
     import time
 
-    from aod_lerobot.reproduce.report import commit, diverged_note, machine, provenance, relative, save_plot
+    from aod_lerobot.reproduce.report import commit, diverged_note, left_note, machine, provenance, relative, save_plot
 
     ran = ran or plan
     figures = keep / "figures"
@@ -729,7 +729,7 @@ def write_study_report(keep: Path, s: Study, plan: Plan, seeds: list[int], *, co
             f"{f' (its first {s.train_homes} train scans)' if s.train_homes else ''}; tasks per test scan: {s.tasks_per_scene}, per train scan: "
             f"{s.train_tasks_per_scene} (task seed = training seed: every row of a seed on the same sequences)",
             f"- seeds: {len(seeds)} ({', '.join(map(str, seeds))})", *provenance(plan, seeds),
-            f"- steps: {len(plan.steps)}; this run ran {len(ran.steps) - len(ran.reused)} of its {len(ran.steps)}{diverged_note(ran)}\n",
+            f"- steps: {len(plan.steps)}; this run ran {len(ran.ran)} of its {len(ran.steps)}{diverged_note(ran)}{left_note(ran)}\n",
             study_table(s, plan, seeds), "",
             *([by_row] if (by_row := sr_by_row_figure(s, plan, seeds, figures / "sr_by_row.png")) else []),
             *(["Behind the memory (against the policy each row wraps, on the same task sequences):\n", memo, ""] if memo else []),
