@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 
 import torch
+from common import checkpoints, kept_sr
 from tqdm import tqdm
 
 from aod_lerobot.atomic import atomic_path, write_text
@@ -35,30 +36,6 @@ from aod_lerobot.reproduce.steps import scans_of, slug
 from aod_lerobot.reproduce.study import load_study
 
 PARTS = ("train", "ke", "ue")
-
-
-def checkpoints(run: Path, steps: list[int] | None) -> dict[int, Path]:
-    """The row's saved checkpoints by step (`checkpoints/NNNNNN/pretrained_model`), those in `steps` if given."""
-    found = {int(d.name): d / "pretrained_model" for d in (run / "checkpoints").glob("[0-9]*") if (d / "pretrained_model").is_dir()}
-    if not found:
-        raise SystemExit(f"{run}: no checkpoints/NNNNNN/pretrained_model (was the row trained on this machine?)")
-    if steps:
-        missing = sorted(set(steps) - set(found))
-        if missing:
-            raise SystemExit(f"{run}: no checkpoint at step(s) {missing} (saved: {sorted(found)})")
-        return {s: found[s] for s in sorted(steps)}
-    return dict(sorted(found.items()))
-
-
-def kept_sr(study: str, seed: int, row: str, part: str, tasks_per_scene: int | str) -> float | None:
-    """The study's own record of this row's last checkpoint on `part`, if kept and of as many tasks per scan."""
-    path = Path("docs/reproduction") / study / "steps" / f"seed{seed}" / "eval" / slug(row) / f"{part}.json"
-    if not path.is_file():
-        return None
-    rec = json.loads(path.read_text())
-    if rec.get("settings", {}).get("tasks", tasks_per_scene) != tasks_per_scene:
-        return None
-    return rec.get("result", rec).get("sr")
 
 
 def main() -> None:

@@ -19,6 +19,7 @@ from aod_lerobot.eval.agents import make_eval_agent
 from aod_lerobot.procs import die_with_parent
 from aod_lerobot.reproduce.report import fmt, mean_std  # noqa: F401 - the benchmark scripts take them from here
 from aod_lerobot.reproduce.rows import PAPER_INPUTS
+from aod_lerobot.reproduce.steps import slug
 
 _SPS = re.compile(r"smp/s:(\d+)")
 # lerobot logs the step rounded ("step:2K" from 1,500 on): the k-th log line is step k * log_freq instead.
@@ -74,3 +75,27 @@ def keep_json(path: Path, obj: object, indent: int | None = None) -> None:
     """Write `obj` as JSON to `path` through a temporary file of this process, renamed into place: a kept
     result is whole or absent, also with several benchmark processes sharing one output folder."""
     write_json(path, obj, indent=indent)
+
+
+def checkpoints(run: Path, steps: list[int] | None) -> dict[int, Path]:
+    """The row's saved checkpoints by step (`checkpoints/NNNNNN/pretrained_model`), those in `steps` if given."""
+    found = {int(d.name): d / "pretrained_model" for d in (run / "checkpoints").glob("[0-9]*") if (d / "pretrained_model").is_dir()}
+    if not found:
+        raise SystemExit(f"{run}: no checkpoints/NNNNNN/pretrained_model (was the row trained on this machine?)")
+    if steps:
+        missing = sorted(set(steps) - set(found))
+        if missing:
+            raise SystemExit(f"{run}: no checkpoint at step(s) {missing} (saved: {sorted(found)})")
+        return {s: found[s] for s in sorted(steps)}
+    return dict(sorted(found.items()))
+
+
+def kept_sr(study: str, seed: int, row: str, part: str, tasks_per_scene: int | str) -> float | None:
+    """The study's own record of this row's last checkpoint on `part`, if kept and of as many tasks per scan."""
+    path = Path("docs/reproduction") / study / "steps" / f"seed{seed}" / "eval" / slug(row) / f"{part}.json"
+    if not path.is_file():
+        return None
+    rec = json.loads(path.read_text())
+    if rec.get("settings", {}).get("tasks", tasks_per_scene) != tasks_per_scene:
+        return None
+    return rec.get("result", rec).get("sr")

@@ -135,6 +135,15 @@ def test_a_veto_of_a_gated_policys_move_hands_its_share_to_the_other_moves_not_t
     torch.testing.assert_close(given[:, left] - given[:, left[:1]], gated[:, left] - gated[:, left[:1]])
     every = torch.ones_like(vetoed)
     torch.testing.assert_close(gated_scores_without(gated, every, DONE), gated)  # every move vetoed: as they were
+    # In float32 too where the vetoed move held nearly all the moves' share (1 - 1e-9), which a share taken as the
+    # rest minus the vetoed cancels to 0: the best move left keeps its 2/3 of 1 - P(done) and outranks the stop.
+    sure = torch.full((1, len(ACTIONS)), -30.0)
+    sure[0, FORWARD], sure[0, LEFT], sure[0, ROT_CW] = 0.0, math.log(2e-9), math.log(1e-9)
+    gated = with_done_gate(sure, torch.tensor([[math.log(1e-4)]]), DONE).float()
+    forward = torch.arange(len(ACTIONS))[None] == FORWARD
+    given = gated_scores_without(gated, forward, DONE)
+    assert int(given.masked_fill(forward, -torch.inf).argmax()) == LEFT
+    assert math.isclose(float(given[0, LEFT].exp()), 2 / 3 * (1 - 1e-4), rel_tol=1e-3)
 
 
 def test_an_in_task_loop_veto_stops_a_move_repeated_from_the_same_view() -> None:

@@ -15,6 +15,7 @@ import numpy as np
 from aod_lerobot.avdb.errors import AVDBFormatError
 from aod_lerobot.avdb.instances import AVDB_INSTANCES, INSTANCE_MAP_FILE, read_instance_map
 from aod_lerobot.avdb.names import depth_name
+from aod_lerobot.avdb.poses import relative_motion
 
 # The shared action order: dataset, environment and policies all index actions by this tuple.
 MOVES: tuple[str, ...] = ("forward", "backward", "left", "right", "rotate_ccw", "rotate_cw")
@@ -120,6 +121,18 @@ class Scene:
             raise AVDBFormatError(self.root / ANNOTATIONS_FILE, "no forward pointers to infer the translation step from", field="forward")
         d = self.poses[self.pointers[src, k], :2] - self.poses[src, :2]
         return float(np.median(np.hypot(d[:, 0], d[:, 1])))
+
+    @cached_property
+    def move_motions(self) -> np.ndarray:
+        """(moves, 3) each move's motion (forward, left in metres, turn in radians: `relative_motion`'s), the
+        median over the scan's pointers of that move: what the robot's motion primitives do in this scan, for
+        12 x 30-degree or 8 x 45-degree headings and any step. Zeros for a move the scan never makes."""
+        out = np.zeros((len(MOVES), 3))
+        for k in range(len(MOVES)):
+            src = np.nonzero(self.pointers[:, k] >= 0)[0]
+            if src.size:
+                out[k] = np.median([relative_motion(self.poses[i], self.poses[self.pointers[i, k]]) for i in src], axis=0)
+        return out
 
     def _pointer_angle_diffs(self, k: int) -> np.ndarray:
         src = np.nonzero(self.pointers[:, k] >= 0)[0]

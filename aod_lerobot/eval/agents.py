@@ -13,8 +13,9 @@ from typing import Protocol
 
 import numpy as np
 
+from aod_lerobot.avdb.camera import view_losing_moves
 from aod_lerobot.avdb.names import scan_seed
-from aod_lerobot.avdb.scene import ACTION_INDEX, DONE, MOVES
+from aod_lerobot.avdb.scene import ACTION_INDEX, ACTIONS, DONE, MOVES, Scene
 from aod_lerobot.cmg.features import GFEConfig
 from aod_lerobot.envs.aod_env import AODEnv
 from aod_lerobot.errors import AODInputError
@@ -93,7 +94,7 @@ class LeRobotAgent:
     """A lerobot `PreTrainedPolicy` saved with `save_pretrained` (e.g. lerobot-train's `pretrained_model/`),
     run through its own saved pre/post processors."""
 
-    def __init__(self, path: str | Path, device: str = "cpu") -> None:
+    def __init__(self, path: str | Path, device: str = "cpu", view_veto: float | None = None) -> None:
         from lerobot.configs.policies import PreTrainedConfig
         from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
@@ -108,6 +109,9 @@ class LeRobotAgent:
         policy = get_policy_class(cfg.type).from_pretrained(path, config=cfg)
         pre, post = make_pre_post_processors(cfg, pretrained_path=str(path), preprocessor_overrides={"device_processor": {"device": device}})
         self._setup(policy, pre, post, f"{cfg.type}:{path}")
+        if view_veto is not None:
+            self.view_veto = float(view_veto)
+            self.name += f"+view-veto{self.view_veto:g}"
         # A saved policy's weights never change while it is evaluated: its encoder's output on an image is
         # kept and handed back as `observation.view_features` (as `encode_images` feeds the batched path),
         # so the harness runs the encoder once per image rather than once per decision. Not for
@@ -137,6 +141,9 @@ class LeRobotAgent:
         self.reads_view_features = "observation.view_features" in cfg.input_features
         self.gfe_config = gfe_config_of(cfg)
         self._features = None
+        # At most this share of the target's box left in view after a move, by the camera model
+        # (`avdb.camera.view_losing_moves`), vetoes the move; None: no veto.
+        self.view_veto: float | None = None
 
     def reset_scan(self, env: AODEnv) -> None:
         self.policy.reset()
@@ -145,25 +152,57 @@ class LeRobotAgent:
         self.policy.reset()
 
     def act(self, obs: dict[str, np.ndarray], env: AODEnv) -> int:
-        import torch
-
         batch = self.batch(obs, env)
-        with torch.inference_mode():
-            action = self.post(self.policy.select_action(batch))
-        return int(action.reshape(-1)[0])
+        return int(self._decide(batch, self.view_vetoes(obs["agent_pos"][None], env.scene)).reshape(-1)[0])
 
     def act_scored(self, obs: dict[str, np.ndarray], env: AODEnv) -> tuple[int, np.ndarray | None]:
         """One decision as `act` takes it, with the policy's score of every action (None for a policy
-        without `action_scores`): what the lifelong memory ranks alternatives by when it vetoes one."""
+        without `action_scores`): what the lifelong memory ranks alternatives by when it vetoes one. A move
+        the view veto vetoed scores `VETOED`."""
         import torch
 
         if not hasattr(self.policy, "action_scores"):
             return self.act(obs, env), None
         batch = self.batch(obs, env)
         with torch.inference_mode():
-            scores = self.policy.action_scores(batch)
+            scores = self._scores(batch, self.view_vetoes(obs["agent_pos"][None], env.scene))
             action = self.post(self.policy.choose(scores, batch))
         return int(action.reshape(-1)[0]), scores.reshape(-1).float().cpu().numpy()
+
+    def view_vetoes(self, state: np.ndarray, scene: Scene) -> np.ndarray | None:
+        """(B, actions) bool: the moves the view veto forbids at these states ((B, STATE_DIM) `observation.state`)
+        of `scene`, by the camera model and the scan's own motions; None without `view_veto`."""
+        if self.view_veto is None:
+            return None
+        moves = view_losing_moves(state, scene.move_motions, self.view_veto)
+        return np.concatenate([moves, np.zeros((len(moves), len(ACTIONS) - len(MOVES)), dtype=bool)], axis=1)
+
+    def _scores(self, batch: dict, vetoed: np.ndarray | None) -> object:
+        """The policy's `action_scores` given that no row takes its `vetoed` actions (a row with every action
+        vetoed keeps them all): those score `VETOED`, the rest are ranked as `scores_without` ranks them."""
+        import torch
+
+        from aod_lerobot.policies.encoders import VETOED, gated_scores_without
+
+        scores = self.policy.action_scores(batch)
+        if vetoed is None or not vetoed.any():
+            return scores
+        mask = torch.as_tensor(vetoed, dtype=torch.bool)
+        mask &= ~mask.all(-1, keepdim=True)
+        if getattr(self.policy.config, "done_from_distance", False):
+            scores = gated_scores_without(scores, mask, DONE)
+        return scores.masked_fill(mask, VETOED)
+
+    def _decide(self, batch: dict, vetoed: np.ndarray | None) -> object:
+        """(B, 1) the actions, through the postprocessor: `select_action`'s, or with `vetoed` actions its best others."""
+        import torch
+
+        with torch.inference_mode():
+            if vetoed is None or not vetoed.any():
+                return self.post(self.policy.select_action(batch))
+            if not hasattr(self.policy, "action_scores"):
+                raise AODInputError(f"{self.name}: a veto ranks the other actions by the policy's action_scores, which it lacks")
+            return self.post(self.policy.choose(self._scores(batch, vetoed), batch))
 
     def scores_without(self, scores: np.ndarray, vetoed: set[int]) -> np.ndarray:
         """`act_scored`'s scores given that the actions `vetoed` are not taken, which the lifelong memory ranks
@@ -239,12 +278,12 @@ class LeRobotAgent:
                 out.append(encoder(self.stacked(chunk, state, [task] * len(chunk))["observation.image"]).float().cpu().numpy())
         return np.concatenate(out)
 
-    def act_batch(self, pixels: np.ndarray, agent_pos: np.ndarray, tasks: list[str], view_features: np.ndarray | None = None) -> np.ndarray:
-        """(B,) the policy's actions for a stack of observations (`stacked`), one decision of each row."""
-        import torch
-
-        with torch.inference_mode():
-            action = self.post(self.policy.select_action(self.stacked(pixels, agent_pos, tasks, view_features)))
+    def act_batch(
+        self, pixels: np.ndarray, agent_pos: np.ndarray, tasks: list[str], view_features: np.ndarray | None = None, vetoed: np.ndarray | None = None,
+    ) -> np.ndarray:  # fmt: skip
+        """(B,) the policy's actions for a stack of observations (`stacked`), one decision of each row. `vetoed`:
+        (B, actions) bool, the actions a row may not take: it takes its best other (`_scores`)."""
+        action = self._decide(self.stacked(pixels, agent_pos, tasks, view_features), vetoed)
         return np.asarray(action.reshape(-1).cpu(), dtype=np.int64)
 
 
@@ -258,27 +297,32 @@ def gfe_config_of(policy_config: object) -> GFEConfig:
     )
 
 
-def make_agent(spec: str, seed: int = 0) -> Agent:
+def make_agent(spec: str, seed: int = 0, view_veto: float | None = None) -> Agent:
+    """The agent `spec` names: random, forward, expert, or a saved lerobot policy's folder (with `view_veto`:
+    `LeRobotAgent.view_veto`, for a policy alone)."""
+    if view_veto is not None and spec in ("random", "forward", "expert"):
+        raise AODInputError(f"{spec}: the view veto ranks a policy's other actions; it needs a saved lerobot policy, not the {spec} agent")
     if spec == "random":
         return RandomAgent(seed)
     if spec == "forward":
         return ForwardAgent()
     if spec == "expert":
         return ExpertAgent()
-    return LeRobotAgent(spec)
+    return LeRobotAgent(spec, view_veto=view_veto)
 
 
 def make_eval_agent(
     spec: str, seed: int = 0, *, memory: bool = False, u_th: float = 0.5, resolution: tuple[int, int] = (160, 90), mode: str = "paper",
-    map_plans: bool = True, task_loops: bool = False,
+    map_plans: bool = True, task_loops: bool = False, view_veto: float | None = None,
 ) -> tuple[Agent, tuple[int, int]]:  # fmt: skip
     """The agent `spec` names as the harness runs it, and the resolution it sees (a learned policy's
     own, else `resolution`): with `memory`, wrapped in the CMG (Algorithm 1 at `u_th`, or the
     `lifelong` memory with `mode`; `map_plans`, `task_loops`: as `MemoryDecisions`); a policy that reads
-    the CMG feature is wrapped either way, its memory decisions off unless `memory`."""
+    the CMG feature is wrapped either way, its memory decisions off unless `memory`. `view_veto`: the policy's
+    own decisions vetoed by the camera model (`LeRobotAgent.view_veto`), inside the CMG where there is one."""
     from aod_lerobot.cmg.wrapper import CMGAgent
 
-    agent = make_agent(spec, seed=seed)
+    agent = make_agent(spec, seed=seed, view_veto=view_veto)
     res = getattr(agent, "resolution", resolution)
     if memory or getattr(agent, "uses_cmg_feature", False):
         agent = CMGAgent(agent, u_th=u_th, use_memory=memory, mode=mode, map_plans=map_plans, task_loops=task_loops)

@@ -19,6 +19,7 @@ and leaves `adt` out.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -26,11 +27,39 @@ from tqdm.auto import tqdm
 
 from aod_lerobot.avdb.scene import ACTIONS, DONE
 from aod_lerobot.envs.aod_env import LoadedScan
-from aod_lerobot.envs.batched import scan_tables
+from aod_lerobot.envs.batched import ScanTables, scan_tables
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.eval.agents import ExpertAgent, LeRobotAgent
 from aod_lerobot.eval.harness import TaskResult, metrics, sampling_seeded, sequence_order
 from aod_lerobot.expert.strategies import ExpertPlanner
+
+# (tables, target rows, images) -> (B, actions) bool: the actions each robot may not take where it stands.
+Veto = Callable[[ScanTables, np.ndarray, np.ndarray], np.ndarray]
+
+
+def losing_moves(tables: ScanTables, target: np.ndarray, image: np.ndarray) -> np.ndarray:
+    """The moves that collide or lose the target at once: the veto of a perfect one-step judge of a move's
+    outcome (what the move-outcome head learns to predict), read from the scan's tables."""
+    nxt = tables.next_image[image]  # (B, moves)
+    kept = tables.in_view[target[:, None], np.maximum(nxt, 0)] & (nxt >= 0)
+    return np.concatenate([~kept, np.zeros((len(image), 1), dtype=bool)], axis=1)
+
+
+def infeasible_moves(tables: ScanTables, target: np.ndarray, image: np.ndarray) -> np.ndarray:
+    """The moves the feasible-move mask (an input of every policy) rules out: what a policy that never collides
+    would leave, the reference of a veto that also vetoes them (`LeRobotAgent.view_veto`)."""
+    return np.concatenate([tables.next_image[image] < 0, np.zeros((len(image), 1), dtype=bool)], axis=1)
+
+
+def dooming_moves(tables: ScanTables, target: np.ndarray, image: np.ndarray) -> np.ndarray:
+    """`losing_moves` and the moves into a state from which no path reaches a goal with the target in view
+    throughout (the exact expert's table): the veto of a perfect judge of whether a move can still end well."""
+    nxt = np.maximum(tables.next_image[image], 0)
+    ahead = tables.expert_action[target[:, None], nxt]
+    doomed = (ahead < 0) | tables.expert_loses_view[target[:, None], nxt]
+    out = losing_moves(tables, target, image)
+    out[:, : nxt.shape[1]] |= doomed
+    return out
 
 
 def can_batch(agent: object) -> bool:
@@ -41,10 +70,12 @@ def can_batch(agent: object) -> bool:
 def run_batched(
     agent: LeRobotAgent | ExpertAgent, scan_paths: list[Path], *, tasks_per_scene: int | str = 50, seed: int = 0, resolution: tuple[int, int] = (160, 90),
     max_steps: int = 100, goal_distance: float = 1.0, batch_size: int = 256, progress: bool = True, image_features: dict[str, np.ndarray] | None = None,
-    loaded: dict[str, LoadedScan] | None = None,
+    loaded: dict[str, LoadedScan] | None = None, veto: Veto | None = None,
 ) -> tuple[dict, list[TaskResult]]:  # fmt: skip
     """`run_long_term`'s summary and results for an agent without memory, many tasks at a time. `loaded`:
-    a cache of decoded scans kept by the caller across calls (several rows on the same scans)."""
+    a cache of decoded scans kept by the caller across calls (several rows on the same scans). `veto`: the
+    actions each robot may not take at each decision (`losing_moves`, `dooming_moves`: bounds of what a
+    perfect judge of a move's outcome would give the policy), the policy taking its best other."""
     if not can_batch(agent):
         raise AODInputError(f"{getattr(agent, 'name', agent)}: batched evaluation runs a saved lerobot policy that reads no CMG feature, or the expert; "
                             "run the long-term harness for the others")  # fmt: skip
@@ -62,7 +93,7 @@ def run_batched(
         order = sequence_order(len(loaded_scan.task_list), scene.name, tasks_per_scene, seed)
         tasks = [loaded_scan.task_list[i] for i in order]
         expert = isinstance(agent, ExpertAgent)
-        tables = scan_tables(scene, loaded_scan.tasks, pixels=None if expert else loaded_scan.pixels, oracle=expert)
+        tables = scan_tables(scene, loaded_scan.tasks, pixels=None if expert else loaded_scan.pixels, oracle=expert or veto is not None)
         if image_features is not None:
             features = np.asarray(image_features[scene.name], dtype=np.float32)
         else:
@@ -74,7 +105,7 @@ def run_batched(
             chunk = tasks[start : start + batch_size]
             image = np.array([scene.index[t.start] for t in chunk], dtype=np.int64)
             target = np.array([row_of[t.target_id] for t in chunk], dtype=np.int64)
-            steps, dt = _run_chunk(agent, tables, features, image, target, [t.target for t in chunk], max_steps)
+            steps, dt = _run_chunk(agent, tables, features, image, target, [t.target for t in chunk], max_steps, veto)
             for j, task in enumerate(chunk):
                 path, actions, failure = steps[j]
                 success = failure == ""
@@ -87,7 +118,8 @@ def run_batched(
         results += scan_results
     bar.close()
     summary = {"policy": agent.name, **_summary_of(results), "per_scan": per_scan, "tasks_per_scene": tasks_per_scene, "seed": seed,
-               "scans": {Path(p).name: str(p) for p in scan_paths}, "evaluation": "batched"}  # fmt: skip
+               "scans": {Path(p).name: str(p) for p in scan_paths}, "evaluation": "batched",
+               **({"veto": getattr(veto, "__name__", str(veto))} if veto is not None else {})}  # fmt: skip
     return summary, results
 
 
@@ -127,7 +159,7 @@ def _summary_of(results: list[TaskResult]) -> dict:
 
 def _run_chunk(
     agent: LeRobotAgent | ExpertAgent, tables: object, features: np.ndarray | EncodedOnVisit | None, image: np.ndarray, target: np.ndarray,
-    task_names: list[str], max_steps: int,
+    task_names: list[str], max_steps: int, veto: Veto | None = None,
 ) -> tuple[list[tuple[list[str], list[str], str]], np.ndarray]:  # fmt: skip
     """Every task of a chunk to its end: per task (the images visited, the actions, the failure or "") and
     its share of the decision time."""
@@ -157,7 +189,10 @@ def _run_chunk(
             pixels = tables.pixels[image[ask]]
             state = tables.state[target[ask], image[ask]]
             view = None if features is None else features[image[ask]]
-            a = agent.act_batch(pixels, state, [task_names[i] for i in ask], view)
+            vetoed = None if veto is None else veto(tables, target[ask], image[ask])
+            if (own := agent.view_vetoes(state, tables.scene)) is not None:
+                vetoed = own if vetoed is None else vetoed | own
+            a = agent.act_batch(pixels, state, [task_names[i] for i in ask], view, vetoed)
         live = active[ask]
         dt[ask[live]] += (time.perf_counter() - t0) / max(1, int(live.sum()))
         for i, act in zip(ask[live].tolist(), np.asarray(a)[live].tolist(), strict=True):

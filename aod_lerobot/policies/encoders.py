@@ -429,15 +429,15 @@ def gated_scores_without(scores: Tensor, vetoed: Tensor, done_index: int) -> Ten
     vetoes a move a two-stage policy chose ranks the rest by these: ranked by the unconditioned scores, the
     vetoed move's share goes to the stop, which then wins near the threshold (done too far). Nothing changes
     where every move is vetoed."""
-    vetoed = vetoed.clone()
-    vetoed[..., done_index] = False
-    p = scores.exp()
-    rest = p.sum(-1, keepdim=True) - p[..., done_index : done_index + 1]
-    left = rest - (p * vetoed).sum(-1, keepdim=True)
-    lift = torch.where(left > 0, rest.clamp_min(1e-30).log() - left.clamp_min(1e-30).log(), torch.zeros_like(left))
     moves = torch.ones_like(vetoed)
     moves[..., done_index] = False
-    return scores + lift * (moves & ~vetoed)
+    kept = moves & ~vetoed
+    # Both shares summed over their own moves in log space: the moves left's share taken as the rest minus
+    # the vetoed ones' cancels to 0 in float32 where the vetoed move held nearly all of it, and the stop won.
+    rest = torch.logsumexp(scores.masked_fill(~moves, -torch.inf), -1, keepdim=True)
+    left = torch.logsumexp(scores.masked_fill(~kept, -torch.inf), -1, keepdim=True)
+    lift = torch.where(torch.isfinite(left), rest - left, torch.zeros_like(left))  # no move left: nothing changes
+    return scores + lift * kept
 
 
 # Below any logit a head gives, as the feasible-action mask's fill: a vetoed move is never the argmax, and

@@ -13,10 +13,11 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from aod_lerobot import __version__
+from aod_lerobot.avdb.camera import AVDB_WIDTH
 from aod_lerobot.avdb.names import ImageName, scan_folder_name
 from aod_lerobot.avdb.scene import MOVES, difficulty_of
 from aod_lerobot.avdb.synth.layout import CAMERA_HEIGHT, HomeLayout, make_layout, rearrange
-from aod_lerobot.avdb.synth.render import AVDB_WIDTH, Camera, Renderer, boxes_from_instances, depth_to_mm
+from aod_lerobot.avdb.synth.render import Camera, Renderer, boxes_from_instances, depth_to_mm
 from aod_lerobot.avdb.writer import ImageRecord, ScanWriter, write_pixels
 from aod_lerobot.errors import AODInputError, UnknownNameError
 

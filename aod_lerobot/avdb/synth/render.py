@@ -12,17 +12,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from aod_lerobot.avdb.camera import AVDB_CX, AVDB_CY, AVDB_FX, AVDB_FY, AVDB_HEIGHT, AVDB_WIDTH
 from aod_lerobot.avdb.synth.layout import CAMERA_HEIGHT, WALL_HEIGHT, HomeLayout, instance_colours
 
-# AVDB RGB intrinsics at 1920x1080; scaled with the resolution of a resized copy.
-AVDB_WIDTH, AVDB_HEIGHT = 1920, 1080
-AVDB_FX, AVDB_FY, AVDB_CX, AVDB_CY = 1047.76, 1051.17, 959.26, 529.12
 MIN_DEPTH_M = 0.4  # closer than this the depth sensor gives no reading (0), like AVDB's Kinect
 _LIGHT = np.array([0.35, 0.55, 0.76])
 
 
 @dataclass(frozen=True)
 class Camera:
+    """AVDB's intrinsics (`avdb.camera`), scaled to a resized copy's resolution."""
+
     width: int
     height: int
 

@@ -1,0 +1,110 @@
+"""The camera model (`avdb.camera`) and the view veto it gives any policy at evaluation (`LeRobotAgent.view_veto`):
+where a target's box goes when the robot moves, checked against the scans' own outcomes on 30- and 45-degree
+scans, and the veto the same in the harness and in batched evaluation."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from aod_lerobot.avdb.camera import box_after, view_losing_moves
+from aod_lerobot.avdb.scene import MOVES, load_scene
+from aod_lerobot.avdb.state import STATE_DIM
+from aod_lerobot.envs.aod_env import LoadedScan
+from aod_lerobot.envs.batched import scan_tables
+from aod_lerobot.errors import AODInputError
+from aod_lerobot.eval import run_long_term
+from aod_lerobot.eval.agents import make_agent
+from aod_lerobot.eval.batched import losing_moves, run_batched
+
+FORWARD, ROT_CCW, ROT_CW = MOVES.index("forward"), MOVES.index("rotate_ccw"), MOVES.index("rotate_cw")
+
+
+def _state(box: tuple[float, float, float, float], distance: float | None) -> np.ndarray:
+    s = np.zeros(STATE_DIM, np.float32)
+    s[0:4] = box
+    s[4:10] = 1
+    if distance is not None:
+        s[14:16] = distance, 1
+    return s
+
+
+def test_the_box_moves_as_the_camera_does() -> None:
+    centred_far = _state((0.48, 0.45, 0.52, 0.55), 4.0)
+    assert box_after(centred_far, (0.3, 0, 0))[0] == pytest.approx(1.0)  # ahead and far: stays whole
+    assert box_after(centred_far, (0, 0, 0))[0] == pytest.approx(1.0)
+    assert box_after(centred_far, (4.2, 0, 0))[0] == 0.0  # walked past it: behind the camera
+    right_edge = _state((0.85, 0.45, 0.95, 0.55), 2.0)
+    assert box_after(right_edge, (0, 0, math.radians(30)))[0] == 0.0  # turning left moves the scene right: out
+    assert box_after(right_edge, (0, 0, -math.radians(30)))[0] == pytest.approx(1.0)  # turning right brings it in
+    assert box_after(right_edge, (0, 0.3, 0))[0] < 0.9 and box_after(right_edge, (0, -0.3, 0))[0] == pytest.approx(1.0)  # stepping left pushes it out
+    low_near = _state((0.4, 0.8, 0.6, 0.98), 1.2)
+    assert box_after(low_near, (0.3, 0, 0))[0] < box_after(low_near, (0, 0, 0))[0]  # closer, it grows out of the bottom
+    assert math.isnan(box_after(_state((0.4, 0.4, 0.6, 0.6), None), (0.3, 0, 0))[0])  # no depth: nothing to project
+    # The veto: predicted losses and the infeasible moves; nothing predicted without a distance.
+    moves = np.array([[0.3, 0, 0], [-0.3, 0, 0], [0, 0.3, 0], [0, -0.3, 0], [0, 0, math.radians(30)], [0, 0, -math.radians(30)]])
+    blocked = right_edge.copy()
+    blocked[4 + FORWARD] = 0
+    vetoed = view_losing_moves(np.stack([right_edge, blocked, _state((0.85, 0.45, 0.95, 0.55), None)]), moves, 0.0)
+    assert vetoed[0, ROT_CCW] and not vetoed[0, ROT_CW] and not vetoed[0, FORWARD]
+    assert vetoed[1, FORWARD] and vetoed[1, ROT_CCW]
+    assert not vetoed[2].any()
+
+
+@pytest.mark.parametrize("root", ["synth_root", "synth_root8"])
+def test_the_camera_model_predicts_the_scans_own_outcomes(root: str, request: pytest.FixtureRequest) -> None:
+    """On every (state with the target in view, feasible move) of a 12 x 30-degree and an 8 x 45-degree scan: the
+    scan's motions are its primitives', and most moves the model says leave nothing of the box do lose the
+    target, most rotations that lose it are foreseen, and the model vetoes few of the moves that keep it."""
+    scan = request.getfixturevalue(root) / ("Home_001_1" if root == "synth_root" else "Home_003_1")
+    scene = load_scene(scan)
+    motions = scene.move_motions
+    # Forward goes ahead by about a step (at a 30-degree heading the neighbour ahead is not exactly one step away).
+    assert 0.7 * scene.translation_step < motions[FORWARD][0] <= 1.05 * scene.translation_step
+    assert abs(motions[FORWARD][1]) < 0.1 * scene.translation_step and motions[FORWARD][2] == pytest.approx(0, abs=1e-6)
+    assert motions[ROT_CCW][2] == pytest.approx(scene.rotation_step, abs=1e-6) and motions[ROT_CW][2] == pytest.approx(-scene.rotation_step, abs=1e-6)
+    loaded = LoadedScan(scan, (160, 90), 1.0, True)
+    tables = scan_tables(loaded.scene, loaded.tasks)
+    k, i = np.nonzero(tables.in_view & (tables.state[:, :, 15] > 0))
+    truth = losing_moves(tables, k, i)[:, : len(MOVES)]
+    predicted = view_losing_moves(tables.state[k, i], motions, 0.0)
+    feasible = tables.next_image[i] >= 0
+    hit, said = (predicted & truth & feasible).sum(), (predicted & feasible).sum()
+    assert said > 20 and hit / said > 0.8, (hit, said)
+    rot = np.zeros_like(truth)
+    rot[:, [ROT_CCW, ROT_CW]] = True
+    assert (predicted & truth & rot & feasible).sum() / max(1, (truth & rot & feasible).sum()) > 0.8
+    assert (predicted & ~truth & feasible).sum() / max(1, (~truth & feasible).sum()) < 0.1
+
+
+def test_the_view_veto_is_the_same_in_the_harness_and_batched_and_never_takes_a_vetoed_move(bc_checkpoint: Path, synth_root: Path) -> None:
+    scan = synth_root / "Home_002_1"
+    plain = make_agent(str(bc_checkpoint))
+    agent = make_agent(str(bc_checkpoint), view_veto=0.25)
+    assert agent.name.endswith("+view-veto0.25")
+    res = agent.resolution
+    a, ra = run_long_term(agent, [scan], tasks_per_scene="all", seed=2, resolution=res, progress=False)
+    b, rb = run_batched(agent, [scan], tasks_per_scene="all", seed=2, resolution=res, batch_size=32, progress=False)
+    assert [(r.success, r.failure, r.path, r.actions) for r in ra] == [(r.success, r.failure, r.path, r.actions) for r in rb]
+    assert a["sr"] == b["sr"]
+    _, rp = run_batched(plain, [scan], tasks_per_scene="all", seed=2, resolution=res, batch_size=32, progress=False)
+    assert [r.actions for r in rp] != [r.actions for r in rb]  # the veto changed decisions
+    loaded = LoadedScan(scan, res, 1.0, True)
+    tables = scan_tables(loaded.scene, loaded.tasks)
+    row = {int(t): n for n, t in enumerate(tables.targets)}
+    target_of = {(t.start, t.target): row[t.target_id] for t in loaded.task_list}
+    index = loaded.scene.index
+    taken = 0
+    for r in rb:
+        t = target_of[(r.start, r.target)]
+        for name, action in zip(r.path[:-1], r.actions, strict=True):
+            vetoed = agent.view_vetoes(tables.state[t, index[name]][None], loaded.scene)[0]
+            if action != "done" and not vetoed.all():
+                assert not vetoed[MOVES.index(action)], (name, action)
+            taken += 1
+    assert taken > 100
+    with pytest.raises(AODInputError, match="view veto"):
+        make_agent("forward", view_veto=0.25)
