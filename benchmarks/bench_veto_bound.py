@@ -3,6 +3,8 @@ scans and task sequences, each decision's vetoed actions read from the scan's ta
 other action (`eval.batched.losing_moves`, `dooming_moves`).
 
 - `none`: the row as the study evaluated it (checked equal to the kept record);
+- `feasible`: no move the feasible-move mask rules out (the policy's own input; the reference of the camera's
+  view veto, `aod eval --view-veto`, which vetoes those too);
 - `losing`: no move that collides or loses the target at once: the one-step outcome the move-outcome head
   (`--policy.move_outcome_loss`) learns to predict, judged without error;
 - `dooming`: nor a move into a state from which no path reaches a goal with the target in view throughout.
@@ -31,12 +33,12 @@ from tqdm import tqdm
 
 from aod_lerobot.atomic import atomic_path, write_text
 from aod_lerobot.eval.agents import make_eval_agent
-from aod_lerobot.eval.batched import dooming_moves, losing_moves, run_batched
+from aod_lerobot.eval.batched import dooming_moves, infeasible_moves, losing_moves, run_batched
 from aod_lerobot.reproduce.profile import plan_file
 from aod_lerobot.reproduce.steps import CHECKPOINT, scans_of, slug
 from aod_lerobot.reproduce.study import load_study
 
-VETOES = {"none": None, "losing": losing_moves, "dooming": dooming_moves}
+VETOES = {"none": None, "feasible": infeasible_moves, "losing": losing_moves, "dooming": dooming_moves}
 PARTS = ("train", "ke", "ue")
 KINDS = ("target_lost", "max_steps", "collision", "done_too_far", "done_without_target")
 

@@ -125,6 +125,9 @@ def test_cli_batched(bc_checkpoint: Path, synth_root: Path, tmp_path: Path) -> N
     h, b = (json.loads((tmp_path / d / "results.json").read_text()) for d in ("h", "b"))
     assert h["sr"] == b["sr"] and h["failures"] == b["failures"] and b["evaluation"] == "batched"
     assert main([*args, "--batched", "--cmg", "--out", str(tmp_path / "x")]) == 2  # the memory needs the harness
+    assert main([*args, "--batched", "--view-veto", "0.25", "--out", str(tmp_path / "v")]) == 0
+    assert json.loads((tmp_path / "v" / "results.json").read_text())["policy"].endswith("+view-veto0.25")
+    assert main(["eval", "--policy", "forward", "--scenes", str(synth_root / "Home_002_1"), "--view-veto", "0.25", "--out", str(tmp_path / "f")]) == 2
 
 
 def test_the_harness_runs_a_saved_policys_encoder_once_per_image(bc_checkpoint: Path, synth_root: Path) -> None:

@@ -390,6 +390,8 @@ def test_study_errors_name_the_file_the_row_and_the_field(tmp_path: Path) -> Non
         ({"rows": [*rows, {"row": "x", "train": "bc", "steps": 2, "carried": True}]}, r"row 'x': field 'carried' is for an eval row behind the memory"),
         ({"rows": [*rows, {"row": "x", "train": "eval", "start": "BC", "memory": True, "map_plans": False}]}, r"row 'x': field 'map_plans' is the lifelong"),
         ({"rows": [*rows, {"row": "x", "train": "eval", "start": "BC", "memory": "yes"}]}, r"row 'x': field 'memory' must be true or false"),
+        ({"rows": [*rows, {"row": "x", "train": "bc", "steps": 2, "view_veto": 0.25}]}, r"row 'x': field 'view_veto' is an eval row's"),
+        ({"rows": [*rows, {"row": "x", "train": "eval", "start": "BC", "view_veto": 1.5}]}, r"row 'x': field 'view_veto' .* got 1.5"),
     ):
         bad.write_text(json.dumps({**data, **change}))
         with pytest.raises(AODInputError, match="bad.json: " + message):

@@ -17,7 +17,7 @@ from aod_lerobot.envs.aod_env import LoadedScan
 from aod_lerobot.envs.batched import scan_tables
 from aod_lerobot.errors import AODInputError
 from aod_lerobot.eval import run_long_term
-from aod_lerobot.eval.agents import make_agent
+from aod_lerobot.eval.agents import make_agent, make_eval_agent
 from aod_lerobot.eval.batched import losing_moves, run_batched
 
 FORWARD, ROT_CCW, ROT_CW = MOVES.index("forward"), MOVES.index("rotate_ccw"), MOVES.index("rotate_cw")
@@ -97,12 +97,15 @@ def test_the_view_veto_is_the_same_in_the_harness_and_batched_and_never_takes_a_
     row = {int(t): n for n, t in enumerate(tables.targets)}
     target_of = {(t.start, t.target): row[t.target_id] for t in loaded.task_list}
     index = loaded.scene.index
+    # Behind the lifelong memory with its loop vetoes too, the policy's own decisions keep out of the vetoed moves.
+    memory, _ = make_eval_agent(str(bc_checkpoint), memory=True, mode="lifelong", task_loops=True, view_veto=0.25)
+    _, rm = run_long_term(memory, [scan], tasks_per_scene=40, seed=2, resolution=res, progress=False)
     taken = 0
-    for r in rb:
+    for r in [*rb, *rm]:
         t = target_of[(r.start, r.target)]
-        for name, action in zip(r.path[:-1], r.actions, strict=True):
+        for name, action, branch in zip(r.path[:-1], r.actions, r.branches, strict=True):
             vetoed = agent.view_vetoes(tables.state[t, index[name]][None], loaded.scene)[0]
-            if action != "done" and not vetoed.all():
+            if action != "done" and branch == "policy" and not vetoed.all():
                 assert not vetoed[MOVES.index(action)], (name, action)
             taken += 1
     assert taken > 100

@@ -179,7 +179,10 @@ class LeRobotAgent:
 
     def _scores(self, batch: dict, vetoed: np.ndarray | None) -> object:
         """The policy's `action_scores` given that no row takes its `vetoed` actions (a row with every action
-        vetoed keeps them all): those score `VETOED`, the rest are ranked as `scores_without` ranks them."""
+        vetoed keeps them all): those score `VETOED`, and the moves left share the vetoed ones' probability while
+        the stop keeps its own (`gated_scores_without`), for a policy with the done gate or one softmax over
+        every action alike. Ranked as they were, a vetoed move's runner-up is often the stop, which ends the
+        task short of the goal: a veto of a move says nothing about whether to stop."""
         import torch
 
         from aod_lerobot.policies.encoders import VETOED, gated_scores_without
@@ -189,9 +192,7 @@ class LeRobotAgent:
             return scores
         mask = torch.as_tensor(vetoed, dtype=torch.bool)
         mask &= ~mask.all(-1, keepdim=True)
-        if getattr(self.policy.config, "done_from_distance", False):
-            scores = gated_scores_without(scores, mask, DONE)
-        return scores.masked_fill(mask, VETOED)
+        return gated_scores_without(scores.log_softmax(-1), mask, DONE).masked_fill(mask, VETOED)
 
     def _decide(self, batch: dict, vetoed: np.ndarray | None) -> object:
         """(B, 1) the actions, through the postprocessor: `select_action`'s, or with `vetoed` actions its best others."""
