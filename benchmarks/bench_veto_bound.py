@@ -16,7 +16,9 @@ give `losing`), and what is left when that judgement is perfect (the policy's se
     .venv/bin/python benchmarks/bench_veto_bound.py --study many_homes_4 \
         --row "BC with depth, done from the distance, 8,000 steps" --seeds 0 1 2 --out docs/generalisation/veto_bound
 
-Each cell (seed, veto, part) is written to `OUT/cells/` as it finishes and read back on a rerun.
+Each cell (seed, veto, part) is written to `OUT/cells/` as it finishes and read back on a rerun. `--accuracy`
+also writes how well the camera's view veto (`avdb.camera.view_losing_moves`, `aod eval --view-veto`) foresees
+the losing moves on the study's scans, move by move, against the scans' own outcomes (`OUT/camera_accuracy.md`).
 """
 
 from __future__ import annotations
@@ -54,6 +56,14 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1, help="torch threads (leave the other core to a run beside it)")
     ap.add_argument("--out", type=Path, default=Path("docs/generalisation/veto_bound"))
     ap.add_argument("--table", action="store_true", help="only write the table and figure from the kept cells")
+    ap.add_argument("--accuracy", action="store_true", help="also the camera model's recall and precision of the losing moves, per move")
+    ap.add_argument(
+        "--cost",
+        type=float,
+        default=None,
+        metavar="SHARE",
+        help="also time the UE evaluation of the first seed with and without the camera's view veto at SHARE, alternating",
+    )
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))
@@ -64,6 +74,68 @@ def main() -> None:
     if not args.table:
         run_cells(study, row.row, args, cells)
     write_summary(study.profile, row.row, cells, args.out)
+    if args.accuracy:
+        camera_accuracy(study, args.work / study.profile, args.out)
+    if args.cost is not None:
+        veto_cost(study, row.row, args.seeds[0], args.cost, args.work / study.profile, args.out)
+
+
+def veto_cost(study: object, row: str, seed: int, share: float, out: Path, dest: Path, repeats: int = 2) -> None:
+    """Wall time of one every-task UE evaluation with and without the view veto, alternating on loaded scans."""
+    ckpt = str(out / f"seed{seed}" / slug(row) / CHECKPOINT)
+    loaded: dict = {}
+    times: dict[str, list[float]] = {"without": [], "with": []}
+    for _ in range(repeats):
+        for name, veto in (("without", None), ("with", share)):
+            agent, res = make_eval_agent(ckpt, seed, resolution=study.resolution, view_veto=veto)
+            t0 = time.perf_counter()
+            run_batched(agent, scans_of(out, study, "ue"), tasks_per_scene=study.tasks_per_scene, seed=seed, resolution=res, progress=False, loaded=loaded)
+            times[name].append(time.perf_counter() - t0)
+    ratio = min(times["with"]) / min(times["without"])
+    write_text(dest / "veto_cost.json", json.dumps({"seed": seed, "share": share, "seconds": times, "ratio_of_best": ratio}, indent=1))
+    print(f"UE every task, seed {seed}: without {min(times['without']):.1f} s, with the view veto at {share:g} {min(times['with']):.1f} s (ratio {ratio:.2f})")
+
+
+def camera_accuracy(study: object, out: Path, dest: Path, thresholds: tuple[float, ...] = (0.0, 0.25, 0.5)) -> None:
+    """Over every (state with the target in view and its distance known, feasible move) of each part's scans:
+    of the moves that lose the target, the share the camera model vetoes (recall), and of the moves it vetoes,
+    the share that do lose it (precision), per move and threshold."""
+    import numpy as np
+
+    from aod_lerobot.avdb.camera import view_losing_moves
+    from aod_lerobot.avdb.scene import MOVES
+    from aod_lerobot.envs.aod_env import LoadedScan
+    from aod_lerobot.envs.batched import scan_tables
+
+    counts: dict = {}
+    for part in ("train", "ue"):
+        for scan in tqdm(scans_of(out, study, part), desc=f"camera accuracy ({part})", unit="scan"):
+            loaded = LoadedScan(scan, tuple(study.resolution), 1.0, True)
+            tables = scan_tables(loaded.scene, loaded.tasks)
+            k, i = np.nonzero(tables.in_view & (tables.state[:, :, 15] > 0))
+            truth = losing_moves(tables, k, i)[:, : len(MOVES)]
+            feasible = tables.next_image[i] >= 0
+            for th in thresholds:
+                said = view_losing_moves(tables.state[k, i], loaded.scene.move_motions, th)
+                for m, move in enumerate(MOVES):
+                    c = counts.setdefault((part, th, move), [0, 0, 0])
+                    f = feasible[:, m]
+                    c[0] += int((said[f, m] & truth[f, m]).sum())
+                    c[1] += int(said[f, m].sum())
+                    c[2] += int(truth[f, m].sum())
+    lines = ["| scans | share | " + " | ".join(f"{m} recall / precision" for m in MOVES) + " | all moves |", "|---|---|" + "---|" * (len(MOVES) + 1)]
+    for part in ("train", "ue"):
+        for th in thresholds:
+            cells, tot = [], [0, 0, 0]
+            for move in MOVES:
+                hit, said, lost = counts[(part, th, move)]
+                tot = [a + b for a, b in zip(tot, (hit, said, lost), strict=True)]
+                cells.append(f"{hit / max(1, lost):.2f} / {hit / max(1, said):.2f} ({lost})")
+            cells.append(f"{tot[0] / max(1, tot[2]):.2f} / {tot[0] / max(1, tot[1]):.2f} ({tot[2]})")
+            lines.append(f"| {part} | {th:g} | " + " | ".join(cells) + " |")
+    write_text(dest / "camera_accuracy.json", json.dumps({f"{p}|{t}|{m}": v for (p, t, m), v in counts.items()}, indent=1))
+    write_text(dest / "camera_accuracy.md", "\n".join(lines) + "\n")
+    print("\n".join(lines))
 
 
 def run_cells(study: object, row: str, args: argparse.Namespace, cells: Path) -> None:

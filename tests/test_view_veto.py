@@ -111,3 +111,24 @@ def test_the_view_veto_is_the_same_in_the_harness_and_batched_and_never_takes_a_
     assert taken > 100
     with pytest.raises(AODInputError, match="view veto"):
         make_agent("forward", view_veto=0.25)
+
+
+def test_a_vetoed_move_hands_its_share_to_the_other_moves_for_an_ungated_policy_too() -> None:
+    """One softmax over every action (no done gate): forward 0.6, done 0.3, rotate_cw 0.06, the rest 0.01 each.
+    Vetoing forward must not make the stop the pick (ranked as they were, done would be the runner-up): the moves
+    left share forward's 0.6 in their proportions (rotate_cw: 0.06 / 0.1 x 0.7 = 0.42), the stop keeps its 0.3."""
+    import torch
+
+    from aod_lerobot.avdb.scene import DONE
+    from aod_lerobot.eval.agents import LeRobotAgent
+
+    probs = torch.full((1, len(MOVES) + 1), 0.01)
+    probs[0, FORWARD], probs[0, DONE], probs[0, ROT_CW] = 0.6, 0.3, 0.06
+    agent = LeRobotAgent.__new__(LeRobotAgent)
+    agent.policy = type("P", (), {"action_scores": lambda self, batch: probs.log(), "config": None})()
+    vetoed = np.zeros((1, len(MOVES) + 1), dtype=bool)
+    vetoed[0, FORWARD] = True
+    scores = agent._scores({}, vetoed)
+    assert int(scores.argmax()) == ROT_CW
+    assert float(scores[0, ROT_CW].exp()) == pytest.approx(0.42, rel=1e-4) and float(scores[0, DONE].exp()) == pytest.approx(0.3, rel=1e-4)
+    assert int(agent._scores({}, np.ones_like(vetoed)).argmax()) == FORWARD  # everything vetoed: as the policy ranks them
