@@ -25,10 +25,10 @@ import time
 from pathlib import Path
 
 import torch
-from common import checkpoints, kept_sr
+from common import checkpoints, kept_sr, save_figure
 from tqdm import tqdm
 
-from aod_lerobot.atomic import atomic_path, write_text
+from aod_lerobot.atomic import write_text
 from aod_lerobot.eval.agents import make_eval_agent
 from aod_lerobot.eval.batched import run_batched
 from aod_lerobot.reproduce.profile import plan_file
@@ -146,10 +146,7 @@ def _plot(series: dict, path: Path) -> None:
     axes[0].set_ylabel("SR")
     axes[0].legend(fontsize=8)
     fig.suptitle("SR at each saved checkpoint of one training (mean ± std over seeds)")
-    fig.tight_layout()
-    with atomic_path(path, keep_suffix=True) as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 if __name__ == "__main__":

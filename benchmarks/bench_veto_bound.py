@@ -30,10 +30,10 @@ import time
 from pathlib import Path
 
 import torch
-from common import kept_sr, mean_std
+from common import kept_sr, mean_std, save_figure
 from tqdm import tqdm
 
-from aod_lerobot.atomic import atomic_path, write_text
+from aod_lerobot.atomic import write_text
 from aod_lerobot.eval.agents import make_eval_agent
 from aod_lerobot.eval.batched import dooming_moves, infeasible_moves, losing_moves, run_batched
 from aod_lerobot.reproduce.profile import plan_file
@@ -219,10 +219,7 @@ def _plot(summary: dict, vetoes: list[str], path: Path) -> None:
     b.set_xticks([i + 0.4 - width / 2 for i in range(len(KINDS))], [k.replace("_", " ") for k in KINDS], rotation=20, fontsize=8)
     b.set_ylabel("UE failures, seeds pooled")
     fig.suptitle(f"{summary['study']}: {summary['row']} with a perfect judge of each move's outcome")
-    fig.tight_layout()
-    with atomic_path(path, keep_suffix=True) as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 if __name__ == "__main__":

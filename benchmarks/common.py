@@ -99,3 +99,15 @@ def kept_sr(study: str, seed: int, row: str, part: str, tasks_per_scene: int | s
     if rec.get("settings", {}).get("tasks", tasks_per_scene) != tasks_per_scene:
         return None
     return rec.get("result", rec).get("sr")
+
+
+def save_figure(fig: object, path: Path) -> None:
+    """A matplotlib figure laid out and written to `path` through a temporary file renamed into place, then closed."""
+    import matplotlib.pyplot as plt
+
+    from aod_lerobot.atomic import atomic_path
+
+    fig.tight_layout()
+    with atomic_path(path, keep_suffix=True) as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)
