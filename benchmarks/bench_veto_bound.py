@@ -215,7 +215,7 @@ def _plot(summary: dict, vetoes: list[str], path: Path) -> None:
     a.set_xticks([i + 0.4 - width / 2 for i in range(len(PARTS))], ["train scans", "KE", "UE"])
     a.set_ylabel("SR (mean over seeds)")
     a.set_ylim(0, 1)
-    a.legend(title="veto", fontsize=8)
+    a.legend(title="veto", fontsize=8, loc="lower left")
     b.set_xticks([i + 0.4 - width / 2 for i in range(len(KINDS))], [k.replace("_", " ") for k in KINDS], rotation=20, fontsize=8)
     b.set_ylabel("UE failures, seeds pooled")
     fig.suptitle(f"{summary['study']}: {summary['row']} with a perfect judge of each move's outcome")
