@@ -132,3 +132,21 @@ def test_a_vetoed_move_hands_its_share_to_the_other_moves_for_an_ungated_policy_
     assert int(scores.argmax()) == ROT_CW
     assert float(scores[0, ROT_CW].exp()) == pytest.approx(0.42, rel=1e-4) and float(scores[0, DONE].exp()) == pytest.approx(0.3, rel=1e-4)
     assert int(agent._scores({}, np.ones_like(vetoed)).argmax()) == FORWARD  # everything vetoed: as the policy ranks them
+
+
+def test_the_oracle_vetoes_bound_a_policy_from_the_scans_own_outcomes(bc_checkpoint: Path, synth_root: Path) -> None:
+    """`losing_moves` in batched evaluation: the policy never collides and loses the target only where every move
+    would (then the veto stands aside); its SR is at least the policy's own. `dooming_moves` reads the exact
+    expert's tables, which the evaluation builds for it alone."""
+    from aod_lerobot.eval.batched import dooming_moves
+
+    agent = make_agent(str(bc_checkpoint))
+    scan = [synth_root / "Home_002_1"]
+    plain, _ = run_batched(agent, scan, tasks_per_scene="all", seed=2, resolution=agent.resolution, progress=False)
+    judged, _ = run_batched(agent, scan, tasks_per_scene="all", seed=2, resolution=agent.resolution, progress=False, veto=losing_moves)
+    assert judged["veto"] == "losing_moves" and "collision" not in judged["failures"]
+    assert judged["failures"].get("target_lost", 0) <= 0.02 * judged["tasks"]
+    assert judged["sr"] >= plain["sr"] and plain["failures"].get("target_lost", 0) > judged["failures"].get("target_lost", 0)
+    assert dooming_moves.reads_expert and not getattr(losing_moves, "reads_expert", False)
+    doomed, _ = run_batched(agent, scan, tasks_per_scene="all", seed=2, resolution=agent.resolution, progress=False, veto=dooming_moves)
+    assert doomed["sr"] >= judged["sr"] - 0.02

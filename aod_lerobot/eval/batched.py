@@ -33,7 +33,8 @@ from aod_lerobot.eval.agents import ExpertAgent, LeRobotAgent
 from aod_lerobot.eval.harness import TaskResult, metrics, sampling_seeded, sequence_order
 from aod_lerobot.expert.strategies import ExpertPlanner
 
-# (tables, target rows, images) -> (B, actions) bool: the actions each robot may not take where it stands.
+# (tables, target rows, images) -> (B, actions) bool: the actions each robot may not take where it stands. One
+# that reads the exact expert's tables says so (`reads_expert = True`).
 Veto = Callable[[ScanTables, np.ndarray, np.ndarray], np.ndarray]
 
 
@@ -60,6 +61,9 @@ def dooming_moves(tables: ScanTables, target: np.ndarray, image: np.ndarray) -> 
     out = losing_moves(tables, target, image)
     out[:, : nxt.shape[1]] |= doomed
     return out
+
+
+dooming_moves.reads_expert = True  # the tables' exact-expert columns, built only for a veto that reads them
 
 
 def can_batch(agent: object) -> bool:
@@ -93,7 +97,7 @@ def run_batched(
         order = sequence_order(len(loaded_scan.task_list), scene.name, tasks_per_scene, seed)
         tasks = [loaded_scan.task_list[i] for i in order]
         expert = isinstance(agent, ExpertAgent)
-        tables = scan_tables(scene, loaded_scan.tasks, pixels=None if expert else loaded_scan.pixels, oracle=expert or veto is not None)
+        tables = scan_tables(scene, loaded_scan.tasks, pixels=None if expert else loaded_scan.pixels, oracle=expert or getattr(veto, "reads_expert", False))
         if image_features is not None:
             features = np.asarray(image_features[scene.name], dtype=np.float32)
         else:
