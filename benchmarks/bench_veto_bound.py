@@ -73,7 +73,8 @@ def main() -> None:
     row = study.row(args.row)
     if not args.table:
         run_cells(study, row.row, args, cells)
-    write_summary(study.profile, row.row, cells, args.out)
+    if any(cells.glob(f"{study.profile}__{slug(row.row)}__*.json")):
+        write_summary(study.profile, row.row, cells, args.out)
     if args.accuracy:
         camera_accuracy(study, args.work / study.profile, args.out)
     if args.cost is not None:
@@ -99,7 +100,8 @@ def veto_cost(study: object, row: str, seed: int, share: float, out: Path, dest:
 def camera_accuracy(study: object, out: Path, dest: Path, thresholds: tuple[float, ...] = (0.0, 0.25, 0.5)) -> None:
     """Over every (state with the target in view and its distance known, feasible move) of each part's scans:
     of the moves that lose the target, the share the camera model vetoes (recall), and of the moves it vetoes,
-    the share that do lose it (precision), per move and threshold."""
+    the share that do lose it (precision), per move and threshold, with each image's own motions (the veto's,
+    `Scene.pointer_motions`) and with one median motion per move (`Scene.move_motions`) beside."""
     import numpy as np
 
     from aod_lerobot.avdb.camera import view_losing_moves
@@ -107,6 +109,7 @@ def camera_accuracy(study: object, out: Path, dest: Path, thresholds: tuple[floa
     from aod_lerobot.envs.aod_env import LoadedScan
     from aod_lerobot.envs.batched import scan_tables
 
+    models = ("own", "median")
     counts: dict = {}
     for part in ("train", "ue"):
         for scan in tqdm(scans_of(out, study, part), desc=f"camera accuracy ({part})", unit="scan"):
@@ -115,25 +118,29 @@ def camera_accuracy(study: object, out: Path, dest: Path, thresholds: tuple[floa
             k, i = np.nonzero(tables.in_view & (tables.state[:, :, 15] > 0))
             truth = losing_moves(tables, k, i)[:, : len(MOVES)]
             feasible = tables.next_image[i] >= 0
-            for th in thresholds:
-                said = view_losing_moves(tables.state[k, i], loaded.scene.move_motions, th)
-                for m, move in enumerate(MOVES):
-                    c = counts.setdefault((part, th, move), [0, 0, 0])
-                    f = feasible[:, m]
-                    c[0] += int((said[f, m] & truth[f, m]).sum())
-                    c[1] += int(said[f, m].sum())
-                    c[2] += int(truth[f, m].sum())
-    lines = ["| scans | share | " + " | ".join(f"{m} recall / precision" for m in MOVES) + " | all moves |", "|---|---|" + "---|" * (len(MOVES) + 1)]
+            motions = {"own": loaded.scene.pointer_motions[i], "median": loaded.scene.move_motions}
+            for model in models:
+                for th in thresholds:
+                    said = view_losing_moves(tables.state[k, i], motions[model], th)
+                    for m, move in enumerate(MOVES):
+                        c = counts.setdefault((part, model, th, move), [0, 0, 0])
+                        f = feasible[:, m]
+                        c[0] += int((said[f, m] & truth[f, m]).sum())
+                        c[1] += int(said[f, m].sum())
+                        c[2] += int(truth[f, m].sum())
+    lines = ["| scans | motions | share | " + " | ".join(f"{m} recall / precision" for m in MOVES) + " | all moves |",
+             "|---|---|---|" + "---|" * (len(MOVES) + 1)]  # fmt: skip
     for part in ("train", "ue"):
-        for th in thresholds:
-            cells, tot = [], [0, 0, 0]
-            for move in MOVES:
-                hit, said, lost = counts[(part, th, move)]
-                tot = [a + b for a, b in zip(tot, (hit, said, lost), strict=True)]
-                cells.append(f"{hit / max(1, lost):.2f} / {hit / max(1, said):.2f} ({lost})")
-            cells.append(f"{tot[0] / max(1, tot[2]):.2f} / {tot[0] / max(1, tot[1]):.2f} ({tot[2]})")
-            lines.append(f"| {part} | {th:g} | " + " | ".join(cells) + " |")
-    write_text(dest / "camera_accuracy.json", json.dumps({f"{p}|{t}|{m}": v for (p, t, m), v in counts.items()}, indent=1))
+        for model in models:
+            for th in thresholds:
+                cells, tot = [], [0, 0, 0]
+                for move in MOVES:
+                    hit, said, lost = counts[(part, model, th, move)]
+                    tot = [a + b for a, b in zip(tot, (hit, said, lost), strict=True)]
+                    cells.append(f"{hit / max(1, lost):.2f} / {hit / max(1, said):.2f} ({lost})")
+                cells.append(f"{tot[0] / max(1, tot[2]):.2f} / {tot[0] / max(1, tot[1]):.2f} ({tot[2]})")
+                lines.append(f"| {part} | {model} | {th:g} | " + " | ".join(cells) + " |")
+    write_text(dest / "camera_accuracy.json", json.dumps({"|".join(map(str, key)): v for key, v in counts.items()}, indent=1))
     write_text(dest / "camera_accuracy.md", "\n".join(lines) + "\n")
     print("\n".join(lines))
 

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from aod_lerobot.avdb.camera import box_after, view_losing_moves
+from aod_lerobot.avdb.poses import relative_motion
 from aod_lerobot.avdb.scene import MOVES, load_scene
 from aod_lerobot.avdb.state import STATE_DIM
 from aod_lerobot.envs.aod_env import LoadedScan
@@ -57,7 +58,7 @@ def test_the_box_moves_as_the_camera_does() -> None:
 @pytest.mark.parametrize("root", ["synth_root", "synth_root8"])
 def test_the_camera_model_predicts_the_scans_own_outcomes(root: str, request: pytest.FixtureRequest) -> None:
     """On every (state with the target in view, feasible move) of a 12 x 30-degree and an 8 x 45-degree scan: the
-    scan's motions are its primitives', and most moves the model says leave nothing of the box do lose the
+    scan's motions are its primitives' and each image's its own pointers', and most moves the model says leave nothing of the box do lose the
     target, most rotations that lose it are foreseen, and the model vetoes few of the moves that keep it."""
     scan = request.getfixturevalue(root) / ("Home_001_1" if root == "synth_root" else "Home_003_1")
     scene = load_scene(scan)
@@ -66,14 +67,29 @@ def test_the_camera_model_predicts_the_scans_own_outcomes(root: str, request: py
     assert 0.7 * scene.translation_step < motions[FORWARD][0] <= 1.05 * scene.translation_step
     assert abs(motions[FORWARD][1]) < 0.1 * scene.translation_step and motions[FORWARD][2] == pytest.approx(0, abs=1e-6)
     assert motions[ROT_CCW][2] == pytest.approx(scene.rotation_step, abs=1e-6) and motions[ROT_CW][2] == pytest.approx(-scene.rotation_step, abs=1e-6)
+    # Each image's own motions are its pointers' (the move's median where it has none); a forward move at a
+    # heading off the grid's axes goes further than one step (sqrt(2) at 45 degrees).
+    own = scene.pointer_motions
+    src, move = np.nonzero(scene.pointers >= 0)
+    for a, m in zip(src[::7].tolist(), move[::7].tolist(), strict=True):
+        assert own[a, m] == pytest.approx(relative_motion(scene.poses[a], scene.poses[scene.pointers[a, m]]), abs=1e-9)
+    blocked = scene.pointers < 0
+    assert blocked.any() and np.allclose(own[blocked], np.broadcast_to(motions, own.shape)[blocked])
+    ahead = scene.pointers[:, FORWARD] >= 0
+    lengths = np.hypot(own[ahead, FORWARD, 0], own[ahead, FORWARD, 1]) / scene.translation_step
+    assert lengths.max() > 1.3 if root == "synth_root8" else lengths.min() > 0.6
     loaded = LoadedScan(scan, (160, 90), 1.0, True)
     tables = scan_tables(loaded.scene, loaded.tasks)
     k, i = np.nonzero(tables.in_view & (tables.state[:, :, 15] > 0))
     truth = losing_moves(tables, k, i)[:, : len(MOVES)]
-    predicted = view_losing_moves(tables.state[k, i], motions, 0.0)
     feasible = tables.next_image[i] >= 0
+    by_median = view_losing_moves(tables.state[k, i], motions, 0.0)
+    predicted = view_losing_moves(tables.state[k, i], own[i], 0.0)
     hit, said = (predicted & truth & feasible).sum(), (predicted & feasible).sum()
     assert said > 20 and hit / said > 0.8, (hit, said)
+    # The robot's own motion model foresees more of the losing moves than one motion per move, and no worse.
+    assert (predicted & truth & feasible).sum() > (by_median & truth & feasible).sum()
+    assert (predicted & ~truth & feasible).sum() <= (by_median & ~truth & feasible).sum()
     rot = np.zeros_like(truth)
     rot[:, [ROT_CCW, ROT_CW]] = True
     assert (predicted & truth & rot & feasible).sum() / max(1, (truth & rot & feasible).sum()) > 0.8
@@ -104,7 +120,7 @@ def test_the_view_veto_is_the_same_in_the_harness_and_batched_and_never_takes_a_
     for r in [*rb, *rm]:
         t = target_of[(r.start, r.target)]
         for name, action, branch in zip(r.path[:-1], r.actions, r.branches, strict=True):
-            vetoed = agent.view_vetoes(tables.state[t, index[name]][None], loaded.scene)[0]
+            vetoed = agent.view_vetoes(tables.state[t, index[name]][None], loaded.scene, [index[name]])[0]
             if action != "done" and branch == "policy" and not vetoed.all():
                 assert not vetoed[MOVES.index(action)], (name, action)
             taken += 1

@@ -15,7 +15,6 @@ import numpy as np
 from aod_lerobot.avdb.errors import AVDBFormatError
 from aod_lerobot.avdb.instances import AVDB_INSTANCES, INSTANCE_MAP_FILE, read_instance_map
 from aod_lerobot.avdb.names import depth_name
-from aod_lerobot.avdb.poses import relative_motion
 
 # The shared action order: dataset, environment and policies all index actions by this tuple.
 MOVES: tuple[str, ...] = ("forward", "backward", "left", "right", "rotate_ccw", "rotate_cw")
@@ -129,9 +128,31 @@ class Scene:
         12 x 30-degree or 8 x 45-degree headings and any step. Zeros for a move the scan never makes."""
         out = np.zeros((len(MOVES), 3))
         for k in range(len(MOVES)):
-            src = np.nonzero(self.pointers[:, k] >= 0)[0]
-            if src.size:
-                out[k] = np.median([relative_motion(self.poses[i], self.poses[self.pointers[i, k]]) for i in src], axis=0)
+            has = self.pointers[:, k] >= 0
+            if has.any():
+                out[k] = np.median(self._pointer_motions[has, k], axis=0)
+        return out
+
+    @cached_property
+    def pointer_motions(self) -> np.ndarray:
+        """(images, moves, 3) the motion each move makes from each image (`move_motions`' convention): the robot's
+        own motion model, which a primitive's motion depends on its heading for (on a square grid a forward
+        move at a diagonal heading goes sqrt(2) steps), read from the scan's pointer; where the move is
+        infeasible, the move's median (`move_motions`)."""
+        out = self._pointer_motions.copy()
+        missing = self.pointers < 0
+        out[missing] = np.broadcast_to(self.move_motions, out.shape)[missing]
+        return out
+
+    @cached_property
+    def _pointer_motions(self) -> np.ndarray:
+        """(images, moves, 3) `relative_motion` from each image to its pointer of each move; NaN where it has none."""
+        src = self.poses[:, None, :].astype(np.float64)
+        dst = self.poses[np.clip(self.pointers, 0, None)].astype(np.float64)
+        dx, dy = dst[..., 0] - src[..., 0], dst[..., 1] - src[..., 1]
+        c, s = np.cos(src[..., 2]), np.sin(src[..., 2])
+        out = np.stack([c * dx + s * dy, -s * dx + c * dy, np.angle(np.exp(1j * (dst[..., 2] - src[..., 2])))], axis=-1)
+        out[self.pointers < 0] = np.nan
         return out
 
     def _pointer_angle_diffs(self, k: int) -> np.ndarray:

@@ -153,7 +153,7 @@ class LeRobotAgent:
 
     def act(self, obs: dict[str, np.ndarray], env: AODEnv) -> int:
         batch = self.batch(obs, env)
-        return int(self._decide(batch, self.view_vetoes(obs["agent_pos"][None], env.scene)).reshape(-1)[0])
+        return int(self._decide(batch, self.view_vetoes(obs["agent_pos"][None], env.scene, [env.current_image])).reshape(-1)[0])
 
     def act_scored(self, obs: dict[str, np.ndarray], env: AODEnv) -> tuple[int, np.ndarray | None]:
         """One decision as `act` takes it, with the policy's score of every action (None for a policy
@@ -165,16 +165,17 @@ class LeRobotAgent:
             return self.act(obs, env), None
         batch = self.batch(obs, env)
         with torch.inference_mode():
-            scores = self._scores(batch, self.view_vetoes(obs["agent_pos"][None], env.scene))
+            scores = self._scores(batch, self.view_vetoes(obs["agent_pos"][None], env.scene, [env.current_image]))
             action = self.post(self.policy.choose(scores, batch))
         return int(action.reshape(-1)[0]), scores.reshape(-1).float().cpu().numpy()
 
-    def view_vetoes(self, state: np.ndarray, scene: Scene) -> np.ndarray | None:
+    def view_vetoes(self, state: np.ndarray, scene: Scene, images: np.ndarray | list[int]) -> np.ndarray | None:
         """(B, actions) bool: the moves the view veto forbids at these states ((B, STATE_DIM) `observation.state`)
-        of `scene`, by the camera model and the scan's own motions; None without `view_veto`."""
+        at these `images` of `scene`, by the camera model and the robot's motion model there
+        (`Scene.pointer_motions`); None without `view_veto`."""
         if self.view_veto is None:
             return None
-        moves = view_losing_moves(state, scene.move_motions, self.view_veto)
+        moves = view_losing_moves(state, scene.pointer_motions[np.asarray(images, dtype=np.int64)], self.view_veto)
         return np.concatenate([moves, np.zeros((len(moves), len(ACTIONS) - len(MOVES)), dtype=bool)], axis=1)
 
     def _scores(self, batch: dict, vetoed: np.ndarray | None) -> object:

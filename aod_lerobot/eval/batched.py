@@ -194,7 +194,7 @@ def _run_chunk(
             state = tables.state[target[ask], image[ask]]
             view = None if features is None else features[image[ask]]
             vetoed = None if veto is None else veto(tables, target[ask], image[ask])
-            if (own := agent.view_vetoes(state, tables.scene)) is not None:
+            if (own := agent.view_vetoes(state, tables.scene, image[ask])) is not None:
                 vetoed = own if vetoed is None else vetoed | own
             a = agent.act_batch(pixels, state, [task_names[i] for i in ask], view, vetoed)
         live = active[ask]
