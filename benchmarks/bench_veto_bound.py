@@ -100,8 +100,10 @@ def veto_cost(study: object, row: str, seed: int, share: float, out: Path, dest:
 def camera_accuracy(study: object, out: Path, dest: Path, thresholds: tuple[float, ...] = (0.0, 0.25, 0.5)) -> None:
     """Over every (state with the target in view and its distance known, feasible move) of each part's scans:
     of the moves that lose the target, the share the camera model vetoes (recall), and of the moves it vetoes,
-    the share that do lose it (precision), per move and threshold, with each image's own motions (the veto's,
-    `Scene.pointer_motions`) and with one median motion per move (`Scene.move_motions`) beside."""
+    the share that do lose it (precision), per move and threshold, by motion model: the veto's (`heading`: each
+    move's median motion at the image's heading, `Scene.heading_motions`), one median motion per move (`median`,
+    `Scene.move_motions`) and where each edge of the scan ends (`edge`, `Scene.pointer_motions`, which no robot
+    knows before it moves: the reference)."""
     import numpy as np
 
     from aod_lerobot.avdb.camera import view_losing_moves
@@ -109,7 +111,7 @@ def camera_accuracy(study: object, out: Path, dest: Path, thresholds: tuple[floa
     from aod_lerobot.envs.aod_env import LoadedScan
     from aod_lerobot.envs.batched import scan_tables
 
-    models = ("own", "median")
+    models = ("heading", "median", "edge")
     counts: dict = {}
     for part in ("train", "ue"):
         for scan in tqdm(scans_of(out, study, part), desc=f"camera accuracy ({part})", unit="scan"):
@@ -118,7 +120,9 @@ def camera_accuracy(study: object, out: Path, dest: Path, thresholds: tuple[floa
             k, i = np.nonzero(tables.in_view & (tables.state[:, :, 15] > 0))
             truth = losing_moves(tables, k, i)[:, : len(MOVES)]
             feasible = tables.next_image[i] >= 0
-            motions = {"own": loaded.scene.pointer_motions[i], "median": loaded.scene.move_motions}
+            sc = loaded.scene
+            edge = np.where(np.isnan(sc.pointer_motions), sc.heading_motions, sc.pointer_motions)
+            motions = {"heading": sc.heading_motions[i], "median": sc.move_motions, "edge": edge[i]}
             for model in models:
                 for th in thresholds:
                     said = view_losing_moves(tables.state[k, i], motions[model], th)

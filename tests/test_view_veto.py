@@ -58,7 +58,7 @@ def test_the_box_moves_as_the_camera_does() -> None:
 @pytest.mark.parametrize("root", ["synth_root", "synth_root8"])
 def test_the_camera_model_predicts_the_scans_own_outcomes(root: str, request: pytest.FixtureRequest) -> None:
     """On every (state with the target in view, feasible move) of a 12 x 30-degree and an 8 x 45-degree scan: the
-    scan's motions are its primitives' and each image's its own pointers', and most moves the model says leave nothing of the box do lose the
+    scan's motions are its primitives', at each heading its own, and most moves the model says leave nothing of the box do lose the
     target, most rotations that lose it are foreseen, and the model vetoes few of the moves that keep it."""
     scan = request.getfixturevalue(root) / ("Home_001_1" if root == "synth_root" else "Home_003_1")
     scene = load_scene(scan)
@@ -67,17 +67,27 @@ def test_the_camera_model_predicts_the_scans_own_outcomes(root: str, request: py
     assert 0.7 * scene.translation_step < motions[FORWARD][0] <= 1.05 * scene.translation_step
     assert abs(motions[FORWARD][1]) < 0.1 * scene.translation_step and motions[FORWARD][2] == pytest.approx(0, abs=1e-6)
     assert motions[ROT_CCW][2] == pytest.approx(scene.rotation_step, abs=1e-6) and motions[ROT_CW][2] == pytest.approx(-scene.rotation_step, abs=1e-6)
-    # Each image's own motions are its pointers' (the move's median where it has none); a forward move at a
-    # heading off the grid's axes goes further than one step (sqrt(2) at 45 degrees).
-    own = scene.pointer_motions
+    # Each edge's motion is its pointer's; the veto's is the median of a move's edges from the image's heading
+    # class, and a forward move at a heading off the grid's axes goes further than one step (sqrt(2) at 45 degrees).
+    edge = scene.pointer_motions
     src, move = np.nonzero(scene.pointers >= 0)
     for a, m in zip(src[::7].tolist(), move[::7].tolist(), strict=True):
-        assert own[a, m] == pytest.approx(relative_motion(scene.poses[a], scene.poses[scene.pointers[a, m]]), abs=1e-9)
-    blocked = scene.pointers < 0
-    assert blocked.any() and np.allclose(own[blocked], np.broadcast_to(motions, own.shape)[blocked])
+        assert edge[a, m] == pytest.approx(relative_motion(scene.poses[a], scene.poses[scene.pointers[a, m]]), abs=1e-9)
+    assert np.isnan(edge[scene.pointers < 0]).all()
+    heading = scene.heading_of
+    assert sorted(set(heading.tolist())) == list(range(scene.n_rotations))
+    ccw = scene.pointers[:, ROT_CCW]
+    has = ccw >= 0
+    assert ((heading[ccw[has]] - heading[has]) % scene.n_rotations == 1).all()  # one rotation: the next class
+    own = scene.heading_motions
     ahead = scene.pointers[:, FORWARD] >= 0
-    lengths = np.hypot(own[ahead, FORWARD, 0], own[ahead, FORWARD, 1]) / scene.translation_step
-    assert lengths.max() > 1.3 if root == "synth_root8" else lengths.min() > 0.6
+    for h in range(scene.n_rotations):
+        rows = heading == h
+        assert np.allclose(own[rows], own[rows][0])  # one motion per (heading, move)
+        assert own[rows][0, FORWARD] == pytest.approx(np.median(edge[rows & ahead, FORWARD], axis=0))
+    lengths = np.hypot(own[:, FORWARD, 0], own[:, FORWARD, 1]) / scene.translation_step
+    if root == "synth_root8":
+        assert np.allclose(sorted(set(np.round(lengths, 3).tolist())), [1.0, math.sqrt(2)], atol=1e-3)
     loaded = LoadedScan(scan, (160, 90), 1.0, True)
     tables = scan_tables(loaded.scene, loaded.tasks)
     k, i = np.nonzero(tables.in_view & (tables.state[:, :, 15] > 0))
@@ -87,7 +97,7 @@ def test_the_camera_model_predicts_the_scans_own_outcomes(root: str, request: py
     predicted = view_losing_moves(tables.state[k, i], own[i], 0.0)
     hit, said = (predicted & truth & feasible).sum(), (predicted & feasible).sum()
     assert said > 20 and hit / said > 0.8, (hit, said)
-    # The robot's own motion model foresees more of the losing moves than one motion per move, and no worse.
+    # The motion at the robot's heading foresees more of the losing moves than one motion per move, and no worse.
     assert (predicted & truth & feasible).sum() > (by_median & truth & feasible).sum()
     assert (predicted & ~truth & feasible).sum() <= (by_median & ~truth & feasible).sum()
     rot = np.zeros_like(truth)

@@ -60,7 +60,7 @@ def view_losing_moves(state: np.ndarray, motions: np.ndarray, threshold: float) 
     """(B, moves) bool: the moves that lose the target by what the robot observes: those the feasible-move mask
     rules out (a collision ends the task as surely), and those after which the camera model leaves at most
     `threshold` of the target's box in view (`box_after`; 0: the box wholly out). `motions`: (moves, 3), each
-    move's motion (`Scene.move_motions`), or (B, moves, 3), each row's own (`Scene.pointer_motions` at its
+    move's motion (`Scene.move_motions`), or (B, moves, 3), each row's own (`Scene.heading_motions` at its
     image). Where the distance is unknown nothing is predicted from the camera."""
     state = np.atleast_2d(state)
     motions = np.broadcast_to(np.asarray(motions, dtype=np.float64), (len(state), *np.shape(motions)[-2:]))

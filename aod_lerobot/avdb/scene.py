@@ -130,23 +130,39 @@ class Scene:
         for k in range(len(MOVES)):
             has = self.pointers[:, k] >= 0
             if has.any():
-                out[k] = np.median(self._pointer_motions[has, k], axis=0)
+                out[k] = np.median(self.pointer_motions[has, k], axis=0)
+        return out
+
+    @cached_property
+    def heading_of(self) -> np.ndarray:
+        """(images,) each image's heading class, 0 .. n_rotations - 1: its heading rounded to the scan's lattice of
+        headings (one rotation step apart, offset as the scan's own; reconstruction noise of real scans included)."""
+        n = self.n_rotations
+        offset = np.angle(np.exp(1j * n * self.poses[:, 2].astype(np.float64)).mean()) / n
+        return np.round((self.poses[:, 2] - offset) / self.rotation_step).astype(np.int64) % n
+
+    @cached_property
+    def heading_motions(self) -> np.ndarray:
+        """(images, moves, 3) the motion each move makes from each image (`move_motions`' convention): the median
+        over the scan's pointers of that move from images of the same heading class (`heading_of`), since a
+        primitive's motion depends on the heading (on a square grid a forward move at a diagonal heading goes
+        sqrt(2) steps). What the robot's motion primitives promise at its heading before it moves, not where one
+        edge of the scan ends; the move's median (`move_motions`) for a heading the scan never makes it from."""
+        motions = self.pointer_motions
+        heading = self.heading_of
+        out = np.broadcast_to(self.move_motions, motions.shape).copy()
+        for h in range(self.n_rotations):
+            rows = heading == h
+            for k in range(len(MOVES)):
+                has = rows & (self.pointers[:, k] >= 0)
+                if has.any():
+                    out[rows, k] = np.median(motions[has, k], axis=0)
         return out
 
     @cached_property
     def pointer_motions(self) -> np.ndarray:
-        """(images, moves, 3) the motion each move makes from each image (`move_motions`' convention): the robot's
-        own motion model, which a primitive's motion depends on its heading for (on a square grid a forward
-        move at a diagonal heading goes sqrt(2) steps), read from the scan's pointer; where the move is
-        infeasible, the move's median (`move_motions`)."""
-        out = self._pointer_motions.copy()
-        missing = self.pointers < 0
-        out[missing] = np.broadcast_to(self.move_motions, out.shape)[missing]
-        return out
-
-    @cached_property
-    def _pointer_motions(self) -> np.ndarray:
-        """(images, moves, 3) `relative_motion` from each image to its pointer of each move; NaN where it has none."""
+        """(images, moves, 3) `relative_motion` from each image to its pointer of each move (where that edge of the
+        scan ends); NaN where it has none."""
         src = self.poses[:, None, :].astype(np.float64)
         dst = self.poses[np.clip(self.pointers, 0, None)].astype(np.float64)
         dx, dy = dst[..., 0] - src[..., 0], dst[..., 1] - src[..., 1]

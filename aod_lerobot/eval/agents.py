@@ -172,10 +172,10 @@ class LeRobotAgent:
     def view_vetoes(self, state: np.ndarray, scene: Scene, images: np.ndarray | list[int]) -> np.ndarray | None:
         """(B, actions) bool: the moves the view veto forbids at these states ((B, STATE_DIM) `observation.state`)
         at these `images` of `scene`, by the camera model and the robot's motion model there
-        (`Scene.pointer_motions`); None without `view_veto`."""
+        (`Scene.heading_motions`); None without `view_veto`."""
         if self.view_veto is None:
             return None
-        moves = view_losing_moves(state, scene.pointer_motions[np.asarray(images, dtype=np.int64)], self.view_veto)
+        moves = view_losing_moves(state, scene.heading_motions[np.asarray(images, dtype=np.int64)], self.view_veto)
         return np.concatenate([moves, np.zeros((len(moves), len(ACTIONS) - len(MOVES)), dtype=bool)], axis=1)
 
     def _scores(self, batch: dict, vetoed: np.ndarray | None) -> object:
