@@ -223,7 +223,9 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         raise AODInputError(f"--cmg-mode {args.cmg_mode} is a mode of the memory's decisions: pass --cmg too")
     if args.cmg_task_loops and not args.cmg:
         raise AODInputError("--cmg-task-loops is a veto of the memory's decisions: pass --cmg too")
-    agent = make_agent(args.policy, seed=args.seed, view_veto=args.view_veto)
+    if args.view_occlusion and args.view_veto is None:
+        raise AODInputError("--view-occlusion counts occluders in the view veto: pass --view-veto SHARE too")
+    agent = make_agent(args.policy, seed=args.seed, view_veto=args.view_veto, view_occlusion=args.view_occlusion)
     resolution = getattr(agent, "resolution", (160, 90))  # a learned policy sees what it was trained on
     if args.batched:
         from aod_lerobot.eval.batched import can_batch, run_batched
@@ -414,6 +416,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--view-veto", type=UNIT.arg(), default=None, metavar="SHARE",
                     help="veto the policy's moves that the camera model says leave at most this share of the target's box in view, or "
                          "that the feasible-move mask rules out; it takes its best other (avdb/camera.py; e.g. 0.25; off by default)")  # fmt: skip
+    ev.add_argument("--view-occlusion", action="store_true",
+                    help="with --view-veto: what the depth image shows standing between the robot and the target after a move hides "
+                         "that part of the box too (avdb.camera.occluded_share)")  # fmt: skip
     ev.add_argument("--u-th", type=UNIT.arg(), default=0.5, help="IoU threshold of eq. (7)")
     ev.add_argument("--cmg-odometry", choices=ODOMETRY_MODELS, default="measured",
                     help="measured: each move's pose change as odometry reports it (ours, default); eq6: the paper's idealised model")  # fmt: skip

@@ -77,6 +77,7 @@ def main() -> None:
         write_summary(study.profile, row.row, cells, args.out)
     if args.accuracy:
         camera_accuracy(study, args.work / study.profile, args.out)
+        camera_misses(study, args.work / study.profile, args.out)
     if args.cost is not None:
         veto_cost(study, row.row, args.seeds[0], args.cost, args.work / study.profile, args.out)
 
@@ -101,7 +102,8 @@ def camera_accuracy(study: object, out: Path, dest: Path, thresholds: tuple[floa
     """Over every (state with the target in view and its distance known, feasible move) of each part's scans:
     of the moves that lose the target, the share the camera model vetoes (recall), and of the moves it vetoes,
     the share that do lose it (precision), per move and threshold, by motion model: the veto's (`heading`: each
-    move's median motion at the image's heading, `Scene.heading_motions`), one median motion per move (`median`,
+    move's median motion at the image's heading, `Scene.heading_motions`), the same with the depth image's
+    occluders (`heading + occlusion`, `avdb.camera.occluded_share`), one median motion per move (`median`,
     `Scene.move_motions`) and where each edge of the scan ends (`edge`, `Scene.pointer_motions`, which no robot
     knows before it moves: the reference)."""
     import numpy as np
@@ -111,7 +113,7 @@ def camera_accuracy(study: object, out: Path, dest: Path, thresholds: tuple[floa
     from aod_lerobot.envs.aod_env import LoadedScan
     from aod_lerobot.envs.batched import scan_tables
 
-    models = ("heading", "median", "edge")
+    models = ("heading", "heading + occlusion", "median", "edge")
     counts: dict = {}
     for part in ("train", "ue"):
         for scan in tqdm(scans_of(out, study, part), desc=f"camera accuracy ({part})", unit="scan"):
@@ -125,7 +127,11 @@ def camera_accuracy(study: object, out: Path, dest: Path, thresholds: tuple[floa
             motions = {"heading": sc.heading_motions[i], "median": sc.move_motions, "edge": edge[i]}
             for model in models:
                 for th in thresholds:
-                    said = view_losing_moves(tables.state[k, i], motions[model], th)
+                    if model == "heading + occlusion":  # in chunks: each state's depth image is a point cloud
+                        said = np.concatenate([view_losing_moves(tables.state[k[a : a + 1024], i[a : a + 1024]], motions["heading"][a : a + 1024], th,
+                                                                 sc.depth_grid(i[a : a + 1024])) for a in range(0, len(i), 1024)])  # fmt: skip
+                    else:
+                        said = view_losing_moves(tables.state[k, i], motions[model], th)
                     for m, move in enumerate(MOVES):
                         c = counts.setdefault((part, model, th, move), [0, 0, 0])
                         f = feasible[:, m]
@@ -141,12 +147,121 @@ def camera_accuracy(study: object, out: Path, dest: Path, thresholds: tuple[floa
                 for move in MOVES:
                     hit, said, lost = counts[(part, model, th, move)]
                     tot = [a + b for a, b in zip(tot, (hit, said, lost), strict=True)]
-                    cells.append(f"{hit / max(1, lost):.2f} / {hit / max(1, said):.2f} ({lost})")
+                    cells.append(f"{hit / max(1, lost):.2f} / {f'{hit / said:.2f}' if said else '-'} ({lost})")
                 cells.append(f"{tot[0] / max(1, tot[2]):.2f} / {tot[0] / max(1, tot[1]):.2f} ({tot[2]})")
                 lines.append(f"| {part} | {model} | {th:g} | " + " | ".join(cells) + " |")
     write_text(dest / "camera_accuracy.json", json.dumps({"|".join(map(str, key)): v for key, v in counts.items()}, indent=1))
     write_text(dest / "camera_accuracy.md", "\n".join(lines) + "\n")
     print("\n".join(lines))
+
+
+def camera_misses(study: object, out: Path, dest: Path, margin: float = 0.85) -> None:
+    """What the camera model misses, and whether anything the robot observes could have told: each (in-view state,
+    feasible move) that loses the target while the model (`heading` motions, share 0) keeps some of the box in
+    view is `occluded` when the next image's depth inside the predicted box is nearer than `margin` of the target's
+    predicted depth, and its occluder `in view now` when points of the current depth image, moved with the camera,
+    cover at least half of that box nearer than the target. Occluders out of the current view are what no
+    single-view judge sees; the rest of the misses keep the box unoccluded and lose its annotation (cut at the
+    image's edge or too small)."""
+    import numpy as np
+
+    from aod_lerobot.avdb.camera import predicted_box, view_losing_moves
+    from aod_lerobot.avdb.scene import MOVES
+    from aod_lerobot.envs.aod_env import LoadedScan
+    from aod_lerobot.envs.batched import scan_tables
+
+    counts: dict = {}
+    for part in ("train", "ue"):
+        for scan in tqdm(scans_of(out, study, part), desc=f"camera misses ({part})", unit="scan"):
+            loaded = LoadedScan(scan, tuple(study.resolution), 1.0, True)
+            sc = loaded.scene
+            tables = scan_tables(sc, loaded.tasks)
+            k, i = np.nonzero(tables.in_view & (tables.state[:, :, 15] > 0))
+            truth = losing_moves(tables, k, i)[:, : len(MOVES)]
+            feasible = tables.next_image[i] >= 0
+            motions = sc.heading_motions[i]
+            said = view_losing_moves(tables.state[k, i], motions, 0.0)
+            cache: dict[int, np.ndarray] = {}
+            for m, move in enumerate(MOVES):
+                c = counts.setdefault((part, move), [0, 0, 0])
+                for j in np.nonzero(truth[:, m] & feasible[:, m] & ~said[:, m])[0].tolist():
+                    state = tables.state[k[j], i[j]]
+                    box, z = predicted_box(state, motions[j, m])
+                    occluded = _nearer_inside(_metres(sc, int(tables.next_image[i[j], m]), cache), box[0], margin * z[0])
+                    c[0] += 1
+                    c[1] += int(occluded)
+                    c[2] += int(occluded and _cover_from(_metres(sc, int(i[j]), cache), state, motions[j, m], box[0], margin * z[0]) >= 0.5)
+    lines = ["| scans | move | missed losses | occluded in the next image | of those, the occluder in the current view |", "|---|---|---|---|---|"]
+    for part in ("train", "ue"):
+        tot = [0, 0, 0]
+        for move in MOVES:
+            n, occ, seen = counts[(part, move)]
+            tot = [a + b for a, b in zip(tot, (n, occ, seen), strict=True)]
+            if n:
+                lines.append(f"| {part} | {move} | {n} | {occ / n:.2f} | {seen / max(1, occ):.2f} |")
+        lines.append(f"| {part} | all | {tot[0]} | {tot[1] / max(1, tot[0]):.2f} | {tot[2] / max(1, tot[1]):.2f} |")
+    write_text(dest / "camera_misses.json", json.dumps({f"{p}|{m}": v for (p, m), v in counts.items()}, indent=1))
+    write_text(dest / "camera_misses.md", "\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+def _metres(scene: object, image: int, cache: dict, size: tuple[int, int] = (96, 54)) -> object:
+    """`image`'s depth in metres at `size` (nearest pixels: no depth is averaged across an edge), kept in `cache`."""
+    import cv2
+    import numpy as np
+
+    if image not in cache:
+        cache[image] = cv2.resize(scene.depth(scene.image_names[image]), size, interpolation=cv2.INTER_NEAREST).astype(np.float64) / 1000
+    return cache[image]
+
+
+def _pixels_of(box: object, shape: tuple[int, int]) -> tuple[slice, slice]:
+    """The rows and columns of an image of `shape` inside `box` (fractions), clipped, at least one of each."""
+    import numpy as np
+
+    h, w = shape
+    u1, v1, u2, v2 = np.clip(box, 0, 1)
+    a, c = min(int(u1 * w), w - 1), min(int(v1 * h), h - 1)
+    return slice(c, max(c + 1, int(np.ceil(v2 * h)))), slice(a, max(a + 1, int(np.ceil(u2 * w))))
+
+
+def _nearer_inside(depth: object, box: object, z: float) -> bool:
+    """Whether the median valid depth inside `box` is nearer than `z`."""
+    import numpy as np
+
+    patch = depth[_pixels_of(box, depth.shape)]
+    valid = patch[patch > 0]
+    return bool(valid.size and np.median(valid) < z)
+
+
+def _cover_from(depth: object, state: object, motion: object, box: object, z: float) -> float:
+    """The share of `box` (after `motion`) that points of the current `depth` nearer than `z` cover once moved
+    with the camera: a grid of the depth image's own pixel size over the box's part inside the image (at most
+    16 x 16), a cell covered when a point lands in it or beside it (a point nearer the camera after the motion
+    spans more than a pixel: generous, so what it calls out of view is)."""
+    import numpy as np
+
+    from aod_lerobot.avdb.camera import CX_N, CY_N, X_PER_Z
+
+    h, w = depth.shape
+    v, u = (np.mgrid[0:h, 0:w] + 0.5) / np.array([h, w])[:, None, None]
+    forward, left, turn = motion
+    x, zz = depth * (u - CX_N) * X_PER_Z + left, depth - forward
+    x2, z2 = x * np.cos(turn) + zz * np.sin(turn), zz * np.cos(turn) - x * np.sin(turn)
+    near = (depth > 0) & (z2 > 0.05) & (z2 < z)
+    u1, v1, u2, v2 = np.clip(box, 0, 1)
+    if not near.any() or u2 <= u1 or v2 <= v1:
+        return 0.0
+    pu, pv = CX_N + x2[near] / (z2[near] * X_PER_Z), CY_N + (v[near] - CY_N) * depth[near] / z2[near]
+    nu, nv = (int(np.clip(round(span * n), 1, 16)) for span, n in ((u2 - u1, w), (v2 - v1, h)))
+    inside = (pu >= u1) & (pu < u2) & (pv >= v1) & (pv < v2)
+    grid = np.zeros((nv + 2, nu + 2), dtype=bool)
+    grid[((pv[inside] - v1) / (v2 - v1) * nv).astype(int).clip(0, nv - 1) + 1, ((pu[inside] - u1) / (u2 - u1) * nu).astype(int).clip(0, nu - 1) + 1] = True
+    grown = grid.copy()
+    for dv in (-1, 0, 1):
+        for du in (-1, 0, 1):
+            grown[1:-1, 1:-1] |= grid[1 + dv : nv + 1 + dv, 1 + du : nu + 1 + du]
+    return float(grown[1:-1, 1:-1].mean())
 
 
 def run_cells(study: object, row: str, args: argparse.Namespace, cells: Path) -> None:

@@ -127,6 +127,9 @@ def test_cli_batched(bc_checkpoint: Path, synth_root: Path, tmp_path: Path) -> N
     assert main([*args, "--batched", "--cmg", "--out", str(tmp_path / "x")]) == 2  # the memory needs the harness
     assert main([*args, "--batched", "--view-veto", "0.25", "--out", str(tmp_path / "v")]) == 0
     assert json.loads((tmp_path / "v" / "results.json").read_text())["policy"].endswith("+view-veto0.25")
+    assert main([*args, "--batched", "--view-veto", "0", "--view-occlusion", "--out", str(tmp_path / "o")]) == 0
+    assert json.loads((tmp_path / "o" / "results.json").read_text())["policy"].endswith("+view-veto0+occlusion")
+    assert main([*args, "--batched", "--view-occlusion", "--out", str(tmp_path / "n")]) == 2  # occlusion is part of the veto
     assert main(["eval", "--policy", "forward", "--scenes", str(synth_root / "Home_002_1"), "--view-veto", "0.25", "--out", str(tmp_path / "f")]) == 2
 
 

@@ -392,6 +392,7 @@ def test_study_errors_name_the_file_the_row_and_the_field(tmp_path: Path) -> Non
         ({"rows": [*rows, {"row": "x", "train": "eval", "start": "BC", "memory": "yes"}]}, r"row 'x': field 'memory' must be true or false"),
         ({"rows": [*rows, {"row": "x", "train": "bc", "steps": 2, "view_veto": 0.25}]}, r"row 'x': field 'view_veto' is an eval row's"),
         ({"rows": [*rows, {"row": "x", "train": "eval", "start": "BC", "view_veto": 1.5}]}, r"row 'x': field 'view_veto' .* got 1.5"),
+        ({"rows": [*rows, {"row": "x", "train": "eval", "start": "BC", "view_occlusion": True}]}, r"row 'x': field 'view_occlusion' .* beside 'view_veto'"),
     ):
         bad.write_text(json.dumps({**data, **change}))
         with pytest.raises(AODInputError, match="bad.json: " + message):

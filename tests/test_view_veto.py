@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from aod_lerobot.avdb.camera import box_after, view_losing_moves
+from aod_lerobot.avdb.camera import CX_N, CY_N, box_after, occluded_share, predicted_box, view_losing_moves
 from aod_lerobot.avdb.poses import relative_motion
 from aod_lerobot.avdb.scene import MOVES, load_scene
 from aod_lerobot.avdb.state import STATE_DIM
@@ -45,6 +45,11 @@ def test_the_box_moves_as_the_camera_does() -> None:
     low_near = _state((0.4, 0.8, 0.6, 0.98), 1.2)
     assert box_after(low_near, (0.3, 0, 0))[0] < box_after(low_near, (0, 0, 0))[0]  # closer, it grows out of the bottom
     assert math.isnan(box_after(_state((0.4, 0.4, 0.6, 0.6), None), (0.3, 0, 0))[0])  # no depth: nothing to project
+    # The box itself: unmoved, it stays; halfway to the target, it doubles about the principal point, at half the depth.
+    box, z = predicted_box(np.stack([right_edge, right_edge]), np.array([[0, 0, 0], [1.0, 0, 0]]))
+    assert box[0] == pytest.approx(right_edge[0:4], abs=1e-6) and z[0] == pytest.approx(2.0)
+    centre = np.array([CX_N, CY_N, CX_N, CY_N])
+    assert box[1] == pytest.approx(centre + 2 * (right_edge[0:4] - centre), abs=1e-6) and z[1] == pytest.approx(1.0)
     # The veto: predicted losses and the infeasible moves; nothing predicted without a distance.
     moves = np.array([[0.3, 0, 0], [-0.3, 0, 0], [0, 0.3, 0], [0, -0.3, 0], [0, 0, math.radians(30)], [0, 0, -math.radians(30)]])
     blocked = right_edge.copy()
@@ -100,6 +105,10 @@ def test_the_camera_model_predicts_the_scans_own_outcomes(root: str, request: py
     # The motion at the robot's heading foresees more of the losing moves than one motion per move, and no worse.
     assert (predicted & truth & feasible).sum() > (by_median & truth & feasible).sum()
     assert (predicted & ~truth & feasible).sum() <= (by_median & ~truth & feasible).sum()
+    # The depth image's occluders foresee more again, most of what they add right.
+    occluded = view_losing_moves(tables.state[k, i], own[i], 0.0, scene.depth_grid(i))
+    added = occluded & ~predicted & feasible
+    assert (predicted & ~occluded).sum() == 0 and added.sum() > 10 and (added & truth).sum() / added.sum() > 0.5, ((added & truth).sum(), added.sum())
     rot = np.zeros_like(truth)
     rot[:, [ROT_CCW, ROT_CW]] = True
     assert (predicted & truth & rot & feasible).sum() / max(1, (truth & rot & feasible).sum()) > 0.8
@@ -118,6 +127,13 @@ def test_the_view_veto_is_the_same_in_the_harness_and_batched_and_never_takes_a_
     assert a["sr"] == b["sr"]
     _, rp = run_batched(plain, [scan], tasks_per_scene="all", seed=2, resolution=res, batch_size=32, progress=False)
     assert [r.actions for r in rp] != [r.actions for r in rb]  # the veto changed decisions
+    # With the depth image's occluders: the same decisions in both paths, and other decisions than without them.
+    seen = make_agent(str(bc_checkpoint), view_veto=0.25, view_occlusion=True)
+    _, ho = run_long_term(seen, [scan], tasks_per_scene=60, seed=2, resolution=res, progress=False)
+    _, bo = run_batched(seen, [scan], tasks_per_scene=60, seed=2, resolution=res, batch_size=32, progress=False)
+    assert [(r.success, r.path, r.actions) for r in ho] == [(r.success, r.path, r.actions) for r in bo]
+    _, every = run_batched(seen, [scan], tasks_per_scene="all", seed=2, resolution=res, batch_size=32, progress=False)
+    assert [r.actions for r in every] != [r.actions for r in rb]
     loaded = LoadedScan(scan, res, 1.0, True)
     tables = scan_tables(loaded.scene, loaded.tasks)
     row = {int(t): n for n, t in enumerate(tables.targets)}
@@ -137,6 +153,25 @@ def test_the_view_veto_is_the_same_in_the_harness_and_batched_and_never_takes_a_
     assert taken > 100
     with pytest.raises(AODInputError, match="view veto"):
         make_agent("forward", view_veto=0.25)
+
+
+def test_what_the_depth_image_shows_in_the_way_hides_the_box() -> None:
+    """A near wall fills the left half of the depth image, the target 3 m ahead just right of the centre: stepping
+    left brings the wall across it (the nearer a thing, the further it moves in the image), stepping right or
+    turning towards the wall's far side does not; no reading or no distance hides nothing."""
+    target = _state((0.52, 0.4, 0.6, 0.6), 3.0)
+    depth = np.full((54, 96), 3.2, np.float32)
+    depth[:, :45] = 1.0
+    left, right, ahead = np.array([0, 0.6, 0]), np.array([0, -0.6, 0]), np.array([0.3, 0, 0])
+    assert occluded_share(depth[None], target, left)[0] == 1.0
+    assert occluded_share(depth[None], target, right)[0] == 0.0 and occluded_share(depth[None], target, ahead)[0] == 0.0
+    assert 0 < occluded_share(depth[None], target, np.array([0, 0.15, 0]))[0] < 1  # a short step: the wall's edge comes part way
+    assert occluded_share(np.zeros((1, 54, 96)), target, left)[0] == 0.0
+    assert occluded_share(depth[None], _state((0.52, 0.4, 0.6, 0.6), None), left)[0] == 0.0
+    moves = np.array([left, right, ahead, [0, 0, 0.5], [0, 0, -0.5], [-0.3, 0, 0]])
+    with_depth = view_losing_moves(np.stack([target, target]), moves, 0.0, np.stack([depth, np.zeros_like(depth)]))
+    assert with_depth[0].tolist() == [True, False, False, False, False, False]
+    assert not with_depth[1].any() and not view_losing_moves(target, moves, 0.0).any()  # no depth, no occluder
 
 
 def test_a_vetoed_move_hands_its_share_to_the_other_moves_for_an_ungated_policy_too() -> None:

@@ -36,6 +36,10 @@ STRUCT_FIELDS: tuple[str, ...] = (
 _REQUIRED_STRUCT_FIELDS = ("image_name", "world_pos", "direction")
 
 
+# The depth camera's image as the camera model's occlusion reads it: (width, height), a 20th of AVDB's 1920x1080.
+DEPTH_GRID = (96, 54)
+
+
 @dataclass(frozen=True)
 class Box:
     """A target box in image pixels (inclusive-exclusive is not defined by AVDB; we keep its numbers)."""
@@ -252,6 +256,24 @@ class Scene:
         if d.dtype != np.uint16 or d.ndim != 2:
             raise AVDBFormatError(path, f"depth must be 16-bit single channel, got {d.dtype} {d.shape}", image=image)
         return d
+
+    def depth_grid(self, images: np.ndarray | list[int], size: tuple[int, int] = DEPTH_GRID) -> np.ndarray:
+        """(B, height, width) float32 metres, 0 where there is no reading: these images' depth at `size` (width,
+        height; nearest pixels, so no depth is averaged across an edge), each decoded once and kept (what the
+        camera model's occlusion reads, `avdb.camera.occluded_share`)."""
+        import cv2
+
+        kept = self._depth_grids.setdefault(tuple(size), {})
+        out = np.empty((len(images), size[1], size[0]), dtype=np.float32)
+        for row, i in enumerate(np.asarray(images, dtype=np.int64).tolist()):
+            if i not in kept:
+                kept[i] = cv2.resize(self.depth(self.image_names[i]), tuple(size), interpolation=cv2.INTER_NEAREST).astype(np.float32) / 1000
+            out[row] = kept[i]
+        return out
+
+    @cached_property
+    def _depth_grids(self) -> dict[tuple[int, int], dict[int, np.ndarray]]:
+        return {}
 
     def summary(self) -> dict[str, object]:
         n_boxes = sum(len(b) for b in self.boxes)

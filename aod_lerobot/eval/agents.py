@@ -94,7 +94,7 @@ class LeRobotAgent:
     """A lerobot `PreTrainedPolicy` saved with `save_pretrained` (e.g. lerobot-train's `pretrained_model/`),
     run through its own saved pre/post processors."""
 
-    def __init__(self, path: str | Path, device: str = "cpu", view_veto: float | None = None) -> None:
+    def __init__(self, path: str | Path, device: str = "cpu", view_veto: float | None = None, view_occlusion: bool = False) -> None:
         from lerobot.configs.policies import PreTrainedConfig
         from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
@@ -112,6 +112,11 @@ class LeRobotAgent:
         if view_veto is not None:
             self.view_veto = float(view_veto)
             self.name += f"+view-veto{self.view_veto:g}"
+        if view_occlusion:
+            if view_veto is None:
+                raise AODInputError(f"{path}: the view veto's occlusion is part of the view veto: give view_veto a share too")
+            self.view_occlusion = True
+            self.name += "+occlusion"
         # A saved policy's weights never change while it is evaluated: its encoder's output on an image is
         # kept and handed back as `observation.view_features` (as `encode_images` feeds the batched path),
         # so the harness runs the encoder once per image rather than once per decision. Not for
@@ -142,8 +147,10 @@ class LeRobotAgent:
         self.gfe_config = gfe_config_of(cfg)
         self._features = None
         # At most this share of the target's box left in view after a move, by the camera model
-        # (`avdb.camera.view_losing_moves`), vetoes the move; None: no veto.
+        # (`avdb.camera.view_losing_moves`), vetoes the move; None: no veto. With `view_occlusion`, what the depth
+        # image shows standing between the robot and the target after the move counts too (`occluded_share`).
         self.view_veto: float | None = None
+        self.view_occlusion = False
 
     def reset_scan(self, env: AODEnv) -> None:
         self.policy.reset()
@@ -172,10 +179,13 @@ class LeRobotAgent:
     def view_vetoes(self, state: np.ndarray, scene: Scene, images: np.ndarray | list[int]) -> np.ndarray | None:
         """(B, actions) bool: the moves the view veto forbids at these states ((B, STATE_DIM) `observation.state`)
         at these `images` of `scene`, by the camera model and the robot's motion model there
-        (`Scene.heading_motions`); None without `view_veto`."""
+        (`Scene.heading_motions`), and with `view_occlusion` their depth images (`Scene.depth_grid`); None without
+        `view_veto`."""
         if self.view_veto is None:
             return None
-        moves = view_losing_moves(state, scene.heading_motions[np.asarray(images, dtype=np.int64)], self.view_veto)
+        images = np.asarray(images, dtype=np.int64)
+        depth = scene.depth_grid(images) if self.view_occlusion else None
+        moves = view_losing_moves(state, scene.heading_motions[images], self.view_veto, depth)
         return np.concatenate([moves, np.zeros((len(moves), len(ACTIONS) - len(MOVES)), dtype=bool)], axis=1)
 
     def _scores(self, batch: dict, vetoed: np.ndarray | None) -> object:
@@ -299,9 +309,9 @@ def gfe_config_of(policy_config: object) -> GFEConfig:
     )
 
 
-def make_agent(spec: str, seed: int = 0, view_veto: float | None = None) -> Agent:
-    """The agent `spec` names: random, forward, expert, or a saved lerobot policy's folder (with `view_veto`:
-    `LeRobotAgent.view_veto`, for a policy alone)."""
+def make_agent(spec: str, seed: int = 0, view_veto: float | None = None, view_occlusion: bool = False) -> Agent:
+    """The agent `spec` names: random, forward, expert, or a saved lerobot policy's folder (with `view_veto`,
+    `view_occlusion`: `LeRobotAgent.view_veto`, for a policy alone)."""
     if view_veto is not None and spec in ("random", "forward", "expert"):
         raise AODInputError(f"{spec}: the view veto ranks a policy's other actions; it needs a saved lerobot policy, not the {spec} agent")
     if spec == "random":
@@ -310,21 +320,21 @@ def make_agent(spec: str, seed: int = 0, view_veto: float | None = None) -> Agen
         return ForwardAgent()
     if spec == "expert":
         return ExpertAgent()
-    return LeRobotAgent(spec, view_veto=view_veto)
+    return LeRobotAgent(spec, view_veto=view_veto, view_occlusion=view_occlusion)
 
 
 def make_eval_agent(
     spec: str, seed: int = 0, *, memory: bool = False, u_th: float = 0.5, resolution: tuple[int, int] = (160, 90), mode: str = "paper",
-    map_plans: bool = True, task_loops: bool = False, view_veto: float | None = None,
+    map_plans: bool = True, task_loops: bool = False, view_veto: float | None = None, view_occlusion: bool = False,
 ) -> tuple[Agent, tuple[int, int]]:  # fmt: skip
     """The agent `spec` names as the harness runs it, and the resolution it sees (a learned policy's
     own, else `resolution`): with `memory`, wrapped in the CMG (Algorithm 1 at `u_th`, or the
     `lifelong` memory with `mode`; `map_plans`, `task_loops`: as `MemoryDecisions`); a policy that reads
     the CMG feature is wrapped either way, its memory decisions off unless `memory`. `view_veto`: the policy's
-    own decisions vetoed by the camera model (`LeRobotAgent.view_veto`), inside the CMG where there is one."""
+    own decisions vetoed by the camera model (`LeRobotAgent.view_veto`, `view_occlusion`), inside the CMG where there is one."""
     from aod_lerobot.cmg.wrapper import CMGAgent
 
-    agent = make_agent(spec, seed=seed, view_veto=view_veto)
+    agent = make_agent(spec, seed=seed, view_veto=view_veto, view_occlusion=view_occlusion)
     res = getattr(agent, "resolution", resolution)
     if memory or getattr(agent, "uses_cmg_feature", False):
         agent = CMGAgent(agent, u_th=u_th, use_memory=memory, mode=mode, map_plans=map_plans, task_loops=task_loops)

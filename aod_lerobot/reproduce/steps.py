@@ -251,7 +251,7 @@ def evaluate(out: Path, p: PlanSettings, spec: str, part: str, row: dict, seed: 
     # A row without the memory's decisions has neither veto (the study's check refuses them there).
     agent, resolution = make_eval_agent(spec, seed, memory=row["memory"], u_th=row["u_th"], resolution=p.resolution, mode=row["mode"],
                                         map_plans=row.get("map_plans", True), task_loops=row.get("task_loops", False),
-                                        view_veto=row.get("view_veto"))  # fmt: skip
+                                        view_veto=row.get("view_veto"), view_occlusion=row.get("view_occlusion", False))  # fmt: skip
     configure_policy(agent, row.get("policy_config", {}), spec)
     scans = scans_of(out, p, part)
     carried = None

@@ -23,7 +23,8 @@ one split's optimal expert data, each trained per seed and evaluated on every ta
   loop vetoes in either mode (`cmg.algorithm`); `carried: true` starts each KE
   scan from the memory the policy built over every task of its home's scan 1, and evaluates KE alone);
   `view_veto: SHARE` vetoes the policy's moves the camera model says leave at most that share of the
-  target's box in view (`LeRobotAgent.view_veto`), with or without the memory.
+  target's box in view (`LeRobotAgent.view_veto`), with or without the memory; `view_occlusion: true` counts
+  what the depth image shows standing in the way too.
 With `measure_states`, each bc and average row's policy is also measured decision by decision against the
 exact expert (`steps.policy_measures`), and the report adds those tables and where the test failures lost the
 target (issue 26's analysis).
@@ -102,6 +103,7 @@ class StudyRow:
     task_loops: bool = False  # behind the memory: also veto a move the task already made from this node and view
     carried: bool = False  # KE scans start from the memory of their home's scan 1
     view_veto: float | None = None  # eval: the camera model's veto of moves that lose the target (`avdb.camera`)
+    view_occlusion: bool = False  # with view_veto: the depth image's occluders count (`avdb.camera.occluded_share`)
     # eval: fields of the saved policy's config set for this evaluation (e.g. {"move_outcome_veto": 0.5})
     policy_config: dict = field(default_factory=dict)
     # The line of a scaling figure (`aod reproduce --scaling`) this row is a point of; rows of several studies
@@ -257,6 +259,8 @@ def _check_row(where: str, row: StudyRow, before: dict[str, StudyRow]) -> None:
         row.train != "eval" or isinstance(row.view_veto, bool) or not isinstance(row.view_veto, (int, float)) or not UNIT.contains(row.view_veto)
     ):
         raise AODInputError(f"{where}: field 'view_veto' is an eval row's (train: eval) share of the box, {UNIT.describe()}, got {row.view_veto!r}")
+    if not isinstance(row.view_occlusion, bool) or (row.view_occlusion and row.view_veto is None):
+        raise AODInputError(f"{where}: field 'view_occlusion' is true or false, and true only beside 'view_veto', got {row.view_occlusion!r}")
     if row.policy_config and row.train != "eval":
         raise AODInputError(f"{where}: field 'policy_config' is for an eval row (train: eval): it changes a saved policy at evaluation")
     if row.series is not None and not (isinstance(row.series, str) and row.series.strip()):
@@ -341,6 +345,8 @@ def build_study_plan(out: Path, s: Study, seeds: list[int], *, keep: Path | None
                 how["task_loops"] = True
             if row.view_veto is not None:
                 how["view_veto"] = float(row.view_veto)
+            if row.view_occlusion:
+                how["view_occlusion"] = True
             if s.measure_states and measured(row):
                 plan.add(f"seed{seed}/measures/{slug(row.row)}", {"states": s.measure_states, "seed": seed}, [trained],
                          partial(policy_measures, out, s, str(spec), seed, s.measure_states))  # fmt: skip
