@@ -18,7 +18,9 @@ give `losing`), and what is left when that judgement is perfect (the policy's se
 
 Each cell (seed, veto, part) is written to `OUT/cells/` as it finishes and read back on a rerun. `--accuracy`
 also writes how well the camera's view veto (`avdb.camera.view_losing_moves`, `aod eval --view-veto`) foresees
-the losing moves on the study's scans, move by move, against the scans' own outcomes (`OUT/camera_accuracy.md`).
+the losing moves on the study's scans, move by move, against the scans' own outcomes (`OUT/camera_accuracy.md`:
+by motion model, with and without the depth image's occluders), and what it misses (`OUT/camera_misses.md`:
+the losses an occluder causes, and whether the depth image showed it). `--cost SHARE` times the veto.
 """
 
 from __future__ import annotations
@@ -62,7 +64,7 @@ def main() -> None:
         type=float,
         default=None,
         metavar="SHARE",
-        help="also time the UE evaluation of the first seed with and without the camera's view veto at SHARE, alternating",
+        help="also time the UE evaluation of the first seed without the camera's view veto, with it at SHARE and with its occlusion, alternating",
     )
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -83,19 +85,25 @@ def main() -> None:
 
 
 def veto_cost(study: object, row: str, seed: int, share: float, out: Path, dest: Path, repeats: int = 2) -> None:
-    """Wall time of one every-task UE evaluation with and without the view veto, alternating on loaded scans."""
+    """Wall time of one every-task UE evaluation without the view veto, with it, and with its occlusion,
+    alternating on loaded scans (the depth images decoded once, in the first run with occlusion, as in any
+    evaluation: the first is reported apart, the ratios are of the best of the rest)."""
     ckpt = str(out / f"seed{seed}" / slug(row) / CHECKPOINT)
     loaded: dict = {}
-    times: dict[str, list[float]] = {"without": [], "with": []}
-    for _ in range(repeats):
-        for name, veto in (("without", None), ("with", share)):
-            agent, res = make_eval_agent(ckpt, seed, resolution=study.resolution, view_veto=veto)
+    variants = {"without": {}, "with": {"view_veto": share}, "with occlusion": {"view_veto": share, "view_occlusion": True}}
+    times: dict[str, list[float]] = {name: [] for name in variants}
+    for _ in range(repeats + 1):
+        for name, how in variants.items():
+            agent, res = make_eval_agent(ckpt, seed, resolution=study.resolution, **how)
             t0 = time.perf_counter()
             run_batched(agent, scans_of(out, study, "ue"), tasks_per_scene=study.tasks_per_scene, seed=seed, resolution=res, progress=False, loaded=loaded)
             times[name].append(time.perf_counter() - t0)
-    ratio = min(times["with"]) / min(times["without"])
-    write_text(dest / "veto_cost.json", json.dumps({"seed": seed, "share": share, "seconds": times, "ratio_of_best": ratio}, indent=1))
-    print(f"UE every task, seed {seed}: without {min(times['without']):.1f} s, with the view veto at {share:g} {min(times['with']):.1f} s (ratio {ratio:.2f})")
+    best = {name: min(t[1:]) for name, t in times.items()}
+    ratio = {name: best[name] / best["without"] for name in variants}
+    kept = {"seed": seed, "share": share, "seconds": times, "best_after_the_first": best, "ratio_of_best": ratio}
+    write_text(dest / "veto_cost.json", json.dumps(kept, indent=1))
+    print(f"UE every task, seed {seed}: " + ", ".join(f"{name} {best[name]:.1f} s (ratio {ratio[name]:.2f})" for name in variants)
+          + f"; the first run with occlusion {times['with occlusion'][0]:.1f} s (its depth images decoded)")  # fmt: skip
 
 
 def camera_accuracy(study: object, out: Path, dest: Path, thresholds: tuple[float, ...] = (0.0, 0.25, 0.5)) -> None:
@@ -157,15 +165,15 @@ def camera_accuracy(study: object, out: Path, dest: Path, thresholds: tuple[floa
 
 def camera_misses(study: object, out: Path, dest: Path, margin: float = 0.85) -> None:
     """What the camera model misses, and whether anything the robot observes could have told: each (in-view state,
-    feasible move) that loses the target while the model (`heading` motions, share 0) keeps some of the box in
-    view is `occluded` when the next image's depth inside the predicted box is nearer than `margin` of the target's
-    predicted depth, and its occluder `in view now` when points of the current depth image, moved with the camera,
-    cover at least half of that box nearer than the target. Occluders out of the current view are what no
-    single-view judge sees; the rest of the misses keep the box unoccluded and lose its annotation (cut at the
-    image's edge or too small)."""
+    feasible move) that loses the target while the model (`heading` motions, share 0, no occlusion) keeps some of
+    the box in view is `occluded` when the next image's depth inside the predicted box is nearer than `margin` of
+    the target's predicted depth, and its occluder in the current view when the depth image now, moved with the
+    camera, hides at least half of that box (`avdb.camera.occluded_share`, the veto's occlusion). Occluders out of
+    the current view are what no single-view judge sees; the misses left keep the box unoccluded and lose its
+    annotation (cut at the image's edge or too small)."""
     import numpy as np
 
-    from aod_lerobot.avdb.camera import predicted_box, view_losing_moves
+    from aod_lerobot.avdb.camera import occluded_share, predicted_box, view_losing_moves
     from aod_lerobot.avdb.scene import MOVES
     from aod_lerobot.envs.aod_env import LoadedScan
     from aod_lerobot.envs.batched import scan_tables
@@ -181,16 +189,15 @@ def camera_misses(study: object, out: Path, dest: Path, margin: float = 0.85) ->
             feasible = tables.next_image[i] >= 0
             motions = sc.heading_motions[i]
             said = view_losing_moves(tables.state[k, i], motions, 0.0)
-            cache: dict[int, np.ndarray] = {}
             for m, move in enumerate(MOVES):
                 c = counts.setdefault((part, move), [0, 0, 0])
                 for j in np.nonzero(truth[:, m] & feasible[:, m] & ~said[:, m])[0].tolist():
                     state = tables.state[k[j], i[j]]
                     box, z = predicted_box(state, motions[j, m])
-                    occluded = _nearer_inside(_metres(sc, int(tables.next_image[i[j], m]), cache), box[0], margin * z[0])
+                    occluded = _nearer_inside(sc.depth_grid([int(tables.next_image[i[j], m])])[0], box[0], margin * z[0])
                     c[0] += 1
                     c[1] += int(occluded)
-                    c[2] += int(occluded and _cover_from(_metres(sc, int(i[j]), cache), state, motions[j, m], box[0], margin * z[0]) >= 0.5)
+                    c[2] += int(occluded and occluded_share(sc.depth_grid([int(i[j])]), state, motions[j, m], margin)[0] >= 0.5)
     lines = ["| scans | move | missed losses | occluded in the next image | of those, the occluder in the current view |", "|---|---|---|---|---|"]
     for part in ("train", "ue"):
         tot = [0, 0, 0]
@@ -203,16 +210,6 @@ def camera_misses(study: object, out: Path, dest: Path, margin: float = 0.85) ->
     write_text(dest / "camera_misses.json", json.dumps({f"{p}|{m}": v for (p, m), v in counts.items()}, indent=1))
     write_text(dest / "camera_misses.md", "\n".join(lines) + "\n")
     print("\n".join(lines))
-
-
-def _metres(scene: object, image: int, cache: dict, size: tuple[int, int] = (96, 54)) -> object:
-    """`image`'s depth in metres at `size` (nearest pixels: no depth is averaged across an edge), kept in `cache`."""
-    import cv2
-    import numpy as np
-
-    if image not in cache:
-        cache[image] = cv2.resize(scene.depth(scene.image_names[image]), size, interpolation=cv2.INTER_NEAREST).astype(np.float64) / 1000
-    return cache[image]
 
 
 def _pixels_of(box: object, shape: tuple[int, int]) -> tuple[slice, slice]:
@@ -232,36 +229,6 @@ def _nearer_inside(depth: object, box: object, z: float) -> bool:
     patch = depth[_pixels_of(box, depth.shape)]
     valid = patch[patch > 0]
     return bool(valid.size and np.median(valid) < z)
-
-
-def _cover_from(depth: object, state: object, motion: object, box: object, z: float) -> float:
-    """The share of `box` (after `motion`) that points of the current `depth` nearer than `z` cover once moved
-    with the camera: a grid of the depth image's own pixel size over the box's part inside the image (at most
-    16 x 16), a cell covered when a point lands in it or beside it (a point nearer the camera after the motion
-    spans more than a pixel: generous, so what it calls out of view is)."""
-    import numpy as np
-
-    from aod_lerobot.avdb.camera import CX_N, CY_N, X_PER_Z
-
-    h, w = depth.shape
-    v, u = (np.mgrid[0:h, 0:w] + 0.5) / np.array([h, w])[:, None, None]
-    forward, left, turn = motion
-    x, zz = depth * (u - CX_N) * X_PER_Z + left, depth - forward
-    x2, z2 = x * np.cos(turn) + zz * np.sin(turn), zz * np.cos(turn) - x * np.sin(turn)
-    near = (depth > 0) & (z2 > 0.05) & (z2 < z)
-    u1, v1, u2, v2 = np.clip(box, 0, 1)
-    if not near.any() or u2 <= u1 or v2 <= v1:
-        return 0.0
-    pu, pv = CX_N + x2[near] / (z2[near] * X_PER_Z), CY_N + (v[near] - CY_N) * depth[near] / z2[near]
-    nu, nv = (int(np.clip(round(span * n), 1, 16)) for span, n in ((u2 - u1, w), (v2 - v1, h)))
-    inside = (pu >= u1) & (pu < u2) & (pv >= v1) & (pv < v2)
-    grid = np.zeros((nv + 2, nu + 2), dtype=bool)
-    grid[((pv[inside] - v1) / (v2 - v1) * nv).astype(int).clip(0, nv - 1) + 1, ((pu[inside] - u1) / (u2 - u1) * nu).astype(int).clip(0, nu - 1) + 1] = True
-    grown = grid.copy()
-    for dv in (-1, 0, 1):
-        for du in (-1, 0, 1):
-            grown[1:-1, 1:-1] |= grid[1 + dv : nv + 1 + dv, 1 + du : nu + 1 + du]
-    return float(grown[1:-1, 1:-1].mean())
 
 
 def run_cells(study: object, row: str, args: argparse.Namespace, cells: Path) -> None:

@@ -24,6 +24,7 @@ AVDB_FX, AVDB_FY, AVDB_CX, AVDB_CY = 1047.76, 1051.17, 959.26, 529.12
 CX_N, CY_N = AVDB_CX / AVDB_WIDTH, AVDB_CY / AVDB_HEIGHT
 X_PER_Z = AVDB_WIDTH / AVDB_FX
 NEAR_M = 0.05  # a corner this close to the camera's plane, or behind it, is out of view
+SIDE = X_PER_Z * max(CX_N, 1 - CX_N)  # the widest x / z in view
 
 
 def predicted_box(state: np.ndarray, motion: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -76,37 +77,50 @@ def occluded_share(depth: np.ndarray, state: np.ndarray, motion: np.ndarray, mar
     new depth land, on a `cells` x `cells` grid. Something out of view now (behind or beside the camera) is not
     seen; 0 where the state has no distance."""
     state = np.atleast_2d(np.asarray(state, dtype=np.float64))
-    depth = np.asarray(depth, dtype=np.float64).reshape(len(state), *np.shape(depth)[-2:])
+    depth = np.asarray(depth, dtype=np.float32).reshape(len(state), *np.shape(depth)[-2:])
     motion = np.broadcast_to(np.asarray(motion, dtype=np.float64), (len(state), 3))
     box, zm = predicted_box(state, motion)
     b, h, w = depth.shape
-    v, u = (np.mgrid[0:h, 0:w] + 0.5) / np.array([h, w])[:, None, None]
-    forward, left, turn = (motion[:, k, None, None] for k in range(3))
-    x, zz = depth * (u - CX_N) * X_PER_Z + left, depth - forward
-    x2, z2 = x * np.cos(turn) + zz * np.sin(turn), zz * np.cos(turn) - x * np.sin(turn)
-    u1, v1, u2, v2 = (np.clip(np.nan_to_num(box[:, k], nan=0.0), 0, 1)[:, None, None] for k in range(4))
-    near = (depth > 0) & (z2 > NEAR_M) & (z2 < margin * np.nan_to_num(zm, nan=0.0)[:, None, None]) & (u2 > u1) & (v2 > v1)
-    row, _, _ = np.nonzero(near)
+    u1, v1, u2, v2 = (np.clip(np.nan_to_num(box[:, k], nan=0.0), 0, 1) for k in range(4))
+    reach = margin * np.nan_to_num(zm, nan=0.0)
+    # Only a point nearer than the target after the motion can hide it: a point at depth d in view stands at most
+    # SIDE * d off the optical axis, so after the motion its depth is at least d (cos t - SIDE |sin t|) - |forward|
+    # cos t - |left| |sin t|. The points deeper than that bound are never moved.
+    c, s = np.cos(motion[:, 2]), np.abs(np.sin(motion[:, 2]))
+    lean = c - SIDE * s
+    with np.errstate(divide="ignore"):
+        bound = np.where(lean > 0, (reach + np.abs(motion[:, 0]) * c + np.abs(motion[:, 1]) * s) / lean, np.inf)
+    row, py, px = np.nonzero((depth > 0) & (depth < bound[:, None, None]) & ((u2 > u1) & (v2 > v1))[:, None, None])
+    out = np.zeros(len(state))
     if not row.size:
-        return np.zeros(len(state))
-    d, zq = depth[near], z2[near]
-    pu, pv = CX_N + x2[near] / (zq * X_PER_Z), CY_N + (np.broadcast_to(v, depth.shape)[near] - CY_N) * d / zq
-    half_u, half_v = 0.5 * d / zq / w, 0.5 * d / zq / h  # a pixel's footprint after the motion
-    bu1, bv1, bu2, bv2 = (a[:, 0, 0][row] for a in (u1, v1, u2, v2))
+        return out
+    d = depth[row, py, px]  # float32 from here: millions of points, metres to a millimetre
+    u, v = ((px + 0.5) / w).astype(np.float32), ((py + 0.5) / h).astype(np.float32)
+    forward, left, turn = (motion[row, k].astype(np.float32) for k in range(3))
+    x, zz = d * (u - np.float32(CX_N)) * np.float32(X_PER_Z) + left, d - forward
+    c, s = np.cos(turn), np.sin(turn)
+    x2, z2 = x * c + zz * s, zz * c - x * s
+    near = (z2 > NEAR_M) & (z2 < reach[row])
+    row, d, x2, z2, v = row[near], d[near], x2[near], z2[near], v[near]
+    pu, pv = CX_N + x2 / (z2 * X_PER_Z), CY_N + (v - CY_N) * d / z2
+    half_u, half_v = 0.5 * d / z2 / w, 0.5 * d / z2 / h  # a pixel's footprint after the motion
 
     def cell_range(lo: np.ndarray, hi: np.ndarray, a: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The cells whose centres lie in [lo, hi) of the box's span [a, z)."""
         t0, t1 = (lo - a) / (z - a) * cells - 0.5, (hi - a) / (z - a) * cells - 0.5
         return np.clip(np.ceil(t0), 0, cells).astype(np.int64), np.clip(np.ceil(t1), 0, cells).astype(np.int64)
 
-    j0, j1 = cell_range(pu - half_u, pu + half_u, bu1, bu2)
-    i0, i1 = cell_range(pv - half_v, pv + half_v, bv1, bv2)
+    j0, j1 = cell_range(pu - half_u, pu + half_u, u1[row], u2[row])
+    i0, i1 = cell_range(pv - half_v, pv + half_v, v1[row], v2[row])
     ok = (j1 > j0) & (i1 > i0)
+    if not ok.any():
+        return out
     row, i0, i1, j0, j1 = row[ok], i0[ok], i1[ok], j0[ok], j1[ok]
-    diff = np.zeros((len(state), cells + 1, cells + 1), dtype=np.int64)  # each footprint's rectangle, summed
+    side = cells + 1
+    diff = np.zeros(len(state) * side * side, dtype=np.int64)  # each footprint's rectangle, summed
     for di, dj, sign in ((i0, j0, 1), (i0, j1, -1), (i1, j0, -1), (i1, j1, 1)):
-        np.add.at(diff, (row, di, dj), sign)
-    covered = diff.cumsum(1).cumsum(2)[:, :cells, :cells] > 0
+        diff += sign * np.bincount((row * side + di) * side + dj, minlength=diff.size)
+    covered = diff.reshape(len(state), side, side).cumsum(1).cumsum(2)[:, :cells, :cells] > 0
     return covered.mean(axis=(1, 2))
 
 
@@ -122,7 +136,9 @@ def view_losing_moves(state: np.ndarray, motions: np.ndarray, threshold: float, 
     out = state[:, FEASIBLE] <= 0
     for k in range(motions.shape[1]):
         seen = np.nan_to_num(box_after(state, motions[:, k]), nan=1.0)
-        if depth is not None:
-            seen = seen * (1.0 - occluded_share(depth, state, motions[:, k]))
+        # A turn in place moves no point across another (no parallax): what hides the target then hides it now.
+        ask = (seen > threshold) & ~out[:, k] & (np.hypot(motions[:, k, 0], motions[:, k, 1]) > 1e-6) if depth is not None else None
+        if ask is not None and ask.any():
+            seen[ask] *= 1.0 - occluded_share(np.asarray(depth)[ask], state[ask], motions[ask, k])
         out[:, k] |= seen <= threshold
     return out

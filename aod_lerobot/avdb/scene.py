@@ -36,8 +36,9 @@ STRUCT_FIELDS: tuple[str, ...] = (
 _REQUIRED_STRUCT_FIELDS = ("image_name", "world_pos", "direction")
 
 
-# The depth camera's image as the camera model's occlusion reads it: (width, height), a 20th of AVDB's 1920x1080.
-DEPTH_GRID = (96, 54)
+# The depth camera's image as the camera model's occlusion reads it: (width, height), a 30th of AVDB's 1920x1080
+# (finer foresees no more: BENCHMARKS.md, "The camera's view veto").
+DEPTH_GRID = (64, 36)
 
 
 @dataclass(frozen=True)
