@@ -80,7 +80,7 @@ def occluded_share(depth: np.ndarray, state: np.ndarray, motion: np.ndarray, mar
     depth = np.asarray(depth, dtype=np.float32).reshape(len(state), *np.shape(depth)[-2:])
     motion = np.broadcast_to(np.asarray(motion, dtype=np.float64), (len(state), 3))
     box, zm = predicted_box(state, motion)
-    b, h, w = depth.shape
+    _, h, w = depth.shape
     u1, v1, u2, v2 = (np.clip(np.nan_to_num(box[:, k], nan=0.0), 0, 1) for k in range(4))
     reach = margin * np.nan_to_num(zm, nan=0.0)
     # Only a point nearer than the target after the motion can hide it: a point at depth d in view stands at most
@@ -136,9 +136,10 @@ def view_losing_moves(state: np.ndarray, motions: np.ndarray, threshold: float, 
     out = state[:, FEASIBLE] <= 0
     for k in range(motions.shape[1]):
         seen = np.nan_to_num(box_after(state, motions[:, k]), nan=1.0)
-        # A turn in place moves no point across another (no parallax): what hides the target then hides it now.
-        ask = (seen > threshold) & ~out[:, k] & (np.hypot(motions[:, k, 0], motions[:, k, 1]) > 1e-6) if depth is not None else None
-        if ask is not None and ask.any():
-            seen[ask] *= 1.0 - occluded_share(np.asarray(depth)[ask], state[ask], motions[ask, k])
+        if depth is not None:
+            # A turn in place moves no point across another (no parallax): what hides the target then hides it now.
+            ask = (seen > threshold) & ~out[:, k] & (np.hypot(motions[:, k, 0], motions[:, k, 1]) > 1e-6)
+            if ask.any():
+                seen[ask] *= 1.0 - occluded_share(np.asarray(depth)[ask], state[ask], motions[ask, k])
         out[:, k] |= seen <= threshold
     return out
