@@ -4,6 +4,7 @@ scans, and the veto the same in the harness and in batched evaluation."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -84,6 +85,12 @@ def test_the_camera_model_predicts_the_scans_own_outcomes(root: str, request: py
     ccw = scene.pointers[:, ROT_CCW]
     has = ccw >= 0
     assert ((heading[ccw[has]] - heading[has]) % scene.n_rotations == 1).all()  # one rotation: the next class
+    # A scan whose headings sit off the axes, with reconstruction noise (a real scan's), keeps its classes.
+    rng = np.random.default_rng(0)
+    noisy = scene.poses.copy()
+    noisy[:, 2] = np.angle(np.exp(1j * (noisy[:, 2] + math.radians(13) + rng.normal(0, math.radians(3), len(noisy)))))
+    shifted = dataclasses.replace(scene, poses=noisy).heading_of
+    assert len(set(((shifted - heading) % scene.n_rotations).tolist())) == 1
     own = scene.heading_motions
     ahead = scene.pointers[:, FORWARD] >= 0
     for h in range(scene.n_rotations):
