@@ -21,6 +21,7 @@ also writes how well the camera's view veto (`avdb.camera.view_losing_moves`, `a
 the losing moves on the study's scans, move by move, against the scans' own outcomes (`OUT/camera_accuracy.md`:
 by motion model, with and without the depth image's occluders), and what it misses (`OUT/camera_misses.md`:
 the losses an occluder causes, and whether the depth image showed it). `--cost SHARE` times the veto.
+`--scans-of PLAN` writes the accuracy and misses alone, on the scans of any plan (e.g. `full`), with no policy.
 """
 
 from __future__ import annotations
@@ -49,8 +50,10 @@ KINDS = ("target_lost", "max_steps", "collision", "done_too_far", "done_without_
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--study", required=True, help="a kept study (configs/reproduce/NAME.json) with the row")
-    ap.add_argument("--row", required=True, help="the row whose policy is evaluated (a bc or gail row)")
+    ap.add_argument("--study", help="a kept study (configs/reproduce/NAME.json) with the row")
+    ap.add_argument("--row", help="the row whose policy is evaluated (a bc or gail row)")
+    ap.add_argument("--scans-of", metavar="PLAN", help="only the camera's accuracy and misses, on the scans of any plan (a study or a "
+                    "reproduction profile, e.g. full) in WORK/PLAN; no policy")  # fmt: skip
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--vetoes", nargs="+", choices=list(VETOES), default=list(VETOES))
     ap.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS))
@@ -69,6 +72,15 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))
+    if args.scans_of:
+        from aod_lerobot.reproduce.run import load_plan_file
+
+        plan = load_plan_file(args.scans_of)
+        camera_accuracy(plan, args.work / plan.profile, args.out)
+        camera_misses(plan, args.work / plan.profile, args.out)
+        return
+    if not (args.study and args.row):
+        ap.error("--study and --row, or --scans-of")
     cells = args.out / "cells"
     cells.mkdir(parents=True, exist_ok=True)
     study = load_study(plan_file(args.study))
