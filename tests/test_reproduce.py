@@ -242,9 +242,9 @@ def test_a_training_rebuilt_into_other_weights_reruns_the_kept_steps_that_read_t
     calls: list[str] = []
     weights = {"value": b"w1"}
 
-    def plan_of(out: Path, new_reader: bool = False) -> Plan:
+    def plan_of(out: Path, new_reader: bool = False, keep: str = "keep") -> Plan:
         out.mkdir(exist_ok=True)
-        plan = Plan(out, tmp_path / "keep")
+        plan = Plan(out, tmp_path / keep)
 
         def fn(name: str, product: Path | None, data: bytes = b"") -> Callable[[], dict]:
             def run() -> dict:
@@ -295,6 +295,15 @@ def test_a_training_rebuilt_into_other_weights_reruns_the_kept_steps_that_read_t
     seeded = plan_of(tmp_path / "e")  # only the data is rebuilt (for eval_data, forced): seeded code is trusted
     seeded.run(progress=False, rerun=["eval_data"])
     assert calls == ["data", "eval_data"] and seeded.diverged == []
+    # A work folder whose weights are another build's (a run killed after it rebuilt the training, its record put
+    # back): a new reader does not take them for the kept ones; the training is built again and checked.
+    weights["value"] = b"w1"
+    plan_of(tmp_path / "f", keep="keep2").run(progress=False)
+    (tmp_path / "f" / "w").write_bytes(b"killed run's")
+    calls.clear()
+    stray = plan_of(tmp_path / "f", new_reader=True, keep="keep2")
+    stray.run(progress=False)
+    assert calls == ["train", "eval2"] and stray.rebuilt == ["train"] and stray.diverged == [] and (tmp_path / "f" / "w").read_bytes() == b"w1"
 
 
 @pytest.mark.slow

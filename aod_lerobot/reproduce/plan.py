@@ -13,7 +13,9 @@ reads but this machine lacks (the scans, the expert data) again, to rebuild them
 checked against its record: its products' digest (`products_sha256`) must be the record's, else (or
 for a training kept before digests: trainings are not bit-reproducible from one run to the next, data
 made by seeded code is) every kept step downstream of it read other products, and runs again in the
-same run (`Plan.diverged` names the steps that did not reproduce). A code change
+same run (`Plan.diverged` names the steps that did not reproduce). Products the work folder holds are
+read only when their digest is their record's; other files there (a killed run's rebuild) are built again
+and checked the same way. A code change
 that changes results is not in any key: `rerun` (glob patterns of step names: those steps and every
 step that reads them) or deleting a record is how a user says so. `only` (glob patterns too) runs part
 of a plan: the matching steps that lack a current record and what they need; the rest is left for a later run.
@@ -66,6 +68,7 @@ class Plan:
     diverged: list[str] = field(default_factory=list)  # rebuilt into other products than its record's: its readers ran again
     left: list[str] = field(default_factory=list)  # without a current record, not run: outside this run's `only` patterns
     trust_rebuilt: bool = False  # True: such readers keep their records (the user's call, `aod reproduce --trust-rebuilt`)
+    _digests: dict[str, str | None] = field(default_factory=dict, repr=False)  # products' digests read here (`_lacks`)
 
     def add(self, name: str, settings: dict, deps: list[str], fn: Callable[[], dict], products: Iterable[Path] = (), *, reproducible: bool = True) -> str:
         unknown = [d for d in deps if d not in self.steps]
@@ -144,10 +147,22 @@ class Plan:
             if name not in need:
                 continue
             for dep in self.steps[name].deps:
-                if dep not in need and not all(p.exists() for p in self.steps[dep].products):
+                if dep not in need and self._lacks(dep):
                     need.add(dep)
                     self.rebuilt.append(dep)
         return [n for n in self.steps if n in need]
+
+    def _lacks(self, name: str) -> bool:
+        """Whether this machine lacks `name`'s products as its record made them: some are missing, or their
+        digest is not the record's (another build's, e.g. of a run killed after it rebuilt the step), which
+        a reader must not take for the kept one. Rebuilt, the step is checked against its record (`finish`)."""
+        products = self.steps[name].products
+        if not all(p.exists() for p in products):
+            return True
+        if name not in self._digests:
+            self._digests[name] = products_digest(products)
+        was, here = self.records.get(name, {}).get("products_sha256"), self._digests[name]
+        return bool(was and here and was != here)
 
     def run(self, *, progress: bool = True, rerun: Iterable[str] = (), only: Iterable[str] = (), executor: RayExecutor | None = None) -> dict[str, dict]:
         names = self.to_run(rerun, only)
