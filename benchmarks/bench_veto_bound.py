@@ -37,6 +37,7 @@ from common import kept_sr, mean_std, save_figure
 from tqdm import tqdm
 
 from aod_lerobot.atomic import write_text
+from aod_lerobot.avdb.scene import MOVES
 from aod_lerobot.eval.agents import make_eval_agent
 from aod_lerobot.eval.batched import dooming_moves, infeasible_moves, losing_moves, run_batched
 from aod_lerobot.reproduce.profile import plan_file
@@ -76,8 +77,7 @@ def main() -> None:
         from aod_lerobot.reproduce.run import load_plan_file
 
         plan = load_plan_file(args.scans_of)
-        camera_accuracy(plan, args.work / plan.profile, args.out)
-        camera_misses(plan, args.work / plan.profile, args.out)
+        camera_judgement(plan, args.work / plan.profile, args.out)
         return
     if not (args.study and args.row):
         ap.error("--study and --row, or --scans-of")
@@ -90,8 +90,7 @@ def main() -> None:
     if any(cells.glob(f"{study.profile}__{slug(row.row)}__*.json")):
         write_summary(study.profile, row.row, cells, args.out)
     if args.accuracy:
-        camera_accuracy(study, args.work / study.profile, args.out)
-        camera_misses(study, args.work / study.profile, args.out)
+        camera_judgement(study, args.work / study.profile, args.out)
     if args.cost is not None:
         veto_cost(study, row.row, args.seeds[0], args.cost, args.work / study.profile, args.out)
 
@@ -118,50 +117,94 @@ def veto_cost(study: object, row: str, seed: int, share: float, out: Path, dest:
           + f"; the first run with occlusion {times['with occlusion'][0]:.1f} s (its depth images decoded)")  # fmt: skip
 
 
-def camera_accuracy(study: object, out: Path, dest: Path, thresholds: tuple[float, ...] = (0.0, 0.25, 0.5)) -> None:
-    """Over every (state with the target in view and its distance known, feasible move) of each part's scans:
-    of the moves that lose the target, the share the camera model vetoes (recall), and of the moves it vetoes,
-    the share that do lose it (precision), per move and threshold, by motion model: the veto's (`heading`: each
-    move's median motion at the image's heading, `Scene.heading_motions`), the same with the depth image's
-    occluders (`heading + occlusion`, `avdb.camera.occluded_share`), one median motion per move (`median`,
-    `Scene.move_motions`) and where each edge of the scan ends (`edge`, `Scene.pointer_motions`, which no robot
-    knows before it moves: the reference)."""
+MODELS = ("heading", "heading + occlusion", "median", "edge")
+
+
+def camera_judgement(study: object, out: Path, dest: Path, thresholds: tuple[float, ...] = (0.0, 0.25, 0.5), margin: float = 0.85) -> None:
+    """How well the camera's view veto foresees the losing moves, and what it misses, in one pass over each part's
+    scans (every state with the target in view and its distance known, every feasible move).
+
+    `camera_accuracy.md`: of the moves that lose the target, the share the camera model vetoes (recall), and of
+    the moves it vetoes, the share that do lose it (precision), per move and threshold, by motion model: the
+    veto's (`heading`: each move's median motion at the image's heading, `Scene.heading_motions`), the same with
+    the depth image's occluders (`heading + occlusion`, `avdb.camera.occluded_share`), one median motion per move
+    (`median`, `Scene.move_motions`) and where each edge of the scan ends (`edge`, `Scene.pointer_motions`, which
+    no robot knows before it moves: the reference).
+
+    `camera_misses.md`: each move that loses the target while the model (`heading` motions, share 0, no
+    occlusion) keeps some of the box in view is `occluded` when the next image's depth inside the predicted box is
+    nearer than `margin` of the target's predicted depth, and its occluder in the current view when the depth
+    image now, moved with the camera, hides at least half of that box (the veto's occlusion). Occluders out of the
+    current view are what no single-view judge sees; the misses left keep the box unoccluded and lose its
+    annotation (cut at the image's edge or too small)."""
     import numpy as np
 
-    from aod_lerobot.avdb.camera import view_losing_moves
-    from aod_lerobot.avdb.scene import MOVES
     from aod_lerobot.envs.aod_env import LoadedScan
     from aod_lerobot.envs.batched import scan_tables
 
-    models = ("heading", "heading + occlusion", "median", "edge")
-    counts: dict = {}
+    accuracy: dict = {}
+    misses: dict = {}
     for part in ("train", "ue"):
-        for scan in tqdm(scans_of(out, study, part), desc=f"camera accuracy ({part})", unit="scan"):
+        for scan in tqdm(scans_of(out, study, part), desc=f"camera judgement ({part})", unit="scan"):
             loaded = LoadedScan(scan, tuple(study.resolution), 1.0, True)
             tables = scan_tables(loaded.scene, loaded.tasks)
             k, i = np.nonzero(tables.in_view & (tables.state[:, :, 15] > 0))
             truth = losing_moves(tables, k, i)[:, : len(MOVES)]
             feasible = tables.next_image[i] >= 0
-            sc = loaded.scene
-            edge = np.where(np.isnan(sc.pointer_motions), sc.heading_motions, sc.pointer_motions)
-            motions = {"heading": sc.heading_motions[i], "median": sc.move_motions, "edge": edge[i]}
-            for model in models:
-                for th in thresholds:
-                    if model == "heading + occlusion":  # in chunks: each state's depth image is a point cloud
-                        said = np.concatenate([view_losing_moves(tables.state[k[a : a + 1024], i[a : a + 1024]], motions["heading"][a : a + 1024], th,
-                                                                 sc.depth_grid(i[a : a + 1024])) for a in range(0, len(i), 1024)])  # fmt: skip
-                    else:
-                        said = view_losing_moves(tables.state[k, i], motions[model], th)
-                    for m, move in enumerate(MOVES):
-                        c = counts.setdefault((part, model, th, move), [0, 0, 0])
-                        f = feasible[:, m]
-                        c[0] += int((said[f, m] & truth[f, m]).sum())
-                        c[1] += int(said[f, m].sum())
-                        c[2] += int(truth[f, m].sum())
+            _count_accuracy(accuracy, part, loaded.scene, tables, k, i, truth, feasible, thresholds)
+            _count_misses(misses, part, loaded.scene, tables, k, i, truth, feasible, margin)
+    _write_accuracy(accuracy, thresholds, dest)
+    _write_misses(misses, dest)
+
+
+def _count_accuracy(counts: dict, part: str, sc: object, tables: object, k: object, i: object, truth: object, feasible: object,
+                    thresholds: tuple[float, ...]) -> None:  # fmt: skip
+    """Add one scan's (vetoed and lost, vetoed, lost) per (part, model, threshold, move) to `counts`."""
+    import numpy as np
+
+    from aod_lerobot.avdb.camera import view_losing_moves
+
+    edge = np.where(np.isnan(sc.pointer_motions), sc.heading_motions, sc.pointer_motions)
+    motions = {"heading": sc.heading_motions[i], "median": sc.move_motions, "edge": edge[i]}
+    for model in MODELS:
+        for th in thresholds:
+            if model == "heading + occlusion":  # in chunks: each state's depth image is a point cloud
+                said = np.concatenate([view_losing_moves(tables.state[k[a : a + 1024], i[a : a + 1024]], motions["heading"][a : a + 1024], th,
+                                                         sc.depth_grid(i[a : a + 1024])) for a in range(0, len(i), 1024)])  # fmt: skip
+            else:
+                said = view_losing_moves(tables.state[k, i], motions[model], th)
+            for m, move in enumerate(MOVES):
+                c = counts.setdefault((part, model, th, move), [0, 0, 0])
+                f = feasible[:, m]
+                c[0] += int((said[f, m] & truth[f, m]).sum())
+                c[1] += int(said[f, m].sum())
+                c[2] += int(truth[f, m].sum())
+
+
+def _count_misses(counts: dict, part: str, sc: object, tables: object, k: object, i: object, truth: object, feasible: object, margin: float) -> None:
+    """Add one scan's (missed losses, occluded, occluder in view now) per (part, move) to `counts`."""
+    import numpy as np
+
+    from aod_lerobot.avdb.camera import occluded_share, predicted_box, view_losing_moves
+
+    motions = sc.heading_motions[i]
+    said = view_losing_moves(tables.state[k, i], motions, 0.0)
+    for m, move in enumerate(MOVES):
+        c = counts.setdefault((part, move), [0, 0, 0])
+        for j in np.nonzero(truth[:, m] & feasible[:, m] & ~said[:, m])[0].tolist():
+            state = tables.state[k[j], i[j]]
+            box, z = predicted_box(state, motions[j, m])
+            occluded = _nearer_inside(sc.depth_grid([int(tables.next_image[i[j], m])])[0], box[0], margin * z[0])
+            c[0] += 1
+            c[1] += int(occluded)
+            c[2] += int(occluded and occluded_share(sc.depth_grid([int(i[j])]), state, motions[j, m], margin)[0] >= 0.5)
+
+
+def _write_accuracy(counts: dict, thresholds: tuple[float, ...], dest: Path) -> None:
     lines = ["| scans | motions | share | " + " | ".join(f"{m} recall / precision" for m in MOVES) + " | all moves |",
              "|---|---|---|" + "---|" * (len(MOVES) + 1)]  # fmt: skip
     for part in ("train", "ue"):
-        for model in models:
+        for model in MODELS:
             for th in thresholds:
                 cells, tot = [], [0, 0, 0]
                 for move in MOVES:
@@ -175,41 +218,7 @@ def camera_accuracy(study: object, out: Path, dest: Path, thresholds: tuple[floa
     print("\n".join(lines))
 
 
-def camera_misses(study: object, out: Path, dest: Path, margin: float = 0.85) -> None:
-    """What the camera model misses, and whether anything the robot observes could have told: each (in-view state,
-    feasible move) that loses the target while the model (`heading` motions, share 0, no occlusion) keeps some of
-    the box in view is `occluded` when the next image's depth inside the predicted box is nearer than `margin` of
-    the target's predicted depth, and its occluder in the current view when the depth image now, moved with the
-    camera, hides at least half of that box (`avdb.camera.occluded_share`, the veto's occlusion). Occluders out of
-    the current view are what no single-view judge sees; the misses left keep the box unoccluded and lose its
-    annotation (cut at the image's edge or too small)."""
-    import numpy as np
-
-    from aod_lerobot.avdb.camera import occluded_share, predicted_box, view_losing_moves
-    from aod_lerobot.avdb.scene import MOVES
-    from aod_lerobot.envs.aod_env import LoadedScan
-    from aod_lerobot.envs.batched import scan_tables
-
-    counts: dict = {}
-    for part in ("train", "ue"):
-        for scan in tqdm(scans_of(out, study, part), desc=f"camera misses ({part})", unit="scan"):
-            loaded = LoadedScan(scan, tuple(study.resolution), 1.0, True)
-            sc = loaded.scene
-            tables = scan_tables(sc, loaded.tasks)
-            k, i = np.nonzero(tables.in_view & (tables.state[:, :, 15] > 0))
-            truth = losing_moves(tables, k, i)[:, : len(MOVES)]
-            feasible = tables.next_image[i] >= 0
-            motions = sc.heading_motions[i]
-            said = view_losing_moves(tables.state[k, i], motions, 0.0)
-            for m, move in enumerate(MOVES):
-                c = counts.setdefault((part, move), [0, 0, 0])
-                for j in np.nonzero(truth[:, m] & feasible[:, m] & ~said[:, m])[0].tolist():
-                    state = tables.state[k[j], i[j]]
-                    box, z = predicted_box(state, motions[j, m])
-                    occluded = _nearer_inside(sc.depth_grid([int(tables.next_image[i[j], m])])[0], box[0], margin * z[0])
-                    c[0] += 1
-                    c[1] += int(occluded)
-                    c[2] += int(occluded and occluded_share(sc.depth_grid([int(i[j])]), state, motions[j, m], margin)[0] >= 0.5)
+def _write_misses(counts: dict, dest: Path) -> None:
     lines = ["| scans | move | missed losses | occluded in the next image | of those, the occluder in the current view |", "|---|---|---|---|---|"]
     for part in ("train", "ue"):
         tot = [0, 0, 0]
